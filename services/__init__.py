@@ -1,0 +1,1 @@
+"""dextairity's services (actor, learner, robot bridge) and the ``dextairity`` CLI."""

@@ -1,0 +1,1 @@
+"""The actor service (arrives with its issue)."""

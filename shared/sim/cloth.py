@@ -1,0 +1,381 @@
+"""ClothSim: a batch of independent cloths (each in its own world), with grippers and a blower.
+
+Usage::
+
+    sim = ClothSim([rectangle(0.9, 0.9), tshirt(seed=3)], SimConfig(), AirConfig())
+    sim.step(100)                                    # 1 s: the cloths settle on the table
+    sim.grasp(0, 0, point=(0.45, -0.45, 0.0))        # gripper 0 of cloth 0 pins what it touches
+    for _ in range(30):
+        sim.move_gripper(0, 0, sim.gripper_position(0, 0) + (0, 0, 0.01))
+        sim.step()
+    sim.set_blower(0, on=True, position=(0, -0.5, 0.03), yaw=0.0, pitch=np.radians(-10))
+    sim.release(0, 0)
+
+Every cloth of the batch lives in its own world (table at z = 0, its own grippers and blower);
+``step`` advances all active cloths by one frame of ``SimConfig.dt`` on numba threads. A
+cloth's trajectory depends only on its own inputs and seed, never on the rest of the batch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from shared.sim import kernels as K
+from shared.sim.config import AirConfig, SimConfig
+from shared.sim.mesh import ClothMesh
+from shared.validation import check_finite, check_range, check_shape
+
+MAX_GRIPPERS = 3
+PAIRS_PER_PARTICLE = 40
+
+
+@dataclass(frozen=True, eq=False)
+class ClothAsset:
+    """A cloth to simulate: its mesh, fabric and colour."""
+
+    name: str
+    """What it is: 'rect', 'tshirt', 'dress', ..."""
+    mesh: ClothMesh
+    """Particles, triangles and constraints in the pattern frame."""
+    areal_density: float
+    """Fabric mass per area in kg/m^2 (real cloths: ~0.1-0.3)."""
+    color: tuple[int, int, int] = (200, 60, 60)
+    """RGB of the fabric."""
+
+    def __post_init__(self) -> None:
+        check_range("ClothAsset.areal_density", self.areal_density, lo=0.0, lo_open=True, hi=5.0)
+        if len(self.color) != 3 or any(not 0 <= int(ch) <= 255 for ch in self.color):
+            raise ValueError(f"ClothAsset.color = {self.color}: expected three ints in [0, 255]")
+
+    @property
+    def flat_area(self) -> float:
+        """Top-down area of the fully unfolded cloth in m^2."""
+        return self.mesh.flat_area
+
+    @property
+    def mass(self) -> float:
+        """Total mass in kg (both layers of a garment)."""
+        return float(self.mesh.pattern_triangle_areas().sum() * self.areal_density)
+
+
+class ClothSim:
+    """A batch of cloths stepped together; see the module docstring."""
+
+    def __init__(
+        self,
+        assets: Sequence[ClothAsset],
+        config: SimConfig | None = None,
+        air: AirConfig | None = None,
+        seeds: Sequence[int] | None = None,
+    ) -> None:
+        if len(assets) < 1:
+            raise ValueError("assets is empty: expected at least one ClothAsset")
+        self.config = config or SimConfig()
+        self.air = air or AirConfig()
+        self.assets = list(assets)
+        nc = len(self.assets)
+        seeds = list(range(nc)) if seeds is None else list(seeds)
+        if len(seeds) != nc:
+            raise ValueError(f"seeds has {len(seeds)} entries: expected one per asset ({nc})")
+        cfg = self.config
+        alpha_s, alpha_h, alpha_b = cfg.compliances
+
+        counts = [a.mesh.num_particles for a in self.assets]
+        self.p_range = np.zeros((nc, 2), np.int64)
+        self.p_range[:, 1] = np.cumsum(counts)
+        self.p_range[1:, 0] = self.p_range[:-1, 1]
+        n = int(self.p_range[-1, 1])
+
+        xs, ms, tris, ci, cj, crest, calpha, nbr_off, nbr = [], [], [], [], [], [], [], [0], []
+        self.k_range = np.zeros((nc, 2), np.int64)
+        self.t_range = np.zeros((nc, 2), np.int64)
+        k_total = t_total = 0
+        for c, asset in enumerate(self.assets):
+            mesh, off = asset.mesh, int(self.p_range[c, 0])
+            x0 = mesh.rest.copy()
+            x0[:, 2] += cfg.table_offset
+            xs.append(x0)
+            ms.append(mesh.lumped_masses(asset.areal_density))
+            tris.append(mesh.triangles.astype(np.int64) + off)
+            for pairs, alpha in ((mesh.stretch, alpha_s), (mesh.shear, alpha_h), (mesh.bend, alpha_b)):
+                ci.append(pairs[:, 0].astype(np.int64) + off)
+                cj.append(pairs[:, 1].astype(np.int64) + off)
+                crest.append(mesh.rest_lengths(pairs))
+                calpha.append(np.full(len(pairs), alpha))
+            nk = len(mesh.stretch) + len(mesh.shear) + len(mesh.bend)
+            self.k_range[c] = (k_total, k_total + nk)
+            k_total += nk
+            self.t_range[c] = (t_total, t_total + len(mesh.triangles))
+            t_total += len(mesh.triangles)
+            o, idx = mesh.neighbours()
+            nbr_off.extend((o[1:] + nbr_off[-1]).tolist())
+            nbr.append(idx.astype(np.int64) + off)
+
+        self.x = np.ascontiguousarray(np.concatenate(xs))
+        self.v = np.zeros_like(self.x)
+        self._xp = np.zeros_like(self.x)
+        self._x_build = np.full_like(self.x, 1e9)
+        self.mass = np.concatenate(ms)
+        self._w_base = 1.0 / self.mass
+        self.w = self._w_base.copy()
+        self.f_ext = np.zeros_like(self.x)
+        self.f_air = np.zeros_like(self.x)
+        self._f_drag = np.zeros_like(self.x)
+        self.tri = np.ascontiguousarray(np.concatenate(tris))
+        self._ci, self._cj = np.concatenate(ci), np.concatenate(cj)
+        self._crest, self._calpha = np.concatenate(crest), np.concatenate(calpha)
+        self._nbr_off = np.asarray(nbr_off, np.int64)
+        self._nbr = np.concatenate(nbr)
+        self.pin_g = np.full(n, -1, np.int64)
+        self._pin_off = np.zeros_like(self.x)
+        self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
+        self._grip_to = np.zeros((nc, MAX_GRIPPERS, 3))
+        self._grip_held = np.zeros((nc, MAX_GRIPPERS), bool)
+        self.spacing = np.array([a.mesh.spacing for a in self.assets])
+        # Keep the collision distance below half the spacing: neighbouring triangles of one
+        # sheet must never count as touching.
+        self.thickness = np.minimum(cfg.thickness, 0.45 * self.spacing)
+        cap = PAIRS_PER_PARTICLE * max(counts)
+        self._pair_p = np.zeros((nc, cap), np.int64)
+        self._pair_t = np.zeros((nc, cap), np.int64)
+        self._pair_side = np.zeros((nc, cap))
+        self._n_pairs = np.zeros(nc, np.int64)
+        self._rebuild = np.ones(nc, np.bool_)
+        self.active = np.ones(nc, np.bool_)
+        self.stats = np.zeros((nc, K.NUM_ST), np.int64)
+
+        air = self.air
+        acap = air.capacity(cfg.dt)
+        self._air_x = np.zeros((nc, acap, 3))
+        self._air_v = np.zeros((nc, acap, 3))
+        self._air_life = np.zeros((nc, acap))
+        self._air_head = np.zeros(nc, np.int64)
+        self.blower_on = np.zeros(nc, np.bool_)
+        self._nozzle = np.zeros((nc, 5))
+        self._nozzle_target = np.zeros((nc, 5))
+        self._seed = np.array([np.uint64(s % (1 << 63)) for s in seeds], dtype=np.uint64)
+        self.frame = np.zeros(nc, np.int64)
+
+        self._fp = np.zeros(K.NUM_FP)
+        self._fp[K.FP_DT] = cfg.dt
+        self._fp[K.FP_GRAVITY] = cfg.gravity
+        self._fp[K.FP_DAMPING] = cfg.damping
+        self._fp[K.FP_DRAG] = cfg.air_density * cfg.drag_coefficient
+        self._fp[K.FP_FRICTION] = cfg.friction
+        self._fp[K.FP_SELF_FRICTION] = cfg.self_friction
+        self._fp[K.FP_TABLE] = cfg.table_offset
+        self._fp[K.FP_MAX_SPEED] = cfg.max_speed
+        self._fp[K.FP_AIR_THRUST] = air.thrust_n
+        self._fp[K.FP_AIR_SPEED] = air.exit_speed
+        self._fp[K.FP_AIR_SIGMA] = air.angular_sigma
+        self._fp[K.FP_AIR_LIFE] = air.lifetime
+        self._fp[K.FP_AIR_RADIUS] = 0.5 * air.nozzle_diameter
+        self._fp[K.FP_AIR_E_CLOTH] = air.cloth_restitution
+        self._fp[K.FP_AIR_KEEP_T] = air.cloth_tangential_keep
+        self._fp[K.FP_AIR_E_TABLE] = air.table_restitution
+        self._fp[K.FP_AIR_STEP_M] = air.max_step_m
+        self._fp[K.FP_AIR_STEP_RAD] = air.max_step_rad
+        self._ip = np.zeros(K.NUM_IP, np.int64)
+        self._ip[K.IP_SUBSTEPS] = cfg.substeps
+        self._ip[K.IP_ITERATIONS] = cfg.iterations
+        self._ip[K.IP_SELF_COLLISION] = int(cfg.self_collision)
+        self._ip[K.IP_AIR_EMIT] = air.particles_per_step
+        self._ip[K.IP_AIR_BOUNCES] = air.max_bounces
+
+    # ---------------------------------------------------------------- state
+    @property
+    def num_cloths(self) -> int:
+        return len(self.assets)
+
+    def _cloth(self, c: int) -> slice:
+        if not (isinstance(c, int | np.integer) and 0 <= c < self.num_cloths):
+            raise ValueError(f"cloth = {c!r}: expected an index in [0, {self.num_cloths})")
+        return slice(int(self.p_range[c, 0]), int(self.p_range[c, 1]))
+
+    def positions(self, c: int) -> npt.NDArray[np.float64]:
+        """(N_c, 3) particle positions of cloth c (a view: do not write; use set_positions)."""
+        return self.x[self._cloth(c)]
+
+    def velocities(self, c: int) -> npt.NDArray[np.float64]:
+        """(N_c, 3) particle velocities of cloth c (a view)."""
+        return self.v[self._cloth(c)]
+
+    def triangles(self, c: int) -> npt.NDArray[np.int64]:
+        """(T_c, 3) triangles of cloth c, indexing positions(c)."""
+        return self.tri[self.t_range[c, 0]:self.t_range[c, 1]] - self.p_range[c, 0]
+
+    def set_positions(self, c: int, x: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
+        """Teleport cloth c's particles (velocities zero unless given)."""
+        sl = self._cloth(c)
+        x = np.asarray(x, np.float64)
+        check_shape("positions", x, (sl.stop - sl.start, 3))
+        check_finite("positions", x)
+        vel = np.zeros_like(x) if v is None else np.asarray(v, np.float64)
+        check_shape("velocities", vel, (sl.stop - sl.start, 3))
+        check_finite("velocities", vel)
+        self.x[sl] = x
+        self.v[sl] = vel
+        self._rebuild[c] = True
+
+    def set_external_force(self, c: int, force: npt.ArrayLike | None) -> None:
+        """Per-particle external force (N_c, 3) in N on cloth c, held until changed; None clears."""
+        sl = self._cloth(c)
+        if force is None:
+            self.f_ext[sl] = 0.0
+            return
+        f = np.asarray(force, np.float64)
+        if f.shape == (3,):
+            f = np.broadcast_to(f, (sl.stop - sl.start, 3))
+        check_shape("force", f, (sl.stop - sl.start, 3))
+        check_finite("force", f)
+        self.f_ext[sl] = f
+
+    def air_force(self, c: int) -> npt.NDArray[np.float64]:
+        """(N_c, 3) force in N the air put on each particle during the last frame."""
+        return self.f_air[self._cloth(c)]
+
+    def kinetic_speed(self, c: int) -> float:
+        """Largest particle speed of cloth c in m/s."""
+        return float(np.sqrt((self.velocities(c) ** 2).sum(axis=1)).max())
+
+    def set_active(self, c: int, active: bool) -> None:
+        """Freeze (False) or resume (True) cloth c: a frozen cloth is not stepped at all."""
+        self._cloth(c)
+        self.active[c] = bool(active)
+
+    # ---------------------------------------------------------------- grippers
+    def _gripper(self, g: int) -> int:
+        if not (isinstance(g, int | np.integer) and 0 <= g < MAX_GRIPPERS):
+            raise ValueError(f"gripper = {g!r}: expected an index in [0, {MAX_GRIPPERS})")
+        return int(g)
+
+    def grasp(self, c: int, g: int, point: npt.ArrayLike, radius: float = 0.03) -> int:
+        """Close gripper g of cloth c at ``point``: pin every particle within ``radius``.
+
+        When none lies within the radius but the nearest is within 2 x radius, that one is
+        pinned (a gripper closing on fabric catches the nearest fold). Returns how many
+        particles are held (0: the grasp missed and the gripper holds nothing).
+        """
+        sl = self._cloth(c)
+        g = self._gripper(g)
+        p = np.asarray(point, np.float64)
+        check_shape("point", p, (3,))
+        check_finite("point", p)
+        check_range("radius", radius, lo=0.0, lo_open=True, hi=0.5)
+        self.release(c, g)
+        d = np.linalg.norm(self.x[sl] - p, axis=1)
+        held = np.nonzero(d <= radius)[0]
+        if held.size == 0 and d.min() <= 2 * radius:
+            held = np.array([int(np.argmin(d))])
+        free = held[self.pin_g[sl][held] < 0]  # a particle belongs to one gripper at a time
+        idx = free + sl.start
+        self.pin_g[idx] = g
+        self._pin_off[idx] = self.x[idx] - p
+        self.w[idx] = 0.0
+        self._grip_from[c, g] = p
+        self._grip_to[c, g] = p
+        self._grip_held[c, g] = free.size > 0
+        return int(free.size)
+
+    def move_gripper(self, c: int, g: int, target: npt.ArrayLike) -> None:
+        """Where gripper g of cloth c is at the end of the next frame (linear in between)."""
+        self._cloth(c)
+        g = self._gripper(g)
+        t = np.asarray(target, np.float64)
+        check_shape("target", t, (3,))
+        check_finite("target", t)
+        self._grip_to[c, g] = t
+
+    def gripper_position(self, c: int, g: int) -> npt.NDArray[np.float64]:
+        """Where gripper g of cloth c is now."""
+        self._cloth(c)
+        return self._grip_from[c, self._gripper(g)].copy()
+
+    def holding(self, c: int, g: int) -> int:
+        """How many particles gripper g of cloth c holds."""
+        sl = self._cloth(c)
+        return int((self.pin_g[sl] == self._gripper(g)).sum())
+
+    def release(self, c: int, g: int) -> None:
+        """Open gripper g of cloth c; the particles it held fly on with its velocity."""
+        sl = self._cloth(c)
+        g = self._gripper(g)
+        idx = np.nonzero(self.pin_g[sl] == g)[0] + sl.start
+        self.pin_g[idx] = -1
+        self.w[idx] = self._w_base[idx]
+        self._grip_held[c, g] = False
+
+    # ---------------------------------------------------------------- blower
+    def set_blower(
+        self,
+        c: int,
+        on: bool | None = None,
+        position: npt.ArrayLike | None = None,
+        yaw: float | None = None,
+        pitch: float | None = None,
+        snap: bool = False,
+    ) -> None:
+        """Switch the blower of cloth c and/or set the nozzle pose it moves to.
+
+        The nozzle moves smoothly toward the pose (at most ``AirConfig.max_step_m`` and
+        ``max_step_rad`` per frame) unless ``snap``, which puts it there at once. ``yaw`` (rad)
+        turns the jet about z from +y toward -x; ``pitch`` (rad, negative = down) tilts it.
+        """
+        self._cloth(c)
+        if position is not None:
+            p = np.asarray(position, np.float64)
+            check_shape("position", p, (3,))
+            check_finite("position", p)
+            self._nozzle_target[c, :3] = p
+        if yaw is not None:
+            check_range("yaw", yaw, lo=-2 * math.pi, hi=2 * math.pi)
+            self._nozzle_target[c, 3] = yaw
+        if pitch is not None:
+            check_range("pitch", pitch, lo=-math.pi / 2, hi=math.pi / 2)
+            self._nozzle_target[c, 4] = pitch
+        if snap:
+            self._nozzle[c] = self._nozzle_target[c]
+        if on is not None:
+            self.blower_on[c] = bool(on)
+
+    def nozzle_pose(self, c: int) -> npt.NDArray[np.float64]:
+        """Current nozzle pose of cloth c: (x, y, z, yaw, pitch)."""
+        self._cloth(c)
+        return self._nozzle[c].copy()
+
+    def air_particles(self, c: int) -> npt.NDArray[np.float64]:
+        """(A, 3) positions of the live air particles of cloth c."""
+        self._cloth(c)
+        return self._air_x[c][self._air_life[c] > 0.0].copy()
+
+    def clear_air(self, c: int) -> None:
+        """Remove every air particle of cloth c (the blower's switch is unchanged)."""
+        self._cloth(c)
+        self._air_life[c] = 0.0
+
+    # ---------------------------------------------------------------- stepping
+    def step(self, frames: int = 1) -> None:
+        """Advance every active cloth by ``frames`` frames of SimConfig.dt."""
+        for _ in range(int(frames)):
+            K.step_batch(
+                self.active, self.x, self.v, self._xp, self._x_build, self.w, self.f_ext,
+                self.f_air, self._f_drag, self._ci, self._cj, self._crest, self._calpha,
+                self.k_range, self.tri, self.t_range, self.p_range, self._nbr_off, self._nbr,
+                self.pin_g, self._pin_off, self._grip_from, self._grip_to, self.thickness,
+                self.spacing, self._pair_p, self._pair_t, self._pair_side, self._n_pairs,
+                self._rebuild, self._fp, self._ip, self._air_x, self._air_v, self._air_life,
+                self._air_head, self.blower_on, self._nozzle, self._nozzle_target, self._seed,
+                self.frame, self.stats,
+            )
+            self._grip_from[self.active] = self._grip_to[self.active]
+
+    @staticmethod
+    def set_threads(n: int) -> None:
+        """Numba threads used to step the batch's cloths in parallel."""
+        numba.set_num_threads(int(n))

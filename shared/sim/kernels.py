@@ -1,0 +1,691 @@
+"""Compiled (numba) kernels of the cloth-and-air simulator. Called through ``ClothSim``.
+
+One frame of one cloth runs on one thread: ``step_batch`` hands whole cloths to threads with
+``prange``, so a batch is as deterministic as a single cloth and a cloth's trajectory does not
+depend on what else is in its batch. Everything is float64 and lives in flat arrays; cloth ``c``
+owns particles ``p_range[c, 0]:p_range[c, 1]``, constraints ``k_range[c]`` and triangles
+``t_range[c]``.
+
+Per frame: blower motion and the air stream (one swept pass per frame against the cloth's
+triangles, giving per-vertex forces held for the frame), then ``substeps`` XPBD substeps:
+gripper interpolation, explicit forces (gravity, air, user forces, drag through still air),
+one Gauss-Seidel pass over the distance constraints, particle-triangle self-collision against
+a Verlet candidate list (rebuilt when particles have moved half the margin), table contact with
+Coulomb friction, velocity update.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+# Indices into the float parameter vector ``fp`` of step_batch.
+FP_DT, FP_GRAVITY, FP_DAMPING, FP_DRAG, FP_FRICTION, FP_SELF_FRICTION = 0, 1, 2, 3, 4, 5
+FP_TABLE, FP_MAX_SPEED = 6, 7
+FP_AIR_THRUST, FP_AIR_SPEED, FP_AIR_SIGMA, FP_AIR_LIFE, FP_AIR_RADIUS = 8, 9, 10, 11, 12
+FP_AIR_E_CLOTH, FP_AIR_KEEP_T, FP_AIR_E_TABLE, FP_AIR_STEP_M, FP_AIR_STEP_RAD = 13, 14, 15, 16, 17
+NUM_FP = 18
+# Indices into the int parameter vector ``ip``.
+IP_SUBSTEPS, IP_ITERATIONS, IP_SELF_COLLISION, IP_AIR_EMIT, IP_AIR_BOUNCES = 0, 1, 2, 3, 4
+NUM_IP = 5
+
+# Per-cloth statistics written by step_batch (``stats[c, k]``).
+ST_REBUILDS, ST_PAIRS, ST_OVERFLOW, ST_AIR_ALIVE, ST_AIR_HITS = 0, 1, 2, 3, 4
+NUM_ST = 5
+
+_HASH_X, _HASH_Y, _HASH_Z = 73856093, 19349663, 83492791
+
+
+@nb.njit(cache=True, inline="always")
+def _hash(ix: int, iy: int, iz: int, mask: int) -> int:
+    return ((ix * _HASH_X) ^ (iy * _HASH_Y) ^ (iz * _HASH_Z)) & mask
+
+
+@nb.njit(cache=True)
+def _splitmix(state: np.uint64) -> np.uint64:
+    z = state + np.uint64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@nb.njit(cache=True)
+def _uniform(seed: np.uint64, counter: np.uint64) -> float:
+    """A uniform in (0, 1) that depends only on (seed, counter): reproducible, order-free."""
+    r = _splitmix(seed ^ _splitmix(counter))
+    return (float(r >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
+
+
+@nb.njit(cache=True)
+def _pow2_at_least(n: int) -> int:
+    p = 64
+    while p < n:
+        p *= 2
+    return p
+
+
+@nb.njit(cache=True)
+def _tri_cells(x, a, b, d, inflate, inv):
+    """Integer cell range (lo0, lo1, lo2, hi0, hi1, hi2) of a triangle's inflated box."""
+    lo0 = int(math.floor((min(x[a, 0], x[b, 0], x[d, 0]) - inflate) * inv))
+    lo1 = int(math.floor((min(x[a, 1], x[b, 1], x[d, 1]) - inflate) * inv))
+    lo2 = int(math.floor((min(x[a, 2], x[b, 2], x[d, 2]) - inflate) * inv))
+    hi0 = int(math.floor((max(x[a, 0], x[b, 0], x[d, 0]) + inflate) * inv))
+    hi1 = int(math.floor((max(x[a, 1], x[b, 1], x[d, 1]) + inflate) * inv))
+    hi2 = int(math.floor((max(x[a, 2], x[b, 2], x[d, 2]) + inflate) * inv))
+    return lo0, lo1, lo2, hi0, hi1, hi2
+
+
+@nb.njit(cache=True)
+def _tri_hash(x, tri, t0, t1, inflate, cell):
+    """Spatial hash of triangles t0:t1 by their boxes inflated by ``inflate``.
+
+    Returns (start, entries, mask): the triangles in bucket h are entries[start[h]:start[h+1]].
+    """
+    inv = 1.0 / cell
+    n_ins = 0
+    for t in range(t0, t1):
+        lo0, lo1, lo2, hi0, hi1, hi2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        n_ins += (hi0 - lo0 + 1) * (hi1 - lo1 + 1) * (hi2 - lo2 + 1)
+    size = _pow2_at_least(2 * n_ins)
+    mask = size - 1
+    start = np.zeros(size + 1, np.int64)
+    for t in range(t0, t1):
+        lo0, lo1, lo2, hi0, hi1, hi2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        for i0 in range(lo0, hi0 + 1):
+            for i1 in range(lo1, hi1 + 1):
+                for i2 in range(lo2, hi2 + 1):
+                    start[_hash(i0, i1, i2, mask) + 1] += 1
+    for k in range(size):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    entries = np.empty(n_ins, np.int32)
+    for t in range(t0, t1):
+        lo0, lo1, lo2, hi0, hi1, hi2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        for i0 in range(lo0, hi0 + 1):
+            for i1 in range(lo1, hi1 + 1):
+                for i2 in range(lo2, hi2 + 1):
+                    h = _hash(i0, i1, i2, mask)
+                    entries[fill[h]] = t
+                    fill[h] += 1
+    return start, entries, mask
+
+
+# --------------------------------------------------------------------------------------------
+# Self-collision candidates: particle i near triangle t of the same cloth (not incident to i
+# nor to its neighbours), with the side of t that i is on.
+# --------------------------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
+                   pair_p, pair_t, pair_side, n_pairs, stats):
+    """Candidate (particle, triangle) pairs closer than ``radius``, found through a hash of
+    triangle centroids: a particle within ``radius`` of a triangle has the centroid within
+    ``radius + reach`` (reach = the largest centroid-to-vertex distance), so one cell of that
+    size around the particle (27 cells) holds every candidate."""
+    p0, p1 = p_range[c, 0], p_range[c, 1]
+    t0, t1 = t_range[c, 0], t_range[c, 1]
+    nt = t1 - t0
+    cen = np.empty((nt, 3))
+    reach = 0.0
+    for t in range(t0, t1):
+        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+        for k in range(3):
+            cen[t - t0, k] = (x[a, k] + x[b, k] + x[d, k]) / 3.0
+        for q in (a, b, d):
+            r2 = ((x[q, 0] - cen[t - t0, 0]) ** 2 + (x[q, 1] - cen[t - t0, 1]) ** 2
+                  + (x[q, 2] - cen[t - t0, 2]) ** 2)
+            reach = max(reach, r2)
+    reach = math.sqrt(reach)
+    cell = radius + reach
+    inv = 1.0 / cell
+    lim2 = cell * cell
+    size = _pow2_at_least(2 * nt)
+    mask = size - 1
+    start = np.zeros(size + 1, np.int64)
+    keys = np.empty(nt, np.int64)
+    for t in range(nt):
+        h = _hash(int(math.floor(cen[t, 0] * inv)), int(math.floor(cen[t, 1] * inv)),
+                  int(math.floor(cen[t, 2] * inv)), mask)
+        keys[t] = h
+        start[h + 1] += 1
+    for k in range(size):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    entries = np.empty(nt, np.int64)
+    for t in range(nt):
+        entries[fill[keys[t]]] = t + t0
+        fill[keys[t]] += 1
+    cap = pair_p.shape[1]
+    n = 0
+    overflow = 0
+    for i in range(p0, p1):
+        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+        ci0 = int(math.floor(xi0 * inv))
+        ci1 = int(math.floor(xi1 * inv))
+        ci2 = int(math.floor(xi2 * inv))
+        for o0 in range(-1, 2):
+            for o1 in range(-1, 2):
+                for o2 in range(-1, 2):
+                    h = _hash(ci0 + o0, ci1 + o1, ci2 + o2, mask)
+                    for e in range(start[h], start[h + 1]):
+                        t = entries[e]
+                        tc = t - t0
+                        dc = ((xi0 - cen[tc, 0]) ** 2 + (xi1 - cen[tc, 1]) ** 2
+                              + (xi2 - cen[tc, 2]) ** 2)
+                        if dc > lim2:
+                            continue
+                        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+                        if a == i or b == i or d == i:
+                            continue
+                        near = False
+                        for q in range(nbr_off[i], nbr_off[i + 1]):
+                            j = nbr[q]
+                            if j == a or j == b or j == d:
+                                near = True
+                                break
+                        if near:
+                            continue
+                        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+                        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+                        n0 = e11 * e22 - e12 * e21
+                        n1 = e12 * e20 - e10 * e22
+                        n2 = e10 * e21 - e11 * e20
+                        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                        if ln < 1e-14:
+                            continue
+                        s = (n0 * (xi0 - x[a, 0]) + n1 * (xi1 - x[a, 1]) + n2 * (xi2 - x[a, 2])) / ln
+                        if abs(s) > radius:
+                            continue
+                        if n >= cap:
+                            overflow += 1
+                            continue
+                        pair_p[c, n] = i
+                        pair_t[c, n] = t
+                        pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
+                        n += 1
+    n_pairs[c] = n
+    stats[c, ST_REBUILDS] += 1
+    stats[c, ST_PAIRS] = n
+    stats[c, ST_OVERFLOW] += overflow
+
+
+@nb.njit(cache=True)
+def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_side, n_pairs):
+    for k in range(n_pairs[c]):
+        i = pair_p[c, k]
+        t = pair_t[c, k]
+        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+        e10, e11, e12 = xp[b, 0] - xp[a, 0], xp[b, 1] - xp[a, 1], xp[b, 2] - xp[a, 2]
+        e20, e21, e22 = xp[d, 0] - xp[a, 0], xp[d, 1] - xp[a, 1], xp[d, 2] - xp[a, 2]
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if ln < 1e-14:
+            continue
+        n0 /= ln
+        n1 /= ln
+        n2 /= ln
+        r0, r1, r2 = xp[i, 0] - xp[a, 0], xp[i, 1] - xp[a, 1], xp[i, 2] - xp[a, 2]
+        dist = r0 * n0 + r1 * n1 + r2 * n2
+        # Barycentric coordinates of the particle's projection onto the triangle's plane.
+        q0, q1, q2 = r0 - dist * n0, r1 - dist * n1, r2 - dist * n2
+        d00 = e10 * e10 + e11 * e11 + e12 * e12
+        d01 = e10 * e20 + e11 * e21 + e12 * e22
+        d11 = e20 * e20 + e21 * e21 + e22 * e22
+        d20 = q0 * e10 + q1 * e11 + q2 * e12
+        d21 = q0 * e20 + q1 * e21 + q2 * e22
+        den = d00 * d11 - d01 * d01
+        if den <= 0.0:
+            continue
+        bv = (d11 * d20 - d01 * d21) / den
+        bw = (d00 * d21 - d01 * d20) / den
+        bu = 1.0 - bv - bw
+        if bu < -0.05 or bv < -0.05 or bw < -0.05:
+            # Outside the triangle's prism: no contact, and the particle may change sides.
+            pair_side[c, k] = 1.0 if dist >= 0.0 else -1.0
+            continue
+        side = pair_side[c, k]
+        sd = side * dist
+        if sd >= thickness:
+            continue
+        cval = sd - thickness
+        wi, wa, wb, wd = w[i], w[a], w[b], w[d]
+        wsum = wi + bu * bu * wa + bv * bv * wb + bw * bw * wd
+        if wsum <= 0.0:
+            continue
+        lam = -cval / wsum
+        g0, g1, g2 = side * n0 * lam, side * n1 * lam, side * n2 * lam
+        xp[i, 0] += wi * g0
+        xp[i, 1] += wi * g1
+        xp[i, 2] += wi * g2
+        xp[a, 0] -= wa * bu * g0
+        xp[a, 1] -= wa * bu * g1
+        xp[a, 2] -= wa * bu * g2
+        xp[b, 0] -= wb * bv * g0
+        xp[b, 1] -= wb * bv * g1
+        xp[b, 2] -= wb * bv * g2
+        xp[d, 0] -= wd * bw * g0
+        xp[d, 1] -= wd * bw * g1
+        xp[d, 2] -= wd * bw * g2
+        if mu <= 0.0:
+            continue
+        # Coulomb friction on the relative tangential motion during this substep.
+        m0 = (xp[i, 0] - x[i, 0]) - (bu * (xp[a, 0] - x[a, 0]) + bv * (xp[b, 0] - x[b, 0]) + bw * (xp[d, 0] - x[d, 0]))
+        m1 = (xp[i, 1] - x[i, 1]) - (bu * (xp[a, 1] - x[a, 1]) + bv * (xp[b, 1] - x[b, 1]) + bw * (xp[d, 1] - x[d, 1]))
+        m2 = (xp[i, 2] - x[i, 2]) - (bu * (xp[a, 2] - x[a, 2]) + bv * (xp[b, 2] - x[b, 2]) + bw * (xp[d, 2] - x[d, 2]))
+        mn = m0 * n0 + m1 * n1 + m2 * n2
+        m0 -= mn * n0
+        m1 -= mn * n1
+        m2 -= mn * n2
+        lt = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if lt <= 1e-15:
+            continue
+        f = min(1.0, mu * (-cval) / lt) / wsum
+        xp[i, 0] -= wi * f * m0
+        xp[i, 1] -= wi * f * m1
+        xp[i, 2] -= wi * f * m2
+        xp[a, 0] += wa * bu * f * m0
+        xp[a, 1] += wa * bu * f * m1
+        xp[a, 2] += wa * bu * f * m2
+        xp[b, 0] += wb * bv * f * m0
+        xp[b, 1] += wb * bv * f * m1
+        xp[b, 2] += wb * bv * f * m2
+        xp[d, 0] += wd * bw * f * m0
+        xp[d, 1] += wd * bw * f * m1
+        xp[d, 2] += wd * bw * f * m2
+
+
+# --------------------------------------------------------------------------------------------
+# Air: particles that carry momentum, swept against the cloth's triangles and the table.
+# --------------------------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _move_blower(c, nozzle, target, step_m, step_rad):
+    dx = target[c, 0] - nozzle[c, 0]
+    dy = target[c, 1] - nozzle[c, 1]
+    dz = target[c, 2] - nozzle[c, 2]
+    dl = math.sqrt(dx * dx + dy * dy + dz * dz)
+    s = 1.0 if dl <= step_m else step_m / dl
+    nozzle[c, 0] += s * dx
+    nozzle[c, 1] += s * dy
+    nozzle[c, 2] += s * dz
+    for k in range(3, 5):
+        da = target[c, k] - nozzle[c, k]
+        nozzle[c, k] += max(-step_rad, min(step_rad, da))
+
+
+@nb.njit(cache=True)
+def _ray_triangle(o0, o1, o2, d0, d1, d2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Moller-Trumbore: (t, u, v) of the segment o + t d, t in [0, 1], or t = -1 for a miss."""
+    e10, e11, e12 = b0 - a0, b1 - a1, b2 - a2
+    e20, e21, e22 = c0 - a0, c1 - a1, c2 - a2
+    p0 = d1 * e22 - d2 * e21
+    p1 = d2 * e20 - d0 * e22
+    p2 = d0 * e21 - d1 * e20
+    det = e10 * p0 + e11 * p1 + e12 * p2
+    if abs(det) < 1e-18:
+        return -1.0, 0.0, 0.0
+    inv = 1.0 / det
+    s0, s1, s2 = o0 - a0, o1 - a1, o2 - a2
+    u = (s0 * p0 + s1 * p1 + s2 * p2) * inv
+    if u < 0.0 or u > 1.0:
+        return -1.0, 0.0, 0.0
+    q0 = s1 * e12 - s2 * e11
+    q1 = s2 * e10 - s0 * e12
+    q2 = s0 * e11 - s1 * e10
+    v = (d0 * q0 + d1 * q1 + d2 * q2) * inv
+    if v < 0.0 or u + v > 1.0:
+        return -1.0, 0.0, 0.0
+    t = (e20 * q0 + e21 * q1 + e22 * q2) * inv
+    if t < 0.0 or t > 1.0:
+        return -1.0, 0.0, 0.0
+    return t, u, v
+
+
+@nb.njit(cache=True)
+def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
+               air_x, air_v, air_life, air_head, blower_on, nozzle, seed, frame, stats):
+    dt = fp[FP_DT]
+    n_emit = ip[IP_AIR_EMIT]
+    cap = air_x.shape[1]
+    speed = fp[FP_AIR_SPEED]
+    # Each particle carries the momentum J dt / n_emit, so the nozzle's momentum flux is J.
+    m_air = fp[FP_AIR_THRUST] * dt / (n_emit * speed)
+    if blower_on[c]:
+        px, py, pz, yaw, pitch = nozzle[c, 0], nozzle[c, 1], nozzle[c, 2], nozzle[c, 3], nozzle[c, 4]
+        ax0 = -math.sin(yaw) * math.cos(pitch)
+        ax1 = math.cos(yaw) * math.cos(pitch)
+        ax2 = math.sin(pitch)
+        # Two unit vectors perpendicular to the axis.
+        u0, u1, u2 = math.cos(yaw), math.sin(yaw), 0.0
+        w0 = ax1 * u2 - ax2 * u1
+        w1 = ax2 * u0 - ax0 * u2
+        w2 = ax0 * u1 - ax1 * u0
+        sig = fp[FP_AIR_SIGMA]
+        rad = fp[FP_AIR_RADIUS]
+        for k in range(n_emit):
+            ctr = np.uint64(frame[c]) * np.uint64(4 * n_emit + 4) + np.uint64(4 * k)
+            g1 = _uniform(seed[c], ctr)
+            g2 = _uniform(seed[c], ctr + np.uint64(1))
+            g3 = _uniform(seed[c], ctr + np.uint64(2))
+            g4 = _uniform(seed[c], ctr + np.uint64(3))
+            # Box-Muller: two Gaussian angles about the axis.
+            rr = math.sqrt(-2.0 * math.log(g1))
+            th1 = sig * rr * math.cos(2.0 * math.pi * g2)
+            th2 = sig * rr * math.sin(2.0 * math.pi * g2)
+            d0 = ax0 + math.tan(th1) * u0 + math.tan(th2) * w0
+            d1 = ax1 + math.tan(th1) * u1 + math.tan(th2) * w1
+            d2 = ax2 + math.tan(th1) * u2 + math.tan(th2) * w2
+            dl = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            rho = rad * math.sqrt(g3)
+            phi = 2.0 * math.pi * g4
+            slot = air_head[c]
+            air_head[c] = (slot + 1) % cap
+            # Emission is spread over the frame: particle k left (k + 0.5) / n_emit dt ago.
+            lag = (k + 0.5) / n_emit * dt
+            air_v[c, slot, 0] = speed * d0 / dl
+            air_v[c, slot, 1] = speed * d1 / dl
+            air_v[c, slot, 2] = speed * d2 / dl
+            air_x[c, slot, 0] = px + rho * (math.cos(phi) * u0 + math.sin(phi) * w0) - air_v[c, slot, 0] * lag
+            air_x[c, slot, 1] = py + rho * (math.cos(phi) * u1 + math.sin(phi) * w1) - air_v[c, slot, 1] * lag
+            air_x[c, slot, 2] = pz + rho * (math.cos(phi) * u2 + math.sin(phi) * w2) - air_v[c, slot, 2] * lag
+            air_life[c, slot] = fp[FP_AIR_LIFE]
+    alive = 0
+    for s in range(cap):
+        if air_life[c, s] > 0.0:
+            alive += 1
+    stats[c, ST_AIR_ALIVE] = alive
+    if alive == 0:
+        return
+    # Triangle hash over the cloth as it stands at the start of the frame.
+    t0, t1 = t_range[c, 0], t_range[c, 1]
+    cell = max(2.0 * spacing, 0.03)
+    inv = 1.0 / cell
+    start, entries, mask = _tri_hash(x, tri, t0, t1, 1e-6, cell)
+    stamp = np.full(t1 - t0, -1, np.int64)
+    e_cloth = fp[FP_AIR_E_CLOTH]
+    keep_t = fp[FP_AIR_KEEP_T]
+    e_table = fp[FP_AIR_E_TABLE]
+    bounces = ip[IP_AIR_BOUNCES]
+    hits = 0
+    query = 0
+    for s in range(cap):
+        if air_life[c, s] <= 0.0:
+            continue
+        # A new particle has flown only part of this frame (its emission lag).
+        remaining = dt
+        o0, o1, o2 = air_x[c, s, 0], air_x[c, s, 1], air_x[c, s, 2]
+        vv0, vv1, vv2 = air_v[c, s, 0], air_v[c, s, 1], air_v[c, s, 2]
+        for _bounce in range(bounces):
+            if remaining <= 0.0:
+                break
+            d0, d1, d2 = vv0 * remaining, vv1 * remaining, vv2 * remaining
+            best_t = 2.0
+            best_tri = -1
+            best_u = 0.0
+            best_v = 0.0
+            if d2 < 0.0 and o2 + d2 < 0.0:
+                best_t = -o2 / d2 if o2 > 0.0 else 0.0
+            seg = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            pieces = max(1, int(math.ceil(seg / (0.5 * cell))))
+            query += 1
+            for pc in range(pieces):
+                ta = pc / pieces
+                tb = (pc + 1) / pieces
+                if ta > best_t:
+                    break
+                lo0 = int(math.floor((o0 + min(ta * d0, tb * d0)) * inv))
+                hi0 = int(math.floor((o0 + max(ta * d0, tb * d0)) * inv))
+                lo1 = int(math.floor((o1 + min(ta * d1, tb * d1)) * inv))
+                hi1 = int(math.floor((o1 + max(ta * d1, tb * d1)) * inv))
+                lo2 = int(math.floor((o2 + min(ta * d2, tb * d2)) * inv))
+                hi2 = int(math.floor((o2 + max(ta * d2, tb * d2)) * inv))
+                for i0 in range(lo0, hi0 + 1):
+                    for i1 in range(lo1, hi1 + 1):
+                        for i2 in range(lo2, hi2 + 1):
+                            h = _hash(i0, i1, i2, mask)
+                            for e in range(start[h], start[h + 1]):
+                                t = entries[e]
+                                if stamp[t - t0] == query:
+                                    continue
+                                stamp[t - t0] = query
+                                a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+                                th, uu, vv = _ray_triangle(
+                                    o0, o1, o2, d0, d1, d2,
+                                    x[a, 0], x[a, 1], x[a, 2], x[b, 0], x[b, 1], x[b, 2],
+                                    x[d, 0], x[d, 1], x[d, 2])
+                                if th >= 0.0 and th < best_t:
+                                    best_t, best_tri, best_u, best_v = th, t, uu, vv
+            if best_t > 1.0:
+                o0 += d0
+                o1 += d1
+                o2 += d2
+                remaining = 0.0
+                break
+            h0, h1, h2 = o0 + best_t * d0, o1 + best_t * d1, o2 + best_t * d2
+            remaining *= 1.0 - best_t
+            if best_tri < 0:
+                # Table: bounce with restitution e_table on the normal component.
+                vv2 = -e_table * vv2
+                o0, o1, o2 = h0, h1, 1e-6
+                continue
+            hits += 1
+            a, b, d = tri[best_tri, 0], tri[best_tri, 1], tri[best_tri, 2]
+            ba = 1.0 - best_u - best_v
+            bb, bd = best_u, best_v
+            c0 = ba * v[a, 0] + bb * v[b, 0] + bd * v[d, 0]
+            c1 = ba * v[a, 1] + bb * v[b, 1] + bd * v[d, 1]
+            c2 = ba * v[a, 2] + bb * v[b, 2] + bd * v[d, 2]
+            e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+            e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+            n0 = e11 * e22 - e12 * e21
+            n1 = e12 * e20 - e10 * e22
+            n2 = e10 * e21 - e11 * e20
+            ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+            r0, r1, r2 = vv0 - c0, vv1 - c1, vv2 - c2
+            rn = r0 * n0 + r1 * n1 + r2 * n2
+            if rn > 0.0:
+                n0, n1, n2, rn = -n0, -n1, -n2, -rn  # n faces the incoming particle
+            t0v, t1v, t2v = r0 - rn * n0, r1 - rn * n1, r2 - rn * n2
+            nr0 = keep_t * t0v - e_cloth * rn * n0
+            nr1 = keep_t * t1v - e_cloth * rn * n1
+            nr2 = keep_t * t2v - e_cloth * rn * n2
+            # The momentum the particle loses is what the cloth gains, over this frame.
+            j0 = m_air * (r0 - nr0) / dt
+            j1 = m_air * (r1 - nr1) / dt
+            j2 = m_air * (r2 - nr2) / dt
+            f_air[a, 0] += ba * j0
+            f_air[a, 1] += ba * j1
+            f_air[a, 2] += ba * j2
+            f_air[b, 0] += bb * j0
+            f_air[b, 1] += bb * j1
+            f_air[b, 2] += bb * j2
+            f_air[d, 0] += bd * j0
+            f_air[d, 1] += bd * j1
+            f_air[d, 2] += bd * j2
+            vv0, vv1, vv2 = nr0 + c0, nr1 + c1, nr2 + c2
+            o0, o1, o2 = h0 + 1e-5 * n0, h1 + 1e-5 * n1, h2 + 1e-5 * n2
+        air_x[c, s, 0], air_x[c, s, 1], air_x[c, s, 2] = o0, o1, o2
+        air_v[c, s, 0], air_v[c, s, 1], air_v[c, s, 2] = vv0, vv1, vv2
+        life = air_life[c, s] - dt
+        if abs(o0) > 3.0 or abs(o1) > 3.0 or o2 > 3.0 or o2 < -0.01:
+            life = 0.0
+        air_life[c, s] = life
+    stats[c, ST_AIR_HITS] = hits
+
+
+# --------------------------------------------------------------------------------------------
+# The cloth step.
+# --------------------------------------------------------------------------------------------
+@nb.njit(cache=True)
+def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
+                k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off, grip_from,
+                grip_to, thickness, spacing, pair_p, pair_t, pair_side, n_pairs, rebuild,
+                fp, ip, air_x, air_v, air_life, air_head, blower_on, nozzle, nozzle_target,
+                seed, frame, stats):
+    p0, p1 = p_range[c, 0], p_range[c, 1]
+    k0, k1 = k_range[c, 0], k_range[c, 1]
+    t0, t1 = t_range[c, 0], t_range[c, 1]
+    dt = fp[FP_DT]
+    n_sub = ip[IP_SUBSTEPS]
+    h = dt / n_sub
+    inv_h2 = 1.0 / (h * h)
+    g = fp[FP_GRAVITY]
+    damp = math.exp(-fp[FP_DAMPING] * h)
+    drag = 0.5 * fp[FP_DRAG]  # 0.5 rho C_d
+    mu = fp[FP_FRICTION]
+    mu_self = fp[FP_SELF_FRICTION]
+    table = fp[FP_TABLE]
+    vmax = fp[FP_MAX_SPEED]
+    thick = thickness[c]
+    margin = thick
+    radius = thick + margin
+
+    _move_blower(c, nozzle, nozzle_target, fp[FP_AIR_STEP_M], fp[FP_AIR_STEP_RAD])
+    for i in range(p0, p1):
+        f_air[i, 0] = 0.0
+        f_air[i, 1] = 0.0
+        f_air[i, 2] = 0.0
+    _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing[c],
+               air_x, air_v, air_life, air_head, blower_on, nozzle, seed, frame, stats)
+
+    for sub in range(n_sub):
+        alpha = (sub + 1.0) / n_sub
+        if ip[IP_SELF_COLLISION]:
+            if not rebuild[c]:
+                # The candidate list depends only on relative positions: rebuild once some
+                # particle has moved half the margin relative to the cloth's mean motion
+                # (then no two particles have moved a full margin relative to each other).
+                m0 = m1 = m2 = 0.0
+                for i in range(p0, p1):
+                    m0 += x[i, 0] - x_build[i, 0]
+                    m1 += x[i, 1] - x_build[i, 1]
+                    m2 += x[i, 2] - x_build[i, 2]
+                inv_n = 1.0 / (p1 - p0)
+                m0, m1, m2 = m0 * inv_n, m1 * inv_n, m2 * inv_n
+                lim = (0.5 * margin) ** 2
+                for i in range(p0, p1):
+                    dx0 = x[i, 0] - x_build[i, 0] - m0
+                    dx1 = x[i, 1] - x_build[i, 1] - m1
+                    dx2 = x[i, 2] - x_build[i, 2] - m2
+                    if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
+                        rebuild[c] = True
+                        break
+            if rebuild[c]:
+                _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
+                               pair_p, pair_t, pair_side, n_pairs, stats)
+                for i in range(p0, p1):
+                    x_build[i, 0] = x[i, 0]
+                    x_build[i, 1] = x[i, 1]
+                    x_build[i, 2] = x[i, 2]
+                rebuild[c] = False
+        # Drag of still air on each triangle's motion normal to itself.
+        for i in range(p0, p1):
+            f_drag[i, 0] = 0.0
+            f_drag[i, 1] = 0.0
+            f_drag[i, 2] = 0.0
+        if drag > 0.0:
+            for t in range(t0, t1):
+                a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+                e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+                e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+                n0 = e11 * e22 - e12 * e21
+                n1 = e12 * e20 - e10 * e22
+                n2 = e10 * e21 - e11 * e20
+                ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                if ln < 1e-14:
+                    continue
+                area = 0.5 * ln
+                n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+                vn = ((v[a, 0] + v[b, 0] + v[d, 0]) * n0 + (v[a, 1] + v[b, 1] + v[d, 1]) * n1
+                      + (v[a, 2] + v[b, 2] + v[d, 2]) * n2) / 3.0
+                f = -drag * area * abs(vn) * vn / 3.0
+                for q in (a, b, d):
+                    f_drag[q, 0] += f * n0
+                    f_drag[q, 1] += f * n1
+                    f_drag[q, 2] += f * n2
+        # Predict.
+        for i in range(p0, p1):
+            gi = pin_g[i]
+            if gi >= 0:
+                for k in range(3):
+                    xp[i, k] = (grip_from[c, gi, k] + alpha * (grip_to[c, gi, k] - grip_from[c, gi, k])
+                                + pin_off[i, k])
+                continue
+            wi = w[i]
+            if wi == 0.0:
+                xp[i, 0], xp[i, 1], xp[i, 2] = x[i, 0], x[i, 1], x[i, 2]
+                continue
+            v0 = (v[i, 0] + h * wi * (f_ext[i, 0] + f_air[i, 0] + f_drag[i, 0])) * damp
+            v1 = (v[i, 1] + h * wi * (f_ext[i, 1] + f_air[i, 1] + f_drag[i, 1])) * damp
+            v2 = (v[i, 2] + h * (g + wi * (f_ext[i, 2] + f_air[i, 2] + f_drag[i, 2]))) * damp
+            sp = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            if sp > vmax:
+                v0, v1, v2 = v0 * vmax / sp, v1 * vmax / sp, v2 * vmax / sp
+            v[i, 0], v[i, 1], v[i, 2] = v0, v1, v2
+            xp[i, 0] = x[i, 0] + h * v0
+            xp[i, 1] = x[i, 1] + h * v1
+            xp[i, 2] = x[i, 2] + h * v2
+        # Distance constraints (XPBD, one Gauss-Seidel sweep per iteration).
+        for _it in range(ip[IP_ITERATIONS]):
+            for k in range(k0, k1):
+                i, j = ci[k], cj[k]
+                wi, wj = w[i], w[j]
+                ws = wi + wj
+                if ws == 0.0:
+                    continue
+                d0 = xp[i, 0] - xp[j, 0]
+                d1 = xp[i, 1] - xp[j, 1]
+                d2 = xp[i, 2] - xp[j, 2]
+                ln = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                if ln < 1e-12:
+                    continue
+                dl = (ln - crest[k]) / (ln * (ws + calpha[k] * inv_h2))
+                xp[i, 0] -= wi * dl * d0
+                xp[i, 1] -= wi * dl * d1
+                xp[i, 2] -= wi * dl * d2
+                xp[j, 0] += wj * dl * d0
+                xp[j, 1] += wj * dl * d1
+                xp[j, 2] += wj * dl * d2
+            if ip[IP_SELF_COLLISION]:
+                _solve_self_collision(c, x, xp, w, tri, thick, mu_self,
+                                      pair_p, pair_t, pair_side, n_pairs)
+        # Table contact with Coulomb friction (the tangential move is cut by mu x depth).
+        for i in range(p0, p1):
+            if w[i] == 0.0:
+                continue
+            depth = table - xp[i, 2]
+            if depth > 0.0:
+                xp[i, 2] = table
+                m0 = xp[i, 0] - x[i, 0]
+                m1 = xp[i, 1] - x[i, 1]
+                lt = math.sqrt(m0 * m0 + m1 * m1)
+                if lt > 0.0:
+                    f = min(1.0, mu * depth / lt)
+                    xp[i, 0] -= f * m0
+                    xp[i, 1] -= f * m1
+        # Velocity update.
+        for i in range(p0, p1):
+            for k in range(3):
+                v[i, k] = (xp[i, k] - x[i, k]) / h
+                x[i, k] = xp[i, k]
+    frame[c] += 1
+
+
+@nb.njit(cache=True, parallel=True)
+def step_batch(active, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
+               k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off, grip_from, grip_to,
+               thickness, spacing, pair_p, pair_t, pair_side, n_pairs, rebuild, fp, ip,
+               air_x, air_v, air_life, air_head, blower_on, nozzle, nozzle_target, seed, frame,
+               stats):
+    """Advance every active cloth by one frame (fp[FP_DT] seconds)."""
+    for c in nb.prange(active.shape[0]):
+        if active[c]:
+            _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
+                        k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off,
+                        grip_from, grip_to, thickness, spacing, pair_p, pair_t, pair_side,
+                        n_pairs, rebuild, fp, ip, air_x, air_v, air_life, air_head, blower_on,
+                        nozzle, nozzle_target, seed, frame, stats)
