@@ -84,7 +84,6 @@ class ClothSim:
         if len(seeds) != nc:
             raise ValueError(f"seeds has {len(seeds)} entries: expected one per asset ({nc})")
         cfg = self.config
-        alpha_s, alpha_h, alpha_b = cfg.compliances
 
         counts = [a.mesh.num_particles for a in self.assets]
         self.p_range = np.zeros((nc, 2), np.int64)
@@ -98,6 +97,7 @@ class ClothSim:
         k_total = t_total = 0
         for c, asset in enumerate(self.assets):
             mesh, off = asset.mesh, int(self.p_range[c, 0])
+            alpha_s, alpha_h, alpha_b = cfg.compliances(mesh.spacing)
             x0 = mesh.rest.copy()
             x0[:, 2] += cfg.table_offset
             xs.append(x0)
@@ -222,6 +222,24 @@ class ClothSim:
         self.x[sl] = x
         self.v[sl] = vel
         self._rebuild[c] = True
+
+    def relax(self, c: int, frames: int = 10) -> None:
+        """Let cloth c's constraints and contacts settle without gaining speed.
+
+        Steps only cloth c for ``frames`` frames with its velocities zeroed after each, so that
+        a hand-made configuration (a fold, a garment laid out) loses its inconsistencies
+        without turning them into motion.
+        """
+        self._cloth(c)
+        was = self.active.copy()
+        self.active[:] = False
+        self.active[c] = True
+        try:
+            for _ in range(int(frames)):
+                self.step()
+                self.v[self._cloth(c)] = 0.0
+        finally:
+            self.active[:] = was
 
     def set_external_force(self, c: int, force: npt.ArrayLike | None) -> None:
         """Per-particle external force (N_c, 3) in N on cloth c, held until changed; None clears."""

@@ -10,17 +10,25 @@ Units are SI throughout (m, s, kg, N). World frame: x to the right, y forward (a
 blower), z up; the table is the plane z = 0 and the workspace is the square |x|, |y| <= 0.55 m.
 
 Stiffness. The paper quotes FleX stiffnesses stretch 0.8, bend 1.0, shear 0.9. In FleX those are
-per-iteration relaxation factors s (the fraction of a constraint's error removed per solver
+per-iteration relaxation weights s (the fraction of a constraint's error removed per solver
 iteration), not material constants. We map them to XPBD compliances (m/N, the inverse of a
-spring constant, independent of the time step) by
+spring constant, independent of the time step):
 
-    alpha(s) = ALPHA_REF * (1 - s) / s + ALPHA_FLOOR,   ALPHA_REF = 1e-3 m/N, ALPHA_FLOOR = 1e-5 m/N
-
-which keeps FleX's order (bend stiffest, then shear, then stretch). ALPHA_REF sets the stretch
-family (s = 0.8) to a spring of 4 kN/m, the tensile stiffness of a woven cotton (E * t ~ 1-10
-kN/m), i.e. practically inextensible under the cloth's own weight, as real cloth is; the floor
-keeps s = 1.0 (bend) a stiff spring instead of a rigid one. Bending uses skip-one distance
-constraints, which resist small bends only weakly (second order in the angle), as in FleX.
+* stretch and shear: ``alpha(s) = ALPHA_REF * (1 - s) / s`` with ALPHA_REF = 1e-3 m/N, which
+  keeps FleX's order (shear stiffer than stretch) and sets the stretch family (s = 0.8) to a
+  spring of 4 kN/m, the tensile stiffness of a woven cotton (E * t ~ 1-10 kN/m): practically
+  inextensible under the cloth's own weight, as real cloth is.
+* bend: skip-one distance springs. Their compliance cannot come from the same formula: at
+  s = 1.0 it gives a rigid spring, and a cloth whose bend springs are rigid cannot fold (we
+  measured a 180-degree fold springing open at 4 m/s). A skip-one spring of stiffness k over
+  spacing L stores k L^2 theta^4 / 32 for a bend of theta; a fabric of bending rigidity B
+  stores B theta^2 / 2 over the same patch; equal at theta = 1 rad for k = 16 B / L^2. So
+  ``alpha_bend = L^2 / (16 * B * s_bend)``, with B = ``bending_rigidity`` and FleX's
+  s_bend = 1.0 as a plain factor. Default B = 50 uN m: a cantilever bending length
+  (B / (rho_A g))^(1/3) of 2.9 cm at 0.2 kg/m^2, a towel or a heavy cotton. With 10 uN m (a thin
+  cotton sheet) the half-folded cloth of the air tests does not unfold at 2-3 N (measured
+  0.48 -> 0.40-0.45); with 50 uN m it does (0.48 -> 0.70 at 2 N, 0.77 at 3 N): a limp cloth
+  crumples under the jet instead of being carried by it.
 """
 
 from __future__ import annotations
@@ -31,13 +39,21 @@ from dataclasses import dataclass
 from shared.validation import check_range
 
 ALPHA_REF = 1e-3
-ALPHA_FLOOR = 1e-5
 
 
 def flex_stiffness_to_compliance(s: float) -> float:
     """Map a FleX per-iteration stiffness s in (0, 1] to an XPBD compliance in m/N."""
     check_range("stiffness", s, lo=0.0, hi=1.0, lo_open=True)
-    return ALPHA_REF * (1.0 - s) / s + ALPHA_FLOOR
+    return ALPHA_REF * (1.0 - s) / s
+
+
+def bend_compliance(spacing: float, bending_rigidity: float, s: float = 1.0) -> float:
+    """Compliance (m/N) of a skip-one bend spring over particle ``spacing`` for a fabric of
+    ``bending_rigidity`` B (N m), scaled by FleX's bend weight ``s``: L^2 / (16 B s)."""
+    check_range("spacing", spacing, lo=0.0, lo_open=True)
+    check_range("bending_rigidity", bending_rigidity, lo=0.0, lo_open=True)
+    check_range("stiffness", s, lo=0.0, hi=1.0, lo_open=True)
+    return spacing**2 / (16.0 * bending_rigidity * s)
 
 
 @dataclass(frozen=True)
@@ -57,7 +73,9 @@ class SimConfig:
     shear_stiffness: float = 0.9
     """FleX-style stiffness of the shear (cell diagonal) constraints."""
     bend_stiffness: float = 1.0
-    """FleX-style stiffness of the bend (skip-one) constraints."""
+    """FleX-style weight of the bend (skip-one) constraints: scales the bending rigidity."""
+    bending_rigidity: float = 5e-5
+    """Fabric bending rigidity B in N m (thin cotton ~1e-5, towel or denim ~5e-5)."""
     damping: float = 0.5
     """Linear velocity damping in 1/s (numerical; physical damping comes from air drag)."""
     air_density: float = 1.2
@@ -85,6 +103,7 @@ class SimConfig:
         check_range("SimConfig.gravity", self.gravity, lo=-50.0, hi=0.0)
         for name in ("stretch_stiffness", "shear_stiffness", "bend_stiffness"):
             check_range(f"SimConfig.{name}", getattr(self, name), lo=0.0, hi=1.0, lo_open=True)
+        check_range("SimConfig.bending_rigidity", self.bending_rigidity, lo=1e-9, hi=1e-2)
         check_range("SimConfig.damping", self.damping, lo=0.0, hi=100.0)
         check_range("SimConfig.air_density", self.air_density, lo=0.0, hi=10.0)
         check_range("SimConfig.drag_coefficient", self.drag_coefficient, lo=0.0, hi=5.0)
@@ -94,13 +113,12 @@ class SimConfig:
         check_range("SimConfig.table_offset", self.table_offset, lo=0.0, hi=0.05)
         check_range("SimConfig.max_speed", self.max_speed, lo=0.1, hi=1000.0)
 
-    @property
-    def compliances(self) -> tuple[float, float, float]:
-        """(stretch, shear, bend) XPBD compliances in m/N."""
+    def compliances(self, spacing: float) -> tuple[float, float, float]:
+        """(stretch, shear, bend) XPBD compliances in m/N for a cloth of particle ``spacing``."""
         return (
             flex_stiffness_to_compliance(self.stretch_stiffness),
             flex_stiffness_to_compliance(self.shear_stiffness),
-            flex_stiffness_to_compliance(self.bend_stiffness),
+            bend_compliance(spacing, self.bending_rigidity, self.bend_stiffness),
         )
 
 
@@ -123,8 +141,11 @@ class AirConfig:
     deviation 0.60 r_1/2 per axis).
     """
 
-    thrust_n: float = 1.0
-    """Jet thrust J in N (an inflator-class pump on a UR5: ~0.3-1 N; see the notes)."""
+    thrust_n: float = 2.0
+    """Jet thrust J in N. A 2.5 cm nozzle at 45 m/s gives rho A U^2 = 1.2 N; a small electric
+    blower 2-5 N; a backpack leaf blower ~30 N. Measured here (half-folded 0.9 m cloth, the
+    paper's pose): 1 N barely helps (0.48 -> 0.63 after placing), 2 N unfolds (0.70), 3 N more
+    (0.77): the 1-3 N threshold a prototype found on a real-sized cloth."""
     exit_speed: float = 5.0
     """Speed of the air particles in m/s (the paper's sim: 5 m/s)."""
     spread_rate: float = 0.095
@@ -183,9 +204,9 @@ class RenderConfig:
     """Side of the square workspace the top-down camera sees, in m."""
     camera_height: float = 2.0
     """Height of the top-down camera; depth = camera_height - z on cloth, camera_height on the table."""
-    side_extent: tuple[float, float] = (1.5, 1.2)
+    side_extent: tuple[float, float] = (1.4, 0.7)
     """Width and height in m seen by the front and side cameras."""
-    side_resolution: tuple[int, int] = (256, 192)
+    side_resolution: tuple[int, int] = (256, 128)
     """Width and height in pixels of the front and side images."""
     table_rgb: tuple[int, int, int] = (96, 96, 104)
     """Table colour (uniform, as the paper's background-substituted images)."""

@@ -66,6 +66,52 @@ def _pow2_at_least(n: int) -> int:
     return p
 
 
+@nb.njit(cache=True, inline="always")
+def _point_triangle_dist2(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Squared distance from point p to triangle abc (Ericson, Real-Time Collision Detection)."""
+    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
+    ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
+    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ap0 * ap0 + ap1 * ap1 + ap2 * ap2
+    bp0, bp1, bp2 = p0 - b0, p1 - b1, p2 - b2
+    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
+    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
+    if d3 >= 0.0 and d4 <= d3:
+        return bp0 * bp0 + bp1 * bp1 + bp2 * bp2
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        q0, q1, q2 = ap0 - t * ab0, ap1 - t * ab1, ap2 - t * ab2
+        return q0 * q0 + q1 * q1 + q2 * q2
+    cp0, cp1, cp2 = p0 - c0, p1 - c1, p2 - c2
+    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
+    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
+    if d6 >= 0.0 and d5 <= d6:
+        return cp0 * cp0 + cp1 * cp1 + cp2 * cp2
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        q0, q1, q2 = ap0 - t * ac0, ap1 - t * ac1, ap2 - t * ac2
+        return q0 * q0 + q1 * q1 + q2 * q2
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        q0 = bp0 - t * (c0 - b0)
+        q1 = bp1 - t * (c1 - b1)
+        q2 = bp2 - t * (c2 - b2)
+        return q0 * q0 + q1 * q1 + q2 * q2
+    den = 1.0 / (va + vb + vc)
+    v = vb * den
+    w = vc * den
+    q0 = ap0 - ab0 * v - ac0 * w
+    q1 = ap1 - ab1 * v - ac1 * w
+    q2 = ap2 - ab2 * v - ac2 * w
+    return q0 * q0 + q1 * q1 + q2 * q2
+
+
 @nb.njit(cache=True)
 def _tri_cells(x, a, b, d, inflate, inv):
     """Integer cell range (lo0, lo1, lo2, hi0, hi1, hi2) of a triangle's inflated box."""
@@ -120,91 +166,141 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 @nb.njit(cache=True)
 def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
                    pair_p, pair_t, pair_side, n_pairs, stats):
-    """Candidate (particle, triangle) pairs closer than ``radius``, found through a hash of
-    triangle centroids: a particle within ``radius`` of a triangle has the centroid within
-    ``radius + reach`` (reach = the largest centroid-to-vertex distance), so one cell of that
-    size around the particle (27 cells) holds every candidate."""
+    """Candidate (particle, triangle) pairs closer than ``radius``.
+
+    A particle within ``radius`` of a triangle has the triangle's centroid within
+    ``radius + reach`` (reach: the largest centroid-to-vertex distance). Centroids and particles
+    are counting-sorted into a dense grid of cells of that size over the cloth's bounding box,
+    and each cell's particles are tested against the centroids of the 27 cells around it,
+    read contiguously.
+    """
     p0, p1 = p_range[c, 0], p_range[c, 1]
     t0, t1 = t_range[c, 0], t_range[c, 1]
     nt = t1 - t0
-    cen = np.empty((nt, 3))
-    reach = 0.0
+    np_ = p1 - p0
+    # Per triangle: centroid, bounding-sphere radius about it, unit normal, plane offset.
+    geo = np.empty((nt, 8))
+    reach2 = 0.0
+    lo0 = lo1 = lo2 = 1e30
+    hi0 = hi1 = hi2 = -1e30
     for t in range(t0, t1):
         a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+        tc = t - t0
         for k in range(3):
-            cen[t - t0, k] = (x[a, k] + x[b, k] + x[d, k]) / 3.0
+            geo[tc, k] = (x[a, k] + x[b, k] + x[d, k]) / 3.0
+        r2 = 0.0
         for q in (a, b, d):
-            r2 = ((x[q, 0] - cen[t - t0, 0]) ** 2 + (x[q, 1] - cen[t - t0, 1]) ** 2
-                  + (x[q, 2] - cen[t - t0, 2]) ** 2)
-            reach = max(reach, r2)
-    reach = math.sqrt(reach)
-    cell = radius + reach
+            r2 = max(r2, (x[q, 0] - geo[tc, 0]) ** 2 + (x[q, 1] - geo[tc, 1]) ** 2
+                     + (x[q, 2] - geo[tc, 2]) ** 2)
+        reach2 = max(reach2, r2)
+        geo[tc, 3] = (radius + math.sqrt(r2)) ** 2
+        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if ln < 1e-14:
+            geo[tc, 3] = -1.0  # degenerate now: no candidates this time
+            ln = 1.0
+        geo[tc, 4], geo[tc, 5], geo[tc, 6] = n0 / ln, n1 / ln, n2 / ln
+        geo[tc, 7] = (n0 * x[a, 0] + n1 * x[a, 1] + n2 * x[a, 2]) / ln
+    for i in range(p0, p1):
+        lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
+        lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
+        lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
+    cell = radius + math.sqrt(reach2)
+    # Bound the grid's size: a cloth spread over a huge box just gets coarser cells.
+    while ((hi0 - lo0) / cell + 3) * ((hi1 - lo1) / cell + 3) * ((hi2 - lo2) / cell + 3) > 8 * np_ + 4096:
+        cell *= 1.5
     inv = 1.0 / cell
-    lim2 = cell * cell
-    size = _pow2_at_least(2 * nt)
-    mask = size - 1
-    start = np.zeros(size + 1, np.int64)
-    keys = np.empty(nt, np.int64)
+    g0 = int((hi0 - lo0) * inv) + 3
+    g1 = int((hi1 - lo1) * inv) + 3
+    g2 = int((hi2 - lo2) * inv) + 3
+    ncell = g0 * g1 * g2
+    # Counting sort of centroids and particles by cell (the grid has a one-cell border).
+    tcell = np.empty(nt, np.int64)
+    pcell = np.empty(np_, np.int64)
+    tstart = np.zeros(ncell + 1, np.int64)
+    pstart = np.zeros(ncell + 1, np.int64)
     for t in range(nt):
-        h = _hash(int(math.floor(cen[t, 0] * inv)), int(math.floor(cen[t, 1] * inv)),
-                  int(math.floor(cen[t, 2] * inv)), mask)
-        keys[t] = h
-        start[h + 1] += 1
-    for k in range(size):
-        start[k + 1] += start[k]
-    fill = start[:-1].copy()
-    entries = np.empty(nt, np.int64)
+        k = ((int((geo[t, 0] - lo0) * inv) + 1) * g1 + int((geo[t, 1] - lo1) * inv) + 1) * g2 \
+            + int((geo[t, 2] - lo2) * inv) + 1
+        k = min(max(k, 0), ncell - 1)
+        tcell[t] = k
+        tstart[k + 1] += 1
+    for i in range(np_):
+        k = ((int((x[p0 + i, 0] - lo0) * inv) + 1) * g1 + int((x[p0 + i, 1] - lo1) * inv) + 1) * g2 \
+            + int((x[p0 + i, 2] - lo2) * inv) + 1
+        pcell[i] = k
+        pstart[k + 1] += 1
+    for k in range(ncell):
+        tstart[k + 1] += tstart[k]
+        pstart[k + 1] += pstart[k]
+    tfill = tstart[:-1].copy()
+    pfill = pstart[:-1].copy()
+    tsorted = np.empty(nt, np.int64)
+    gsorted = np.empty((nt, 8))
     for t in range(nt):
-        entries[fill[keys[t]]] = t + t0
-        fill[keys[t]] += 1
+        q = tfill[tcell[t]]
+        tsorted[q] = t + t0
+        for k in range(8):
+            gsorted[q, k] = geo[t, k]
+        tfill[tcell[t]] += 1
+    psorted = np.empty(np_, np.int64)
+    for i in range(np_):
+        psorted[pfill[pcell[i]]] = p0 + i
+        pfill[pcell[i]] += 1
     cap = pair_p.shape[1]
     n = 0
     overflow = 0
-    for i in range(p0, p1):
-        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
-        ci0 = int(math.floor(xi0 * inv))
-        ci1 = int(math.floor(xi1 * inv))
-        ci2 = int(math.floor(xi2 * inv))
-        for o0 in range(-1, 2):
-            for o1 in range(-1, 2):
+    for k in range(ncell):
+        if pstart[k] == pstart[k + 1]:
+            continue
+        for o0 in range(-g1 * g2, g1 * g2 + 1, g1 * g2):
+            for o1 in range(-g2, g2 + 1, g2):
                 for o2 in range(-1, 2):
-                    h = _hash(ci0 + o0, ci1 + o1, ci2 + o2, mask)
-                    for e in range(start[h], start[h + 1]):
-                        t = entries[e]
-                        tc = t - t0
-                        dc = ((xi0 - cen[tc, 0]) ** 2 + (xi1 - cen[tc, 1]) ** 2
-                              + (xi2 - cen[tc, 2]) ** 2)
-                        if dc > lim2:
-                            continue
-                        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
-                        if a == i or b == i or d == i:
-                            continue
-                        near = False
-                        for q in range(nbr_off[i], nbr_off[i + 1]):
-                            j = nbr[q]
-                            if j == a or j == b or j == d:
-                                near = True
-                                break
-                        if near:
-                            continue
-                        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
-                        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-                        n0 = e11 * e22 - e12 * e21
-                        n1 = e12 * e20 - e10 * e22
-                        n2 = e10 * e21 - e11 * e20
-                        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-                        if ln < 1e-14:
-                            continue
-                        s = (n0 * (xi0 - x[a, 0]) + n1 * (xi1 - x[a, 1]) + n2 * (xi2 - x[a, 2])) / ln
-                        if abs(s) > radius:
-                            continue
-                        if n >= cap:
-                            overflow += 1
-                            continue
-                        pair_p[c, n] = i
-                        pair_t[c, n] = t
-                        pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
-                        n += 1
+                    kk = k + o0 + o1 + o2
+                    if kk < 0 or kk >= ncell:
+                        continue
+                    e0, e1 = tstart[kk], tstart[kk + 1]
+                    if e0 == e1:
+                        continue
+                    for pi in range(pstart[k], pstart[k + 1]):
+                        i = psorted[pi]
+                        xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+                        for e in range(e0, e1):
+                            dc = ((xi0 - gsorted[e, 0]) ** 2 + (xi1 - gsorted[e, 1]) ** 2
+                                  + (xi2 - gsorted[e, 2]) ** 2)
+                            if dc > gsorted[e, 3]:
+                                continue
+                            s = (gsorted[e, 4] * xi0 + gsorted[e, 5] * xi1 + gsorted[e, 6] * xi2
+                                 - gsorted[e, 7])
+                            if abs(s) > radius:
+                                continue
+                            t = tsorted[e]
+                            a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+                            if a == i or b == i or d == i:
+                                continue
+                            if _point_triangle_dist2(xi0, xi1, xi2, x[a, 0], x[a, 1], x[a, 2],
+                                                     x[b, 0], x[b, 1], x[b, 2],
+                                                     x[d, 0], x[d, 1], x[d, 2]) > radius * radius:
+                                continue
+                            near = False
+                            for q in range(nbr_off[i], nbr_off[i + 1]):
+                                j = nbr[q]
+                                if j == a or j == b or j == d:
+                                    near = True
+                                    break
+                            if near:
+                                continue
+                            if n >= cap:
+                                overflow += 1
+                                continue
+                            pair_p[c, n] = i
+                            pair_t[c, n] = t
+                            pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
+                            n += 1
     n_pairs[c] = n
     stats[c, ST_REBUILDS] += 1
     stats[c, ST_PAIRS] = n
@@ -552,6 +648,37 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
     _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing[c],
                air_x, air_v, air_life, air_head, blower_on, nozzle, seed, frame, stats)
 
+    # Drag of still air on each triangle's motion normal to itself, once per frame, capped so
+    # that it can at most stop (never reverse) the triangle's normal motion within the frame.
+    for i in range(p0, p1):
+        f_drag[i, 0] = 0.0
+        f_drag[i, 1] = 0.0
+        f_drag[i, 2] = 0.0
+    if drag > 0.0:
+        for t in range(t0, t1):
+            a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+            e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+            e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+            n0 = e11 * e22 - e12 * e21
+            n1 = e12 * e20 - e10 * e22
+            n2 = e10 * e21 - e11 * e20
+            ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            if ln < 1e-14:
+                continue
+            area = 0.5 * ln
+            n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+            vn = ((v[a, 0] + v[b, 0] + v[d, 0]) * n0 + (v[a, 1] + v[b, 1] + v[d, 1]) * n1
+                  + (v[a, 2] + v[b, 2] + v[d, 2]) * n2) / 3.0
+            f = drag * area * abs(vn) * vn / 3.0
+            for q in (a, b, d):
+                if w[q] > 0.0:
+                    # A vertex shares ~6 triangles: each may remove a sixth of its speed.
+                    fq = -min(abs(f), abs(vn) / (6.0 * w[q] * dt))
+                    fq = fq if f > 0.0 else -fq
+                    f_drag[q, 0] += fq * n0
+                    f_drag[q, 1] += fq * n1
+                    f_drag[q, 2] += fq * n2
+
     for sub in range(n_sub):
         alpha = (sub + 1.0) / n_sub
         if ip[IP_SELF_COLLISION]:
@@ -582,31 +709,6 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
                     x_build[i, 1] = x[i, 1]
                     x_build[i, 2] = x[i, 2]
                 rebuild[c] = False
-        # Drag of still air on each triangle's motion normal to itself.
-        for i in range(p0, p1):
-            f_drag[i, 0] = 0.0
-            f_drag[i, 1] = 0.0
-            f_drag[i, 2] = 0.0
-        if drag > 0.0:
-            for t in range(t0, t1):
-                a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
-                e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
-                e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-                n0 = e11 * e22 - e12 * e21
-                n1 = e12 * e20 - e10 * e22
-                n2 = e10 * e21 - e11 * e20
-                ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-                if ln < 1e-14:
-                    continue
-                area = 0.5 * ln
-                n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
-                vn = ((v[a, 0] + v[b, 0] + v[d, 0]) * n0 + (v[a, 1] + v[b, 1] + v[d, 1]) * n1
-                      + (v[a, 2] + v[b, 2] + v[d, 2]) * n2) / 3.0
-                f = -drag * area * abs(vn) * vn / 3.0
-                for q in (a, b, d):
-                    f_drag[q, 0] += f * n0
-                    f_drag[q, 1] += f * n1
-                    f_drag[q, 2] += f * n2
         # Predict.
         for i in range(p0, p1):
             gi = pin_g[i]

@@ -1,0 +1,48 @@
+"""Named cloths of the paper's tasks, drawn per seed.
+
+Usage::
+
+    asset = named_asset("xlarge-rect", seed=4)       # edges U(0.8, 0.95) m, random fabric
+
+The rectangle families follow the paper's section IV: Normal Rect (train) edges 0.4-0.7 m;
+Large Rect 0.4-0.75 m with at least one edge beyond a UR5's comfortable reach (0.7 m);
+X-Large Rect 0.8-0.95 m. Shirts and dresses are the procedural garments of ``assets``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.sim.assets import DENSITY_RANGE, random_color, rectangle, tshirt
+from shared.sim.assets import dress as make_dress
+from shared.sim.cloth import ClothAsset
+
+ASSET_KINDS = ("normal-rect", "large-rect", "xlarge-rect", "shirt", "dress")
+REACH = 0.7
+"""A UR5's comfortable reach in m: Large Rect has at least one edge beyond it."""
+
+
+def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:
+    """The two edge lengths (m) of a rectangle of family ``kind``."""
+    if kind == "normal-rect":
+        return float(rng.uniform(0.4, 0.7)), float(rng.uniform(0.4, 0.7))
+    if kind == "large-rect":
+        long_edge, other = float(rng.uniform(REACH, 0.75)), float(rng.uniform(0.4, 0.75))
+        return (long_edge, other) if rng.random() < 0.5 else (other, long_edge)
+    if kind == "xlarge-rect":
+        return float(rng.uniform(0.8, 0.95)), float(rng.uniform(0.8, 0.95))
+    raise ValueError(f"rectangle kind = {kind!r}: expected one of {list(ASSET_KINDS[:3])}")
+
+
+def named_asset(kind: str, seed: int, resolution: int = 40) -> ClothAsset:
+    """A cloth of one of ASSET_KINDS; every property drawn from ``seed``."""
+    if kind not in ASSET_KINDS:
+        raise ValueError(f"asset = {kind!r}: expected one of {list(ASSET_KINDS)}")
+    if kind == "shirt":
+        return tshirt(seed=seed, resolution=resolution)
+    if kind == "dress":
+        return make_dress(seed=seed, resolution=resolution)
+    rng = np.random.default_rng(seed)
+    w, h = rect_edges(kind, rng)
+    return rectangle(w, h, resolution=resolution,
+                     areal_density=float(rng.uniform(*DENSITY_RANGE)), color=random_color(rng))

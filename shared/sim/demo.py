@@ -1,0 +1,252 @@
+"""``dextairity demo``: one cloth, crumpled, grasped, lifted, stretched, blown flat and placed.
+
+Usage::
+
+    result = run_demo(DemoConfig(asset="xlarge-rect", seed=3, out="demo_out"), progress=True)
+    result.coverage          # {"crumpled": 0.41, "lifted": ..., "blow 1": ..., "placed": 0.9}
+
+Writes ``out/frames/NNNNN.png`` (top-down view with the air particles, beside the front view)
+every ``frame_every`` physics frames, ``out/demo.gif``, and ``out/coverage.json``. The grasp is
+the paper's heuristic (the farthest of 100 random pairs of cloth pixels); stretching uses only
+the front camera (widen until the held edge is straight), as the real robot does; the blower
+stays in the middle facing forward (the paper's fixed blow).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from PIL import Image, ImageDraw
+from tqdm import tqdm
+
+from shared.sim import scenes
+from shared.sim.catalog import ASSET_KINDS, named_asset
+from shared.sim.cloth import ClothSim
+from shared.sim.config import AirConfig, SimConfig
+from shared.sim.coverage import CoverageMeter
+from shared.sim.crumple import crumple
+from shared.sim.render import Cameras
+from shared.validation import check_range
+
+GRIPPER_LINE_Y = -0.40
+"""y of the line the grippers hold the cloth on (the near side of the workspace)."""
+LIFT_HEIGHT = 0.30
+HOLD_HEIGHT = 0.10
+MAX_WIDTH = 1.0
+"""Widest the two grippers stretch a cloth before blowing (the original code's cap)."""
+ARM_SPEED = 0.5
+"""Gripper speed in m/s for lifting and moving (the original: 0.5 m/s)."""
+BLOW_FRAMES = 150
+NUM_BLOWS = 4
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo runs."""
+
+    asset: str = "xlarge-rect"
+    """One of ASSET_KINDS."""
+    seed: int = 0
+    """Seed of the cloth's size, fabric and colour and of its crumpling."""
+    out: str = "demo_out"
+    """Output folder."""
+    resolution: int = 40
+    """Particles along the cloth's longest edge."""
+    thrust_n: float | None = None
+    """Jet thrust in N (None: AirConfig's default)."""
+    gif: bool = True
+    """Also write demo.gif."""
+    frame_every: int = 5
+    """Physics frames between written images (5 = 20 images per simulated second)."""
+
+    def __post_init__(self) -> None:
+        if self.asset not in ASSET_KINDS:
+            raise ValueError(f"asset = {self.asset!r}: expected one of {list(ASSET_KINDS)}")
+        check_range("resolution", self.resolution, lo=16, hi=200)
+        check_range("frame_every", self.frame_every, lo=1, hi=1000)
+        if self.thrust_n is not None:
+            check_range("thrust_n", self.thrust_n, lo=0.0, hi=1000.0)
+
+
+@dataclass
+class DemoResult:
+    """What the demo did."""
+
+    config: DemoConfig
+    coverage: dict[str, float] = field(default_factory=dict)
+    """Coverage after each phase, in order."""
+    frames: int = 0
+    """Images written."""
+    sim_seconds: float = 0.0
+    out: str = ""
+
+    def summary(self) -> dict[str, object]:
+        return {"asset": self.config.asset, "seed": self.config.seed, "out": self.out,
+                "frames": self.frames, "sim_seconds": round(self.sim_seconds, 2),
+                "coverage": {k: round(v, 3) for k, v in self.coverage.items()}}
+
+
+class _Film:
+    """Writes an image every few physics frames and keeps small copies for the GIF."""
+
+    def __init__(self, sim: ClothSim, out: Path, every: int, keep_gif: bool) -> None:
+        self.sim, self.every, self.keep_gif = sim, every, keep_gif
+        self.cams = Cameras()
+        self.dir = out / "frames"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        for old in self.dir.glob("*.png"):
+            old.unlink()
+        self.count = 0
+        self.tick = 0
+        self.caption = ""
+        self.gif: list[Image.Image] = []
+
+    def __call__(self) -> None:
+        self.tick += 1
+        if self.tick % self.every == 0:
+            self.shoot()
+
+    def shoot(self) -> None:
+        sim = self.sim
+        x, tri, color = sim.positions(0), sim.triangles(0), sim.assets[0].color
+        top = self.cams.top(x, tri, color).rgb.copy()
+        air = sim.air_particles(0)
+        if len(air):
+            uv = self.cams.world_to_top_pixel(air[:, :2]).astype(int)
+            ok = (uv[:, 0] >= 0) & (uv[:, 0] < top.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < top.shape[0])
+            top[uv[ok, 1], uv[ok, 0]] = (150, 220, 255)
+        front = self.cams.front(x, tri, color).rgb
+        canvas = np.zeros((top.shape[0], top.shape[1] + front.shape[1], 3), np.uint8)
+        canvas[:, : top.shape[1]] = top
+        canvas[: front.shape[0], top.shape[1]:] = front
+        img = Image.fromarray(canvas)
+        ImageDraw.Draw(img).text((4, 4), self.caption, fill=(255, 255, 255))
+        self.count += 1
+        img.save(self.dir / f"{self.count:05d}.png")
+        if self.keep_gif and self.count % 2 == 0:
+            self.gif.append(img.resize((img.width // 2, img.height // 2)))
+
+
+def _top_sag(cams: Cameras, sim: ClothSim) -> float:
+    """How far (m) the held edge sags below the grippers, seen by the front camera alone."""
+    view = cams.front(sim.positions(0), sim.triangles(0), sim.assets[0].color)
+    (ew, eh), (w, h) = cams.config.side_extent, cams.config.side_resolution
+    grips = [sim.gripper_position(0, g) for g in range(2)]
+    u = sorted(int((p[0] + 0.5 * ew) * w / ew) for p in grips)
+    inner = u[0] + (u[1] - u[0]) // 10, u[1] - (u[1] - u[0]) // 10
+    if inner[1] <= inner[0]:
+        return 0.0
+    cols = view.mask[:, inner[0]:inner[1]]
+    top_rows = np.where(cols.any(axis=0), cols.argmax(axis=0), h)
+    z_top = eh - (top_rows.max() + 0.5) * eh / h  # the lowest point of the top edge
+    return max(0.0, float(np.mean([p[2] for p in grips])) - z_top)
+
+
+def heuristic_grasp_points(
+    cams: Cameras, sim: ClothSim, rng: np.random.Generator, pairs: int = 100
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
+    """The paper's heuristic: the farthest apart of ``pairs`` random pairs of cloth pixels."""
+    view = cams.top(sim.positions(0), sim.triangles(0), sim.assets[0].color)
+    vs, us = np.nonzero(view.mask)
+    if len(us) < 2:
+        return None
+    a = rng.integers(len(us), size=pairs)
+    b = rng.integers(len(us), size=pairs)
+    d = (us[a] - us[b]) ** 2 + (vs[a] - vs[b]) ** 2
+    k = int(np.argmax(d))
+    out = []
+    for i in (a[k], b[k]):
+        xy = cams.top_pixel_to_world([us[i], vs[i]])
+        z = cams.config.camera_height - float(view.depth[vs[i], us[i]])
+        out.append(np.array([xy[0], xy[1], z]))
+    return out[0], out[1]
+
+
+def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
+    """Run the demo (see the module docstring); returns the coverage after each phase."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    asset = named_asset(cfg.asset, cfg.seed, cfg.resolution)
+    air = AirConfig() if cfg.thrust_n is None else AirConfig(thrust_n=cfg.thrust_n)
+    sim = ClothSim([asset], SimConfig(), air, seeds=[cfg.seed])
+    film = _Film(sim, out, cfg.frame_every, cfg.gif)
+    meter = CoverageMeter()
+    result = DemoResult(config=cfg, out=str(out))
+    rng = np.random.default_rng(cfg.seed + 1)
+    steps = ["crumple", "grasp", "lift", "stretch", "lower"] + [f"blow {k + 1}" for k in range(NUM_BLOWS)] + ["place"]
+    bar = tqdm(steps, desc="demo", unit="phase", disable=not progress)
+
+    def mark(name: str) -> None:
+        cov = meter.coverage(sim.positions(0), sim.triangles(0), asset.flat_area)
+        result.coverage[name] = cov
+        film.caption = f"{asset.name} seed {cfg.seed} | {name}: coverage {cov:.2f}"
+        film.shoot()
+        bar.set_postfix_str(f"{name} {cov:.2f}")
+        bar.update(1)
+
+    try:
+        crumple(sim, [cfg.seed])
+        mark("crumpled")
+        pts = heuristic_grasp_points(film.cams, sim, rng)
+        held = [sim.grasp(0, g, p, radius=0.03) for g, p in enumerate(pts or [])]
+        if pts is None or min(held, default=0) == 0:
+            raise RuntimeError("demo: the grasp missed the cloth")
+        mark("grasped")
+        # Lift both points straight up, then carry them onto the grippers' line.
+        up = {g: sim.gripper_position(0, g) + (0, 0, LIFT_HEIGHT - sim.gripper_position(0, g)[2])
+              for g in range(2)}
+        scenes.move_grippers(sim, 0, up, ARM_SPEED, film)
+        p0, p1 = sim.gripper_position(0, 0), sim.gripper_position(0, 1)
+        half = 0.5 * min(float(np.linalg.norm((p1 - p0)[:2])), MAX_WIDTH)
+        left, right = (0, 1) if p0[0] <= p1[0] else (1, 0)
+        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+                                      right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT)}, ARM_SPEED, film)
+        mark("lifted")
+        # Stretch with the front camera: widen 2 cm at a time until the top edge is straight.
+        while half < 0.5 * MAX_WIDTH and _top_sag(film.cams, sim) > 0.015:
+            half = min(half + 0.01, 0.5 * MAX_WIDTH)
+            scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+                                          right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT)}, 0.2, film)
+        sim.step(20)
+        mark("stretched")
+        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, HOLD_HEIGHT),
+                                      right: (half, GRIPPER_LINE_Y, HOLD_HEIGHT)}, ARM_SPEED, film)
+        mark("lowered")
+        scenes.aim_blower(sim, 0, x=0.0, yaw=0.0)
+        for k in range(NUM_BLOWS):
+            for _ in range(BLOW_FRAMES):
+                sim.step()
+                film()
+            mark(f"blow {k + 1}")
+        sim.set_blower(0, on=False)
+        # Place: lower to 2 cm while moving 5 cm forward, release, settle.
+        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y + 0.05, 0.02),
+                                      right: (half, GRIPPER_LINE_Y + 0.05, 0.02)}, ARM_SPEED, film)
+        for g in range(2):
+            sim.release(0, g)
+        for _ in range(300):
+            sim.step()
+            film()
+            if sim.kinetic_speed(0) < 0.01:
+                break
+        mark("placed")
+    finally:
+        bar.close()
+    result.frames = film.count
+    result.sim_seconds = float(sim.frame[0]) * sim.config.dt
+    if cfg.gif and film.gif:
+        film.gif[0].save(out / "demo.gif", save_all=True, append_images=film.gif[1:],
+                         duration=int(1000 * cfg.frame_every * 2 * sim.config.dt), loop=0)
+    (out / "coverage.json").write_text(json.dumps(
+        {"config": asdict(cfg), "coverage": result.coverage,
+         "flat_area_m2": asset.flat_area, "mass_kg": asset.mass,
+         "sim_seconds": result.sim_seconds}, indent=2))
+    return result
+
+
+__all__ = ["DemoConfig", "DemoResult", "heuristic_grasp_points", "math", "run_demo"]
