@@ -20,8 +20,14 @@ from collections.abc import Sequence
 def _demo(args: argparse.Namespace) -> int:
     from shared.sim.demo import DemoConfig, run_demo
 
-    cfg = DemoConfig(asset=args.asset, seed=args.seed, out=args.out, resolution=args.resolution,
-                     thrust_n=args.thrust, gif=not args.no_gif)
+    cfg = DemoConfig(
+        asset=args.asset,
+        seed=args.seed,
+        out=args.out,
+        resolution=args.resolution,
+        thrust_n=args.thrust,
+        gif=not args.no_gif,
+    )
     result = run_demo(cfg, progress=not args.quiet)
     print(json.dumps(result.summary(), indent=2))
     return 0
@@ -31,8 +37,11 @@ def _bench(args: argparse.Namespace) -> int:
     if args.target == "sim":
         from shared.sim.bench import BenchConfig, format_report, run_sim_bench
 
-        report = run_sim_bench(BenchConfig(quick=args.quick, pybullet=not args.no_pybullet),
-                               progress=not args.json)
+        res = tuple(args.resolution) if args.resolution else BenchConfig.resolutions
+        report = run_sim_bench(
+            BenchConfig(resolutions=res, quick=args.quick, pybullet=not args.no_pybullet),
+            progress=not args.json,
+        )
         print(json.dumps(report, indent=2) if args.json else format_report(report))
         return 0
     raise ValueError(f"bench target = {args.target!r}: expected one of ['sim']")
@@ -43,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(
         prog="dextairity",
-        description="Cloth and bag manipulation with air: simulator, training service, robot bridge.",
+        description="Cloth and bag manipulation with air: simulator, training, robot bridge.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -53,14 +62,23 @@ def build_parser() -> argparse.ArgumentParser:
         description="Crumple a cloth, grasp two points, lift and stretch it, blow at it, place "
         "it; write top-down PNG frames, a GIF and the coverage after each phase.",
     )
-    demo.add_argument("--asset", default="xlarge-rect", choices=ASSET_KINDS,
-                      help="cloth to use (default: xlarge-rect, 0.8-0.95 m edges)")
+    demo.add_argument(
+        "--asset",
+        default="xlarge-rect",
+        choices=ASSET_KINDS,
+        help="cloth to use (default: xlarge-rect, 0.8-0.95 m edges)",
+    )
     demo.add_argument("--seed", type=int, default=0, help="seed of the cloth and its crumpling")
     demo.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
-    demo.add_argument("--resolution", type=int, default=40,
-                      help="particles along the cloth's longest edge (default 40)")
-    demo.add_argument("--thrust", type=float, default=None,
-                      help="jet thrust J in N (default: AirConfig's)")
+    demo.add_argument(
+        "--resolution",
+        type=int,
+        default=40,
+        help="particles along the cloth's longest edge (default 40)",
+    )
+    demo.add_argument(
+        "--thrust", type=float, default=None, help="jet thrust J in N (default: AirConfig's)"
+    )
     demo.add_argument("--no-gif", action="store_true", help="write PNG frames only")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_demo)
@@ -70,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="print JSON only")
     bench.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
     bench.add_argument("--no-pybullet", action="store_true", help="skip the PyBullet reference")
+    bench.add_argument(
+        "--resolution",
+        type=int,
+        action="append",
+        help="cloth resolution to measure (repeatable; default 40 and 64)",
+    )
     bench.set_defaults(func=_bench)
     return parser
 

@@ -49,7 +49,9 @@ def check_range(
 
 def check_shape(field: str, arr: npt.NDArray[Any], shape: tuple[int | None, ...]) -> None:
     """Raise ValueError unless ``arr.shape`` matches ``shape`` (None = any size)."""
-    ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape, strict=False))
+    ok = arr.ndim == len(shape) and all(
+        s is None or s == a for s, a in zip(shape, arr.shape, strict=False)
+    )
     if not ok:
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{field} has shape {arr.shape}: expected {want}")

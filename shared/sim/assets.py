@@ -223,8 +223,11 @@ def clean_mask(cells: BoolArray) -> BoolArray:
         changed = False
         for j, i in _checkerboards(cells):
             block = cells[j : j + 2, i : i + 2]
-            if not (block[0, 0] == block[1, 1] and block[0, 1] == block[1, 0]
-                    and block[0, 0] != block[0, 1]):
+            if not (
+                block[0, 0] == block[1, 1]
+                and block[0, 1] == block[1, 0]
+                and block[0, 0] != block[0, 1]
+            ):
                 continue  # already resolved by an earlier removal
             pair = [(j, i), (j + 1, i + 1)] if block[0, 0] else [(j, i + 1), (j + 1, i)]
             jj, ii = min(pair, key=lambda c: _neighbour_count(cells, c[0], c[1]))
@@ -291,11 +294,15 @@ class _Grid:
             (cand,) = np.nonzero(view[inner])
             if not len(cand):
                 continue
-            jj, ii = (np.full_like(cand, line), cand) if self.long_axis == 1 else (
-                cand, np.full_like(cand, line))
+            jj, ii = (
+                (np.full_like(cand, line), cand)
+                if self.long_axis == 1
+                else (cand, np.full_like(cand, line))
+            )
             d = self.outside_distance(jj, ii)
-            for j, i in zip(jj[d <= d.min() + 1e-6 * self.s], ii[d <= d.min() + 1e-6 * self.s],
-                            strict=True):
+            for j, i in zip(
+                jj[d <= d.min() + 1e-6 * self.s], ii[d <= d.min() + 1e-6 * self.s], strict=True
+            ):
                 _add_cell(cells, int(j), int(i))
         return cells
 
@@ -370,7 +377,8 @@ def _sew(grid: _Grid, cells: BoolArray) -> tuple[BoolArray, BoolArray]:
                 if count[j, i] != 3:
                     continue
                 ((a, b),) = [
-                    (a, b) for a, b in ((j - 1, i - 1), (j - 1, i), (j, i - 1), (j, i))
+                    (a, b)
+                    for a, b in ((j - 1, i - 1), (j - 1, i), (j, i - 1), (j, i))
                     if not cells[a, b]
                 ]
                 if grid.in_box(a, b):
@@ -432,7 +440,11 @@ def _arc(
 
 
 def _sleeve(
-    shoulder: tuple[float, float], side_x: float, theta: float, length: float, cuff: float,
+    shoulder: tuple[float, float],
+    side_x: float,
+    theta: float,
+    length: float,
+    cuff: float,
     taper: float,
 ) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
     """Armpit, cuff bottom and cuff top of a sleeve leaving ``shoulder`` at ``theta`` down.
@@ -587,8 +599,10 @@ def make_asset(kind: str, seed: int, resolution: int = 40, **kwargs: Any) -> Clo
     if kind == "rect":
         missing = [k for k in ("width", "height") if k not in kwargs]
         if missing:
-            raise ValueError(f"kind = 'rect' needs {' and '.join(missing)}: expected e.g. "
-                             f"make_asset('rect', seed, width=0.6, height=0.4)")
+            raise ValueError(
+                f"kind = 'rect' needs {' and '.join(missing)}: expected e.g. "
+                f"make_asset('rect', seed, width=0.6, height=0.4)"
+            )
         return rectangle(resolution=resolution, **kwargs)
     if kind == "tshirt":
         return tshirt(seed, resolution, **kwargs)

@@ -44,5 +44,10 @@ def named_asset(kind: str, seed: int, resolution: int = 40) -> ClothAsset:
         return make_dress(seed=seed, resolution=resolution)
     rng = np.random.default_rng(seed)
     w, h = rect_edges(kind, rng)
-    return rectangle(w, h, resolution=resolution,
-                     areal_density=float(rng.uniform(*DENSITY_RANGE)), color=random_color(rng))
+    return rectangle(
+        w,
+        h,
+        resolution=resolution,
+        areal_density=float(rng.uniform(*DENSITY_RANGE)),
+        color=random_color(rng),
+    )

@@ -103,7 +103,11 @@ class ClothSim:
             xs.append(x0)
             ms.append(mesh.lumped_masses(asset.areal_density))
             tris.append(mesh.triangles.astype(np.int64) + off)
-            for pairs, alpha in ((mesh.stretch, alpha_s), (mesh.shear, alpha_h), (mesh.bend, alpha_b)):
+            for pairs, alpha in (
+                (mesh.stretch, alpha_s),
+                (mesh.shear, alpha_h),
+                (mesh.bend, alpha_b),
+            ):
                 ci.append(pairs[:, 0].astype(np.int64) + off)
                 cj.append(pairs[:, 1].astype(np.int64) + off)
                 crest.append(mesh.rest_lengths(pairs))
@@ -171,6 +175,7 @@ class ClothSim:
         self._fp[K.FP_SELF_FRICTION] = cfg.self_friction
         self._fp[K.FP_TABLE] = cfg.table_offset
         self._fp[K.FP_MAX_SPEED] = cfg.max_speed
+        self._fp[K.FP_MARGIN] = cfg.collision_margin
         self._fp[K.FP_AIR_THRUST] = air.thrust_n
         self._fp[K.FP_AIR_SPEED] = air.exit_speed
         self._fp[K.FP_AIR_SIGMA] = air.angular_sigma
@@ -208,7 +213,7 @@ class ClothSim:
 
     def triangles(self, c: int) -> npt.NDArray[np.int64]:
         """(T_c, 3) triangles of cloth c, indexing positions(c)."""
-        return self.tri[self.t_range[c, 0]:self.t_range[c, 1]] - self.p_range[c, 0]
+        return self.tri[self.t_range[c, 0] : self.t_range[c, 1]] - self.p_range[c, 0]
 
     def set_positions(self, c: int, x: npt.ArrayLike, v: npt.ArrayLike | None = None) -> None:
         """Teleport cloth c's particles (velocities zero unless given)."""
@@ -382,14 +387,48 @@ class ClothSim:
         """Advance every active cloth by ``frames`` frames of SimConfig.dt."""
         for _ in range(int(frames)):
             K.step_batch(
-                self.active, self.x, self.v, self._xp, self._x_build, self.w, self.f_ext,
-                self.f_air, self._f_drag, self._ci, self._cj, self._crest, self._calpha,
-                self.k_range, self.tri, self.t_range, self.p_range, self._nbr_off, self._nbr,
-                self.pin_g, self._pin_off, self._grip_from, self._grip_to, self.thickness,
-                self.spacing, self._pair_p, self._pair_t, self._pair_side, self._n_pairs,
-                self._rebuild, self._fp, self._ip, self._air_x, self._air_v, self._air_life,
-                self._air_head, self.blower_on, self._nozzle, self._nozzle_target, self._seed,
-                self.frame, self.stats,
+                self.active,
+                self.x,
+                self.v,
+                self._xp,
+                self._x_build,
+                self.w,
+                self.f_ext,
+                self.f_air,
+                self._f_drag,
+                self._ci,
+                self._cj,
+                self._crest,
+                self._calpha,
+                self.k_range,
+                self.tri,
+                self.t_range,
+                self.p_range,
+                self._nbr_off,
+                self._nbr,
+                self.pin_g,
+                self._pin_off,
+                self._grip_from,
+                self._grip_to,
+                self.thickness,
+                self.spacing,
+                self._pair_p,
+                self._pair_t,
+                self._pair_side,
+                self._n_pairs,
+                self._rebuild,
+                self._fp,
+                self._ip,
+                self._air_x,
+                self._air_v,
+                self._air_life,
+                self._air_head,
+                self.blower_on,
+                self._nozzle,
+                self._nozzle_target,
+                self._seed,
+                self.frame,
+                self.stats,
             )
             self._grip_from[self.active] = self._grip_to[self.active]
 

@@ -89,6 +89,10 @@ class SimConfig:
     thickness: float = 0.008
     """Self-collision distance between a particle and another layer's triangle, in m; capped at
     0.45 x the particle spacing so that neighbouring triangles of one sheet never collide."""
+    collision_margin: float = 1.0
+    """Verlet margin of the self-collision candidate list, in collision thicknesses: pairs
+    within (1 + margin) thicknesses are tracked, and the list is rebuilt once particles have
+    moved half a margin relative to the cloth's mean motion."""
     table_offset: float = 0.003
     """Height of cloth particles resting on the table, in m (half a thick fabric)."""
     self_collision: bool = True
@@ -110,6 +114,7 @@ class SimConfig:
         check_range("SimConfig.friction", self.friction, lo=0.0, hi=5.0)
         check_range("SimConfig.self_friction", self.self_friction, lo=0.0, hi=5.0)
         check_range("SimConfig.thickness", self.thickness, lo=0.0005, hi=0.05)
+        check_range("SimConfig.collision_margin", self.collision_margin, lo=0.1, hi=10.0)
         check_range("SimConfig.table_offset", self.table_offset, lo=0.0, hi=0.05)
         check_range("SimConfig.max_speed", self.max_speed, lo=0.1, hi=1000.0)
 
@@ -203,7 +208,7 @@ class RenderConfig:
     workspace: float = 1.1
     """Side of the square workspace the top-down camera sees, in m."""
     camera_height: float = 2.0
-    """Height of the top-down camera; depth = camera_height - z on cloth, camera_height on the table."""
+    """Height of the top-down camera: depth = camera_height - z (the table: camera_height)."""
     side_extent: tuple[float, float] = (1.4, 0.7)
     """Width and height in m seen by the front and side cameras."""
     side_resolution: tuple[int, int] = (256, 128)

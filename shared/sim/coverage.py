@@ -32,15 +32,22 @@ class CoverageMeter:
         half, s = 0.5 * self.config.extent, self.config.cell
         uv = np.stack([(x[:, 0] + half) / s, (half - x[:, 1]) / s], axis=1)
         out = np.zeros((self.cells, self.cells), np.bool_)
-        rasterize_mask(np.ascontiguousarray(uv), np.ascontiguousarray(tri, dtype=np.int64),
-                       self.cells, self.cells, out)
+        rasterize_mask(
+            np.ascontiguousarray(uv),
+            np.ascontiguousarray(tri, dtype=np.int64),
+            self.cells,
+            self.cells,
+            out,
+        )
         return out
 
     def area(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64]) -> float:
         """Projected area in m^2."""
         return float(self.mask(x, tri).sum()) * self.config.cell**2
 
-    def coverage(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], flat_area: float) -> float:
+    def coverage(
+        self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], flat_area: float
+    ) -> float:
         """Projected area divided by the cloth's flat area (1.0 = fully unfolded)."""
         check_range("flat_area", flat_area, lo=0.0, lo_open=True)
         return self.area(x, tri) / flat_area

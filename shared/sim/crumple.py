@@ -46,8 +46,14 @@ def _lay_flat(sim: ClothSim, c: int, yaw: float) -> None:
     mesh = sim.assets[c].mesh
     cs, sn = math.cos(yaw), math.sin(yaw)
     p = mesh.rest
-    x = np.stack([cs * p[:, 0] - sn * p[:, 1], sn * p[:, 0] + cs * p[:, 1],
-                  p[:, 2] + sim.config.table_offset], axis=1)
+    x = np.stack(
+        [
+            cs * p[:, 0] - sn * p[:, 1],
+            sn * p[:, 0] + cs * p[:, 1],
+            p[:, 2] + sim.config.table_offset,
+        ],
+        axis=1,
+    )
     for g in range(3):
         sim.release(c, g)
     sim.set_positions(c, x)
@@ -102,7 +108,9 @@ def crumple(
                 d = goal[c] - p
                 dist = float(np.linalg.norm(d))
                 step = lift_speed * dt
-                sim.move_gripper(int(c), CRUMPLE_GRIPPER, goal[c] if dist <= step else p + d * step / dist)
+                sim.move_gripper(
+                    int(c), CRUMPLE_GRIPPER, goal[c] if dist <= step else p + d * step / dist
+                )
                 if dist <= step:
                     phase[c], timer[c] = 2, 0.0
             sim.step()
@@ -112,8 +120,10 @@ def crumple(
                 if phase[c] == 2 and (sim.kinetic_speed(c) < still_speed or timer[c] >= max_hold_s):
                     sim.release(c, CRUMPLE_GRIPPER)
                     phase[c], timer[c] = 3, 0.0
-                elif phase[c] == 3 and timer[c] > 0.2 and (
-                    sim.kinetic_speed(c) < settle_speed or timer[c] >= max_settle_s
+                elif (
+                    phase[c] == 3
+                    and timer[c] > 0.2
+                    and (sim.kinetic_speed(c) < settle_speed or timer[c] >= max_settle_s)
                 ):
                     if float(sim.positions(c)[:, 2].max()) > max_height:
                         phase[c] = 0  # rejected: draw again
@@ -125,9 +135,14 @@ def crumple(
         bar.close()
         sim.active[:] = was_active
     for c in range(n):
-        sim.v[sim.p_range[c, 0]:sim.p_range[c, 1]] = 0.0
+        sim.v[sim.p_range[c, 0] : sim.p_range[c, 1]] = 0.0
     return [
-        CrumpleReport(seed=int(seeds[c]), lift_height=float(heights[c]), attempts=int(attempts[c]),
-                      sim_seconds=float(spent[c]), max_height=float(sim.positions(c)[:, 2].max()))
+        CrumpleReport(
+            seed=int(seeds[c]),
+            lift_height=float(heights[c]),
+            attempts=int(attempts[c]),
+            sim_seconds=float(spent[c]),
+            max_height=float(sim.positions(c)[:, 2].max()),
+        )
         for c in range(n)
     ]

@@ -86,9 +86,14 @@ class DemoResult:
     out: str = ""
 
     def summary(self) -> dict[str, object]:
-        return {"asset": self.config.asset, "seed": self.config.seed, "out": self.out,
-                "frames": self.frames, "sim_seconds": round(self.sim_seconds, 2),
-                "coverage": {k: round(v, 3) for k, v in self.coverage.items()}}
+        return {
+            "asset": self.config.asset,
+            "seed": self.config.seed,
+            "out": self.out,
+            "frames": self.frames,
+            "sim_seconds": round(self.sim_seconds, 2),
+            "coverage": {k: round(v, 3) for k, v in self.coverage.items()},
+        }
 
 
 class _Film:
@@ -118,12 +123,17 @@ class _Film:
         air = sim.air_particles(0)
         if len(air):
             uv = self.cams.world_to_top_pixel(air[:, :2]).astype(int)
-            ok = (uv[:, 0] >= 0) & (uv[:, 0] < top.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < top.shape[0])
+            ok = (
+                (uv[:, 0] >= 0)
+                & (uv[:, 0] < top.shape[1])
+                & (uv[:, 1] >= 0)
+                & (uv[:, 1] < top.shape[0])
+            )
             top[uv[ok, 1], uv[ok, 0]] = (150, 220, 255)
         front = self.cams.front(x, tri, color).rgb
         canvas = np.zeros((top.shape[0], top.shape[1] + front.shape[1], 3), np.uint8)
         canvas[:, : top.shape[1]] = top
-        canvas[: front.shape[0], top.shape[1]:] = front
+        canvas[: front.shape[0], top.shape[1] :] = front
         img = Image.fromarray(canvas)
         ImageDraw.Draw(img).text((4, 4), self.caption, fill=(255, 255, 255))
         self.count += 1
@@ -141,7 +151,7 @@ def _top_sag(cams: Cameras, sim: ClothSim) -> float:
     inner = u[0] + (u[1] - u[0]) // 10, u[1] - (u[1] - u[0]) // 10
     if inner[1] <= inner[0]:
         return 0.0
-    cols = view.mask[:, inner[0]:inner[1]]
+    cols = view.mask[:, inner[0] : inner[1]]
     top_rows = np.where(cols.any(axis=0), cols.argmax(axis=0), h)
     z_top = eh - (top_rows.max() + 0.5) * eh / h  # the lowest point of the top edge
     return max(0.0, float(np.mean([p[2] for p in grips])) - z_top)
@@ -178,7 +188,11 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
     meter = CoverageMeter()
     result = DemoResult(config=cfg, out=str(out))
     rng = np.random.default_rng(cfg.seed + 1)
-    steps = ["crumple", "grasp", "lift", "stretch", "lower"] + [f"blow {k + 1}" for k in range(NUM_BLOWS)] + ["place"]
+    steps = (
+        ["crumple", "grasp", "lift", "stretch", "lower"]
+        + [f"blow {k + 1}" for k in range(NUM_BLOWS)]
+        + ["place"]
+    )
     bar = tqdm(steps, desc="demo", unit="phase", disable=not progress)
 
     def mark(name: str) -> None:
@@ -198,24 +212,50 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
             raise RuntimeError("demo: the grasp missed the cloth")
         mark("grasped")
         # Lift both points straight up, then carry them onto the grippers' line.
-        up = {g: sim.gripper_position(0, g) + (0, 0, LIFT_HEIGHT - sim.gripper_position(0, g)[2])
-              for g in range(2)}
+        up = {
+            g: sim.gripper_position(0, g) + (0, 0, LIFT_HEIGHT - sim.gripper_position(0, g)[2])
+            for g in range(2)
+        }
         scenes.move_grippers(sim, 0, up, ARM_SPEED, film)
         p0, p1 = sim.gripper_position(0, 0), sim.gripper_position(0, 1)
         half = 0.5 * min(float(np.linalg.norm((p1 - p0)[:2])), MAX_WIDTH)
         left, right = (0, 1) if p0[0] <= p1[0] else (1, 0)
-        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-                                      right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT)}, ARM_SPEED, film)
+        scenes.move_grippers(
+            sim,
+            0,
+            {
+                left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+                right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+            },
+            ARM_SPEED,
+            film,
+        )
         mark("lifted")
         # Stretch with the front camera: widen 2 cm at a time until the top edge is straight.
         while half < 0.5 * MAX_WIDTH and _top_sag(film.cams, sim) > 0.015:
             half = min(half + 0.01, 0.5 * MAX_WIDTH)
-            scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-                                          right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT)}, 0.2, film)
+            scenes.move_grippers(
+                sim,
+                0,
+                {
+                    left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+                    right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT),
+                },
+                0.2,
+                film,
+            )
         sim.step(20)
         mark("stretched")
-        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y, HOLD_HEIGHT),
-                                      right: (half, GRIPPER_LINE_Y, HOLD_HEIGHT)}, ARM_SPEED, film)
+        scenes.move_grippers(
+            sim,
+            0,
+            {
+                left: (-half, GRIPPER_LINE_Y, HOLD_HEIGHT),
+                right: (half, GRIPPER_LINE_Y, HOLD_HEIGHT),
+            },
+            ARM_SPEED,
+            film,
+        )
         mark("lowered")
         scenes.aim_blower(sim, 0, x=0.0, yaw=0.0)
         for k in range(NUM_BLOWS):
@@ -225,8 +265,16 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
             mark(f"blow {k + 1}")
         sim.set_blower(0, on=False)
         # Place: lower to 2 cm while moving 5 cm forward, release, settle.
-        scenes.move_grippers(sim, 0, {left: (-half, GRIPPER_LINE_Y + 0.05, 0.02),
-                                      right: (half, GRIPPER_LINE_Y + 0.05, 0.02)}, ARM_SPEED, film)
+        scenes.move_grippers(
+            sim,
+            0,
+            {
+                left: (-half, GRIPPER_LINE_Y + 0.05, 0.02),
+                right: (half, GRIPPER_LINE_Y + 0.05, 0.02),
+            },
+            ARM_SPEED,
+            film,
+        )
         for g in range(2):
             sim.release(0, g)
         for _ in range(300):
@@ -240,12 +288,25 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
     result.frames = film.count
     result.sim_seconds = float(sim.frame[0]) * sim.config.dt
     if cfg.gif and film.gif:
-        film.gif[0].save(out / "demo.gif", save_all=True, append_images=film.gif[1:],
-                         duration=int(1000 * cfg.frame_every * 2 * sim.config.dt), loop=0)
-    (out / "coverage.json").write_text(json.dumps(
-        {"config": asdict(cfg), "coverage": result.coverage,
-         "flat_area_m2": asset.flat_area, "mass_kg": asset.mass,
-         "sim_seconds": result.sim_seconds}, indent=2))
+        film.gif[0].save(
+            out / "demo.gif",
+            save_all=True,
+            append_images=film.gif[1:],
+            duration=int(1000 * cfg.frame_every * 2 * sim.config.dt),
+            loop=0,
+        )
+    (out / "coverage.json").write_text(
+        json.dumps(
+            {
+                "config": asdict(cfg),
+                "coverage": result.coverage,
+                "flat_area_m2": asset.flat_area,
+                "mass_kg": asset.mass,
+                "sim_seconds": result.sim_seconds,
+            },
+            indent=2,
+        )
+    )
     return result
 
 

@@ -26,7 +26,8 @@ FP_DT, FP_GRAVITY, FP_DAMPING, FP_DRAG, FP_FRICTION, FP_SELF_FRICTION = 0, 1, 2,
 FP_TABLE, FP_MAX_SPEED = 6, 7
 FP_AIR_THRUST, FP_AIR_SPEED, FP_AIR_SIGMA, FP_AIR_LIFE, FP_AIR_RADIUS = 8, 9, 10, 11, 12
 FP_AIR_E_CLOTH, FP_AIR_KEEP_T, FP_AIR_E_TABLE, FP_AIR_STEP_M, FP_AIR_STEP_RAD = 13, 14, 15, 16, 17
-NUM_FP = 18
+FP_MARGIN = 18
+NUM_FP = 19
 # Indices into the int parameter vector ``ip``.
 IP_SUBSTEPS, IP_ITERATIONS, IP_SELF_COLLISION, IP_AIR_EMIT, IP_AIR_BOUNCES = 0, 1, 2, 3, 4
 NUM_IP = 5
@@ -164,8 +165,9 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 # nor to its neighbours), with the side of t that i is on.
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
-                   pair_p, pair_t, pair_side, n_pairs, stats):
+def _rebuild_pairs(
+    c, x, tri, t_range, p_range, nbr_off, nbr, radius, pair_p, pair_t, pair_side, n_pairs, stats
+):
     """Candidate (particle, triangle) pairs closer than ``radius``.
 
     A particle within ``radius`` of a triangle has the triangle's centroid within
@@ -190,8 +192,12 @@ def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
             geo[tc, k] = (x[a, k] + x[b, k] + x[d, k]) / 3.0
         r2 = 0.0
         for q in (a, b, d):
-            r2 = max(r2, (x[q, 0] - geo[tc, 0]) ** 2 + (x[q, 1] - geo[tc, 1]) ** 2
-                     + (x[q, 2] - geo[tc, 2]) ** 2)
+            r2 = max(
+                r2,
+                (x[q, 0] - geo[tc, 0]) ** 2
+                + (x[q, 1] - geo[tc, 1]) ** 2
+                + (x[q, 2] - geo[tc, 2]) ** 2,
+            )
         reach2 = max(reach2, r2)
         geo[tc, 3] = (radius + math.sqrt(r2)) ** 2
         e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
@@ -211,7 +217,9 @@ def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
         lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
     cell = radius + math.sqrt(reach2)
     # Bound the grid's size: a cloth spread over a huge box just gets coarser cells.
-    while ((hi0 - lo0) / cell + 3) * ((hi1 - lo1) / cell + 3) * ((hi2 - lo2) / cell + 3) > 8 * np_ + 4096:
+    while ((hi0 - lo0) / cell + 3) * ((hi1 - lo1) / cell + 3) * (
+        (hi2 - lo2) / cell + 3
+    ) > 8 * np_ + 4096:
         cell *= 1.5
     inv = 1.0 / cell
     g0 = int((hi0 - lo0) * inv) + 3
@@ -224,14 +232,20 @@ def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
     tstart = np.zeros(ncell + 1, np.int64)
     pstart = np.zeros(ncell + 1, np.int64)
     for t in range(nt):
-        k = ((int((geo[t, 0] - lo0) * inv) + 1) * g1 + int((geo[t, 1] - lo1) * inv) + 1) * g2 \
-            + int((geo[t, 2] - lo2) * inv) + 1
+        k = (
+            ((int((geo[t, 0] - lo0) * inv) + 1) * g1 + int((geo[t, 1] - lo1) * inv) + 1) * g2
+            + int((geo[t, 2] - lo2) * inv)
+            + 1
+        )
         k = min(max(k, 0), ncell - 1)
         tcell[t] = k
         tstart[k + 1] += 1
     for i in range(np_):
-        k = ((int((x[p0 + i, 0] - lo0) * inv) + 1) * g1 + int((x[p0 + i, 1] - lo1) * inv) + 1) * g2 \
-            + int((x[p0 + i, 2] - lo2) * inv) + 1
+        k = (
+            ((int((x[p0 + i, 0] - lo0) * inv) + 1) * g1 + int((x[p0 + i, 1] - lo1) * inv) + 1) * g2
+            + int((x[p0 + i, 2] - lo2) * inv)
+            + 1
+        )
         pcell[i] = k
         pstart[k + 1] += 1
     for k in range(ncell):
@@ -270,21 +284,42 @@ def _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
                         i = psorted[pi]
                         xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
                         for e in range(e0, e1):
-                            dc = ((xi0 - gsorted[e, 0]) ** 2 + (xi1 - gsorted[e, 1]) ** 2
-                                  + (xi2 - gsorted[e, 2]) ** 2)
+                            dc = (
+                                (xi0 - gsorted[e, 0]) ** 2
+                                + (xi1 - gsorted[e, 1]) ** 2
+                                + (xi2 - gsorted[e, 2]) ** 2
+                            )
                             if dc > gsorted[e, 3]:
                                 continue
-                            s = (gsorted[e, 4] * xi0 + gsorted[e, 5] * xi1 + gsorted[e, 6] * xi2
-                                 - gsorted[e, 7])
+                            s = (
+                                gsorted[e, 4] * xi0
+                                + gsorted[e, 5] * xi1
+                                + gsorted[e, 6] * xi2
+                                - gsorted[e, 7]
+                            )
                             if abs(s) > radius:
                                 continue
                             t = tsorted[e]
                             a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
                             if a == i or b == i or d == i:
                                 continue
-                            if _point_triangle_dist2(xi0, xi1, xi2, x[a, 0], x[a, 1], x[a, 2],
-                                                     x[b, 0], x[b, 1], x[b, 2],
-                                                     x[d, 0], x[d, 1], x[d, 2]) > radius * radius:
+                            if (
+                                _point_triangle_dist2(
+                                    xi0,
+                                    xi1,
+                                    xi2,
+                                    x[a, 0],
+                                    x[a, 1],
+                                    x[a, 2],
+                                    x[b, 0],
+                                    x[b, 1],
+                                    x[b, 2],
+                                    x[d, 0],
+                                    x[d, 1],
+                                    x[d, 2],
+                                )
+                                > radius * radius
+                            ):
                                 continue
                             near = False
                             for q in range(nbr_off[i], nbr_off[i + 1]):
@@ -369,9 +404,15 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         if mu <= 0.0:
             continue
         # Coulomb friction on the relative tangential motion during this substep.
-        m0 = (xp[i, 0] - x[i, 0]) - (bu * (xp[a, 0] - x[a, 0]) + bv * (xp[b, 0] - x[b, 0]) + bw * (xp[d, 0] - x[d, 0]))
-        m1 = (xp[i, 1] - x[i, 1]) - (bu * (xp[a, 1] - x[a, 1]) + bv * (xp[b, 1] - x[b, 1]) + bw * (xp[d, 1] - x[d, 1]))
-        m2 = (xp[i, 2] - x[i, 2]) - (bu * (xp[a, 2] - x[a, 2]) + bv * (xp[b, 2] - x[b, 2]) + bw * (xp[d, 2] - x[d, 2]))
+        m0 = (xp[i, 0] - x[i, 0]) - (
+            bu * (xp[a, 0] - x[a, 0]) + bv * (xp[b, 0] - x[b, 0]) + bw * (xp[d, 0] - x[d, 0])
+        )
+        m1 = (xp[i, 1] - x[i, 1]) - (
+            bu * (xp[a, 1] - x[a, 1]) + bv * (xp[b, 1] - x[b, 1]) + bw * (xp[d, 1] - x[d, 1])
+        )
+        m2 = (xp[i, 2] - x[i, 2]) - (
+            bu * (xp[a, 2] - x[a, 2]) + bv * (xp[b, 2] - x[b, 2]) + bw * (xp[d, 2] - x[d, 2])
+        )
         mn = m0 * n0 + m1 * n1 + m2 * n2
         m0 -= mn * n0
         m1 -= mn * n1
@@ -441,8 +482,26 @@ def _ray_triangle(o0, o1, o2, d0, d1, d2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @nb.njit(cache=True)
-def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
-               air_x, air_v, air_life, air_head, blower_on, nozzle, seed, frame, stats):
+def _air_frame(
+    c,
+    x,
+    v,
+    tri,
+    t_range,
+    f_air,
+    fp,
+    ip,
+    spacing,
+    air_x,
+    air_v,
+    air_life,
+    air_head,
+    blower_on,
+    nozzle,
+    seed,
+    frame,
+    stats,
+):
     dt = fp[FP_DT]
     n_emit = ip[IP_AIR_EMIT]
     cap = air_x.shape[1]
@@ -450,7 +509,13 @@ def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
     # Each particle carries the momentum J dt / n_emit, so the nozzle's momentum flux is J.
     m_air = fp[FP_AIR_THRUST] * dt / (n_emit * speed)
     if blower_on[c]:
-        px, py, pz, yaw, pitch = nozzle[c, 0], nozzle[c, 1], nozzle[c, 2], nozzle[c, 3], nozzle[c, 4]
+        px, py, pz, yaw, pitch = (
+            nozzle[c, 0],
+            nozzle[c, 1],
+            nozzle[c, 2],
+            nozzle[c, 3],
+            nozzle[c, 4],
+        )
         ax0 = -math.sin(yaw) * math.cos(pitch)
         ax1 = math.cos(yaw) * math.cos(pitch)
         ax2 = math.sin(pitch)
@@ -484,9 +549,15 @@ def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
             air_v[c, slot, 0] = speed * d0 / dl
             air_v[c, slot, 1] = speed * d1 / dl
             air_v[c, slot, 2] = speed * d2 / dl
-            air_x[c, slot, 0] = px + rho * (math.cos(phi) * u0 + math.sin(phi) * w0) - air_v[c, slot, 0] * lag
-            air_x[c, slot, 1] = py + rho * (math.cos(phi) * u1 + math.sin(phi) * w1) - air_v[c, slot, 1] * lag
-            air_x[c, slot, 2] = pz + rho * (math.cos(phi) * u2 + math.sin(phi) * w2) - air_v[c, slot, 2] * lag
+            air_x[c, slot, 0] = (
+                px + rho * (math.cos(phi) * u0 + math.sin(phi) * w0) - air_v[c, slot, 0] * lag
+            )
+            air_x[c, slot, 1] = (
+                py + rho * (math.cos(phi) * u1 + math.sin(phi) * w1) - air_v[c, slot, 1] * lag
+            )
+            air_x[c, slot, 2] = (
+                pz + rho * (math.cos(phi) * u2 + math.sin(phi) * w2) - air_v[c, slot, 2] * lag
+            )
             air_life[c, slot] = fp[FP_AIR_LIFE]
     alive = 0
     for s in range(cap):
@@ -549,9 +620,22 @@ def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
                                 stamp[t - t0] = query
                                 a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
                                 th, uu, vv = _ray_triangle(
-                                    o0, o1, o2, d0, d1, d2,
-                                    x[a, 0], x[a, 1], x[a, 2], x[b, 0], x[b, 1], x[b, 2],
-                                    x[d, 0], x[d, 1], x[d, 2])
+                                    o0,
+                                    o1,
+                                    o2,
+                                    d0,
+                                    d1,
+                                    d2,
+                                    x[a, 0],
+                                    x[a, 1],
+                                    x[a, 2],
+                                    x[b, 0],
+                                    x[b, 1],
+                                    x[b, 2],
+                                    x[d, 0],
+                                    x[d, 1],
+                                    x[d, 2],
+                                )
                                 if th >= 0.0 and th < best_t:
                                     best_t, best_tri, best_u, best_v = th, t, uu, vv
             if best_t > 1.0:
@@ -617,11 +701,50 @@ def _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing,
 # The cloth step.
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
-                k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off, grip_from,
-                grip_to, thickness, spacing, pair_p, pair_t, pair_side, n_pairs, rebuild,
-                fp, ip, air_x, air_v, air_life, air_head, blower_on, nozzle, nozzle_target,
-                seed, frame, stats):
+def _step_cloth(
+    c,
+    x,
+    v,
+    xp,
+    x_build,
+    w,
+    f_ext,
+    f_air,
+    f_drag,
+    ci,
+    cj,
+    crest,
+    calpha,
+    k_range,
+    tri,
+    t_range,
+    p_range,
+    nbr_off,
+    nbr,
+    pin_g,
+    pin_off,
+    grip_from,
+    grip_to,
+    thickness,
+    spacing,
+    pair_p,
+    pair_t,
+    pair_side,
+    n_pairs,
+    rebuild,
+    fp,
+    ip,
+    air_x,
+    air_v,
+    air_life,
+    air_head,
+    blower_on,
+    nozzle,
+    nozzle_target,
+    seed,
+    frame,
+    stats,
+):
     p0, p1 = p_range[c, 0], p_range[c, 1]
     k0, k1 = k_range[c, 0], k_range[c, 1]
     t0, t1 = t_range[c, 0], t_range[c, 1]
@@ -637,7 +760,7 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
     table = fp[FP_TABLE]
     vmax = fp[FP_MAX_SPEED]
     thick = thickness[c]
-    margin = thick
+    margin = fp[FP_MARGIN] * thick
     radius = thick + margin
 
     _move_blower(c, nozzle, nozzle_target, fp[FP_AIR_STEP_M], fp[FP_AIR_STEP_RAD])
@@ -645,8 +768,26 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
         f_air[i, 0] = 0.0
         f_air[i, 1] = 0.0
         f_air[i, 2] = 0.0
-    _air_frame(c, x, v, tri, t_range, f_air, fp, ip, spacing[c],
-               air_x, air_v, air_life, air_head, blower_on, nozzle, seed, frame, stats)
+    _air_frame(
+        c,
+        x,
+        v,
+        tri,
+        t_range,
+        f_air,
+        fp,
+        ip,
+        spacing[c],
+        air_x,
+        air_v,
+        air_life,
+        air_head,
+        blower_on,
+        nozzle,
+        seed,
+        frame,
+        stats,
+    )
 
     # Drag of still air on each triangle's motion normal to itself, once per frame, capped so
     # that it can at most stop (never reverse) the triangle's normal motion within the frame.
@@ -667,8 +808,11 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
                 continue
             area = 0.5 * ln
             n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
-            vn = ((v[a, 0] + v[b, 0] + v[d, 0]) * n0 + (v[a, 1] + v[b, 1] + v[d, 1]) * n1
-                  + (v[a, 2] + v[b, 2] + v[d, 2]) * n2) / 3.0
+            vn = (
+                (v[a, 0] + v[b, 0] + v[d, 0]) * n0
+                + (v[a, 1] + v[b, 1] + v[d, 1]) * n1
+                + (v[a, 2] + v[b, 2] + v[d, 2]) * n2
+            ) / 3.0
             f = drag * area * abs(vn) * vn / 3.0
             for q in (a, b, d):
                 if w[q] > 0.0:
@@ -702,8 +846,21 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
                         rebuild[c] = True
                         break
             if rebuild[c]:
-                _rebuild_pairs(c, x, tri, t_range, p_range, nbr_off, nbr, radius,
-                               pair_p, pair_t, pair_side, n_pairs, stats)
+                _rebuild_pairs(
+                    c,
+                    x,
+                    tri,
+                    t_range,
+                    p_range,
+                    nbr_off,
+                    nbr,
+                    radius,
+                    pair_p,
+                    pair_t,
+                    pair_side,
+                    n_pairs,
+                    stats,
+                )
                 for i in range(p0, p1):
                     x_build[i, 0] = x[i, 0]
                     x_build[i, 1] = x[i, 1]
@@ -714,8 +871,11 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
             gi = pin_g[i]
             if gi >= 0:
                 for k in range(3):
-                    xp[i, k] = (grip_from[c, gi, k] + alpha * (grip_to[c, gi, k] - grip_from[c, gi, k])
-                                + pin_off[i, k])
+                    xp[i, k] = (
+                        grip_from[c, gi, k]
+                        + alpha * (grip_to[c, gi, k] - grip_from[c, gi, k])
+                        + pin_off[i, k]
+                    )
                 continue
             wi = w[i]
             if wi == 0.0:
@@ -753,8 +913,9 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
                 xp[j, 1] += wj * dl * d1
                 xp[j, 2] += wj * dl * d2
             if ip[IP_SELF_COLLISION]:
-                _solve_self_collision(c, x, xp, w, tri, thick, mu_self,
-                                      pair_p, pair_t, pair_side, n_pairs)
+                _solve_self_collision(
+                    c, x, xp, w, tri, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
+                )
         # Table contact with Coulomb friction (the tangential move is cut by mu x depth).
         for i in range(p0, p1):
             if w[i] == 0.0:
@@ -778,16 +939,94 @@ def _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, ca
 
 
 @nb.njit(cache=True, parallel=True)
-def step_batch(active, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
-               k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off, grip_from, grip_to,
-               thickness, spacing, pair_p, pair_t, pair_side, n_pairs, rebuild, fp, ip,
-               air_x, air_v, air_life, air_head, blower_on, nozzle, nozzle_target, seed, frame,
-               stats):
+def step_batch(
+    active,
+    x,
+    v,
+    xp,
+    x_build,
+    w,
+    f_ext,
+    f_air,
+    f_drag,
+    ci,
+    cj,
+    crest,
+    calpha,
+    k_range,
+    tri,
+    t_range,
+    p_range,
+    nbr_off,
+    nbr,
+    pin_g,
+    pin_off,
+    grip_from,
+    grip_to,
+    thickness,
+    spacing,
+    pair_p,
+    pair_t,
+    pair_side,
+    n_pairs,
+    rebuild,
+    fp,
+    ip,
+    air_x,
+    air_v,
+    air_life,
+    air_head,
+    blower_on,
+    nozzle,
+    nozzle_target,
+    seed,
+    frame,
+    stats,
+):
     """Advance every active cloth by one frame (fp[FP_DT] seconds)."""
     for c in nb.prange(active.shape[0]):
         if active[c]:
-            _step_cloth(c, x, v, xp, x_build, w, f_ext, f_air, f_drag, ci, cj, crest, calpha,
-                        k_range, tri, t_range, p_range, nbr_off, nbr, pin_g, pin_off,
-                        grip_from, grip_to, thickness, spacing, pair_p, pair_t, pair_side,
-                        n_pairs, rebuild, fp, ip, air_x, air_v, air_life, air_head, blower_on,
-                        nozzle, nozzle_target, seed, frame, stats)
+            _step_cloth(
+                c,
+                x,
+                v,
+                xp,
+                x_build,
+                w,
+                f_ext,
+                f_air,
+                f_drag,
+                ci,
+                cj,
+                crest,
+                calpha,
+                k_range,
+                tri,
+                t_range,
+                p_range,
+                nbr_off,
+                nbr,
+                pin_g,
+                pin_off,
+                grip_from,
+                grip_to,
+                thickness,
+                spacing,
+                pair_p,
+                pair_t,
+                pair_side,
+                n_pairs,
+                rebuild,
+                fp,
+                ip,
+                air_x,
+                air_v,
+                air_life,
+                air_head,
+                blower_on,
+                nozzle,
+                nozzle_target,
+                seed,
+                frame,
+                stats,
+            )

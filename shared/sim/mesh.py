@@ -55,12 +55,16 @@ class ClothMesh:
         check_finite("mesh.pattern", self.pattern)
         check_finite("mesh.rest", self.rest)
         if self.triangles.ndim != 2 or self.triangles.shape[1] != 3 or len(self.triangles) < 1:
-            raise ValueError(f"mesh.triangles has shape {self.triangles.shape}: expected (T >= 1, 3)")
+            raise ValueError(
+                f"mesh.triangles has shape {self.triangles.shape}: expected (T >= 1, 3)"
+            )
         for name in ("triangles", "stretch", "shear", "bend"):
             idx = getattr(self, name)
             if idx.size and (idx.min() < 0 or idx.max() >= n):
                 bad = int(idx.min()) if idx.min() < 0 else int(idx.max())
-                raise ValueError(f"mesh.{name} refers to particle {bad}: expected indices in [0, {n})")
+                raise ValueError(
+                    f"mesh.{name} refers to particle {bad}: expected indices in [0, {n})"
+                )
         t = self.triangles
         if np.any((t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])):
             k = int(np.argmax((t[:, 0] == t[:, 1]) | (t[:, 1] == t[:, 2]) | (t[:, 0] == t[:, 2])))
@@ -144,15 +148,26 @@ class ClothMesh:
         if v.ndim != 2 or v.shape[1] not in (2, 3):
             raise ValueError(f"vertices has shape {v.shape}: expected (N, 2) or (N, 3)")
         if t.ndim != 2 or t.shape[1] != 3 or not np.issubdtype(t.dtype, np.integer):
-            raise ValueError(f"triangles has shape {t.shape} and dtype {t.dtype}: expected (T, 3) ints")
+            raise ValueError(
+                f"triangles has shape {t.shape} and dtype {t.dtype}: expected (T, 3) ints"
+            )
         check_finite("vertices", v)
+        if t.size and (t.min() < 0 or t.max() >= len(v)):
+            bad = int(t.min()) if t.min() < 0 else int(t.max())
+            raise ValueError(
+                f"triangles refers to particle {bad}: expected indices in [0, {len(v)})"
+            )
         t = t.astype(np.int32)
         pattern = v[:, :2].copy()
         rest = np.zeros((len(v), 3))
         rest[:, :2] = pattern
         edges: dict[tuple[int, int], list[int]] = {}
-        for k, tri in enumerate(t.tolist()):
-            for a, b, c in ((tri[0], tri[1], tri[2]), (tri[1], tri[2], tri[0]), (tri[2], tri[0], tri[1])):
+        for tri in t.tolist():
+            for a, b, c in (
+                (tri[0], tri[1], tri[2]),
+                (tri[1], tri[2], tri[0]),
+                (tri[2], tri[0], tri[1]),
+            ):
                 edges.setdefault((min(a, b), max(a, b)), []).append(c)
         stretch = np.array(sorted(edges), dtype=np.int32).reshape(-1, 2)
         bend = np.array(
@@ -188,7 +203,10 @@ def grid_mesh(
     """
     cells = np.asarray(cells, dtype=bool)
     if cells.ndim != 2 or cells.sum() < 1:
-        raise ValueError(f"cells has shape {cells.shape} with {int(cells.sum())} cells: expected a 2D mask with cells")
+        raise ValueError(
+            f"cells has shape {cells.shape} with {int(cells.sum())} cells: "
+            f"expected a 2D mask with cells"
+        )
     ny, nx = cells.shape
     used = np.zeros((ny + 1, nx + 1), bool)
     used[:-1, :-1] |= cells

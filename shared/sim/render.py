@@ -157,17 +157,34 @@ class Cameras:
         dep = np.full((h, w), far, np.float64)
         mask = np.zeros((h, w), np.bool_)
         tri = np.ascontiguousarray(tri, dtype=np.int64)
-        rasterize(np.ascontiguousarray(uv), np.ascontiguousarray(depth), tri,
-                  shade(x, tri, color, view_dir), w, h, rgb, dep, mask)
+        rasterize(
+            np.ascontiguousarray(uv),
+            np.ascontiguousarray(depth),
+            tri,
+            shade(x, tri, color, view_dir),
+            w,
+            h,
+            rgb,
+            dep,
+            mask,
+        )
         return View(rgb=rgb, depth=dep.astype(np.float32), mask=mask)
 
     def top(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], color) -> View:
         """Top-down view of the workspace at RenderConfig.resolution."""
         cfg = self.config
         uv = self.world_to_top_pixel(x[:, :2])
-        return self._render(uv, cfg.camera_height - x[:, 2], x, tri, color,
-                            np.array([0.0, 0.0, -1.0]), cfg.resolution, cfg.resolution,
-                            cfg.camera_height)
+        return self._render(
+            uv,
+            cfg.camera_height - x[:, 2],
+            x,
+            tri,
+            color,
+            np.array([0.0, 0.0, -1.0]),
+            cfg.resolution,
+            cfg.resolution,
+            cfg.camera_height,
+        )
 
     def front(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], color) -> View:
         """Front view: looking along +y at the held cloth; u grows with x, v with -z."""
@@ -179,4 +196,6 @@ class Cameras:
         """Side view: looking along -x; u grows with y, v with -z."""
         (ew, eh), (w, h) = self.config.side_extent, self.config.side_resolution
         uv = np.stack([(x[:, 1] + 0.5 * ew) * w / ew, (eh - x[:, 2]) * h / eh], axis=1)
-        return self._render(uv, 1.0 - x[:, 0], x, tri, color, np.array([-1.0, 0.0, 0.0]), w, h, 10.0)
+        return self._render(
+            uv, 1.0 - x[:, 0], x, tri, color, np.array([-1.0, 0.0, 0.0]), w, h, 10.0
+        )

@@ -111,5 +111,11 @@ def hold_near_edge(
 def aim_blower(sim: ClothSim, c: int, x: float = 0.0, yaw: float = 0.0, on: bool = True) -> None:
     """Put the nozzle at the paper's pose behind the grippers' line of cloth c and switch it."""
     y_line = float(np.mean([sim.gripper_position(c, g)[1] for g in range(2)]))
-    sim.set_blower(c, on=on, position=(x, y_line - NOZZLE_BEHIND, NOZZLE_HEIGHT), yaw=yaw,
-                   pitch=NOZZLE_PITCH, snap=True)
+    sim.set_blower(
+        c,
+        on=on,
+        position=(x, y_line - NOZZLE_BEHIND, NOZZLE_HEIGHT),
+        yaw=yaw,
+        pitch=NOZZLE_PITCH,
+        snap=True,
+    )

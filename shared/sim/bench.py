@@ -1,0 +1,230 @@
+"""``dextairity bench sim``: the simulator's speed, next to PyBullet's cloth in the same run.
+
+Usage::
+
+    report = run_sim_bench(BenchConfig())        # dict, as printed by `dextairity bench sim --json`
+    print(format_report(report))
+
+Measured, for 40 x 40 and 64 x 64 cloths (0.9 m square, 0.2 kg/m^2) with self-collision and the
+air on: a half-folded cloth held at its near edge 10 cm above the table and blown at with the
+paper's pose (the scene of DextAIRity's blow step). Reported: CPU ms per physics step (one
+frame of 10 ms), CPU seconds per simulated second on one thread (the goal: <= 0.25 at 40 x 40),
+and the batch rate (cloth-seconds simulated per wall second) for a batch of 4 on one and on both
+cores. Side by side, the same drop-and-settle scene (flat cloth released 10 cm above the
+table) in our simulator and in PyBullet's soft body at equal resolution, and the ratio (goal:
+>= 10x). And the kernels' compile time: first compile into an empty cache, and a second process
+starting from that cache.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import numba
+from tqdm import tqdm
+
+from shared.sim import scenes
+from shared.sim.assets import rectangle
+from shared.sim.cloth import ClothSim
+from shared.sim.config import AirConfig, SimConfig
+
+GOAL_CPU_S_PER_SIM_S = 0.25
+GOAL_SPEEDUP = 10.0
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to measure."""
+
+    resolutions: tuple[int, ...] = (40, 64)
+    """Particles per edge of the measured cloths."""
+    blow_frames: int = 150
+    """Frames (10 ms each) timed in the blow scene."""
+    batch: int = 4
+    """Cloths in the batch for the one-core / both-cores rate."""
+    drop_seconds: float = 0.25
+    """Simulated seconds of the drop-and-settle comparison (the cloth lands at ~0.14 s)."""
+    pybullet: bool = True
+    """Run the PyBullet reference."""
+    compile_times: bool = True
+    """Measure the kernels' compile time in fresh processes."""
+    quick: bool = False
+    """Shorter runs and no compile timing: noisier numbers, for smoke tests."""
+
+
+def _blow_scene(res: int, n: int = 1) -> ClothSim:
+    sim = ClothSim(
+        [rectangle(0.9, 0.9, resolution=res) for _ in range(n)],
+        SimConfig(),
+        AirConfig(),
+        seeds=list(range(n)),
+    )
+    for c in range(n):
+        scenes.fold_in_half(sim, c, settle_frames=0)
+        scenes.hold_near_edge(sim, c, height=0.10, width=0.82)
+        scenes.aim_blower(sim, c)
+    sim.step(50)  # the jet reaches the cloth
+    return sim
+
+
+def _time_frames(sim: ClothSim, frames: int) -> tuple[float, float]:
+    """(CPU s, wall s) for ``frames`` frames."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    sim.step(frames)
+    return time.process_time() - c0, time.perf_counter() - w0
+
+
+def _ours_drop(res: int, sim_seconds: float) -> dict[str, float]:
+    sim = ClothSim([rectangle(0.9, 0.9, resolution=res)])
+    x = sim.positions(0).copy()
+    x[:, 2] += 0.10
+    sim.set_positions(0, x)
+    frames = max(1, round(sim_seconds / sim.config.dt))
+    cpu, _ = _time_frames(sim, frames)
+    return {
+        "cpu_s_per_sim_s": cpu / (frames * sim.config.dt),
+        "ms_per_step": 1e3 * cpu / frames,
+        "final_max_height": float(sim.positions(0)[:, 2].max()),
+    }
+
+
+def _compile_times() -> dict[str, float]:
+    code = (
+        "import time; t=time.perf_counter(); from shared.sim.assets import rectangle; "
+        "from shared.sim.cloth import ClothSim; s=ClothSim([rectangle(0.5,0.5,resolution=16)]); "
+        "s.set_blower(0,on=True,position=(0,-0.3,0.03),pitch=-0.17,snap=True); s.step(2); "
+        "print(time.perf_counter()-t)"
+    )
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for key in ("first_compile_s", "cached_start_s"):
+            res = subprocess.run(
+                [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+            )
+            out[key] = float(res.stdout.strip().splitlines()[-1])
+    return out
+
+
+def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict[str, object]:
+    """Run the benchmark; returns the report (see the module docstring)."""
+    cfg = cfg or BenchConfig()
+    frames = 50 if cfg.quick else cfg.blow_frames
+    threads = numba.get_num_threads()
+    jobs = len(cfg.resolutions) * (4 if cfg.pybullet else 3) + (
+        0 if cfg.quick or not cfg.compile_times else 1
+    )
+    bar = tqdm(total=jobs, desc="bench sim", unit="job", disable=not progress, leave=False)
+    report: dict[str, object] = {"threads_available": threads, "configs": {}, "drop_settle": {}}
+    try:
+        for res in cfg.resolutions:
+            name = f"{res}x{res}"
+            numba.set_num_threads(1)
+            sim = _blow_scene(res)
+            sim.stats[:] = 0
+            cpu, _ = _time_frames(sim, frames)
+            entry: dict[str, float] = {
+                "particles": int(sim.positions(0).shape[0]),
+                "ms_per_step": 1e3 * cpu / frames,
+                "cpu_s_per_sim_s": cpu / (frames * sim.config.dt),
+                "collision_rebuilds_per_step": float(sim.stats[0, 0]) / frames,
+                "collision_pairs": int(sim.stats[0, 1]),
+                "air_particles": int(sim.stats[0, 3]),
+            }
+            bar.update(1)
+            batch = _blow_scene(res, cfg.batch)
+            rates = {}
+            for n_threads in sorted({1, min(2, threads)}):
+                numba.set_num_threads(n_threads)
+                _, wall = _time_frames(batch, frames)
+                rates[n_threads] = cfg.batch * frames * batch.config.dt / wall
+            entry["batch_cloth_sim_s_per_wall_s_1_core"] = rates[1]
+            entry[f"batch_cloth_sim_s_per_wall_s_{max(rates)}_cores"] = rates[max(rates)]
+            entry["batch_parallel_speedup"] = rates[max(rates)] / rates[1]
+            report["configs"][name] = entry  # type: ignore[index]
+            bar.update(1)
+            numba.set_num_threads(1)
+            # Long enough to land: PyBullet's contact costs ~20x its free fall.
+            drop_s = min(cfg.drop_seconds, 0.2) if cfg.quick else cfg.drop_seconds
+            ours = _ours_drop(res, drop_s)
+            row: dict[str, float] = {
+                "sim_seconds": drop_s,
+                "ours_cpu_s_per_sim_s": ours["cpu_s_per_sim_s"],
+                "ours_ms_per_step": ours["ms_per_step"],
+            }
+            if cfg.pybullet:
+                from shared.sim.pybullet_ref import pybullet_drop_and_settle
+
+                pb = pybullet_drop_and_settle(res, sim_seconds=drop_s)
+                row["pybullet_cpu_s_per_sim_s"] = pb.cpu_s_per_sim_s
+                row["pybullet_ms_per_frame_240hz"] = pb.ms_per_frame
+                row["speedup_vs_pybullet"] = pb.cpu_s_per_sim_s / ours["cpu_s_per_sim_s"]
+                bar.update(1)
+            report["drop_settle"][name] = row  # type: ignore[index]
+            bar.update(1)
+        if not cfg.quick and cfg.compile_times:
+            report["compile"] = _compile_times()
+            bar.update(1)
+    finally:
+        numba.set_num_threads(threads)
+        bar.close()
+    drops = report["drop_settle"]
+    if cfg.pybullet and drops:
+        report["speedup_vs_pybullet"] = min(r["speedup_vs_pybullet"] for r in drops.values())  # type: ignore[union-attr]
+    first = report["configs"].get("40x40")  # type: ignore[union-attr]
+    report["goals"] = {
+        "cpu_s_per_sim_s_40x40": GOAL_CPU_S_PER_SIM_S,
+        "met_cpu_s_per_sim_s_40x40": bool(
+            first and first["cpu_s_per_sim_s"] <= GOAL_CPU_S_PER_SIM_S
+        ),
+        "speedup_vs_pybullet": GOAL_SPEEDUP,
+        "met_speedup": bool(report.get("speedup_vs_pybullet", 0.0) >= GOAL_SPEEDUP),
+    }
+    return report
+
+
+def format_report(report: dict[str, object]) -> str:
+    """A table for people (the JSON has the same numbers)."""
+    lines = ["blow scene (self-collision + air), one thread:"]
+    lines.append(
+        f"  {'cloth':>7} {'particles':>9} {'ms/step':>8} {'CPU-s/sim-s':>11} {'rebuilds/step':>13} "
+        f"{'batch 1 core':>12} {'batch cores':>11}"
+    )
+    for name, e in report["configs"].items():  # type: ignore[union-attr]
+        multi = [k for k in e if k.startswith("batch_cloth") and not k.endswith("1_core")]
+        lines.append(
+            f"  {name:>7} {e['particles']:>9} {e['ms_per_step']:>8.2f} "
+            f"{e['cpu_s_per_sim_s']:>11.3f} {e['collision_rebuilds_per_step']:>13.2f} "
+            f"{e['batch_cloth_sim_s_per_wall_s_1_core']:>12.2f} {e[multi[0]]:>11.2f}"
+        )
+    lines.append("  (batch: cloth-seconds simulated per wall second, batch of 4)")
+    lines.append("drop and settle, CPU-s per simulated second:")
+    for name, r in report["drop_settle"].items():  # type: ignore[union-attr]
+        pb = (
+            f"  PyBullet {r['pybullet_cpu_s_per_sim_s']:.2f}  ratio {r['speedup_vs_pybullet']:.0f}x"
+            if "pybullet_cpu_s_per_sim_s" in r
+            else ""
+        )
+        lines.append(f"  {name:>7} ours {r['ours_cpu_s_per_sim_s']:.3f}{pb}")
+    if "compile" in report:
+        c = report["compile"]
+        lines.append(
+            f"compile: first {c['first_compile_s']:.1f} s, cached start {c['cached_start_s']:.1f} s"
+        )
+    g = report["goals"]
+    lines.append(
+        f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: "
+        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'}; "
+        f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {'met' if g['met_speedup'] else 'NOT met'}"
+    )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(json.dumps(run_sim_bench(BenchConfig(quick=True)), indent=2, default=float))

@@ -1,0 +1,79 @@
+"""The CLI as a user runs it: real processes, real files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_demo_writes_frames_gif_and_coverage(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    res = run(
+        "demo",
+        "--asset",
+        "normal-rect",
+        "--seed",
+        "2",
+        "--resolution",
+        "20",
+        "--out",
+        str(out),
+        "--quiet",
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    cov = summary["coverage"]
+    assert list(cov)[0] == "crumpled" and list(cov)[-1] == "placed"
+    assert {"lifted", "stretched", "lowered", "blow 1", "blow 4"} <= set(cov)
+    assert all(0.05 < v < 1.1 for v in cov.values())
+    frames = sorted((out / "frames").glob("*.png"))
+    assert len(frames) == summary["frames"] > 50
+    img = np.asarray(Image.open(frames[-1]))
+    assert img.ndim == 3 and img.shape[2] == 3
+    table = np.array([96, 96, 104])
+    assert (np.abs(img[:, :256].astype(int) - table).sum(axis=2) > 30).mean() > 0.02  # cloth seen
+    gif = Image.open(out / "demo.gif")
+    assert gif.n_frames > 10
+    saved = json.loads((out / "coverage.json").read_text())
+    assert saved["coverage"]["placed"] == pytest.approx(cov["placed"], abs=1e-3)
+
+
+def test_demo_rejects_unknown_asset(tmp_path: Path) -> None:
+    res = run("demo", "--asset", "towel", "--out", str(tmp_path))
+    assert res.returncode == 2 and "towel" in res.stderr
+
+
+def test_demo_reports_bad_value_with_field(tmp_path: Path) -> None:
+    res = run("demo", "--resolution", "4", "--out", str(tmp_path), "--quiet")
+    assert res.returncode == 2
+    assert "resolution = 4" in res.stderr
+
+
+def test_bench_sim_json() -> None:
+    res = run("bench", "sim", "--json", "--quick", "--resolution", "24")
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout)
+    entry = report["configs"]["24x24"]
+    assert entry["particles"] == 24 * 24
+    assert entry["cpu_s_per_sim_s"] > 0 and entry["ms_per_step"] > 0
+    drop = report["drop_settle"]["24x24"]
+    assert drop["pybullet_cpu_s_per_sim_s"] > 0
+    assert report["speedup_vs_pybullet"] == pytest.approx(drop["speedup_vs_pybullet"])
+    assert report["speedup_vs_pybullet"] > 1.0  # ours is faster than PyBullet at equal size

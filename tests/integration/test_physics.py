@@ -1,0 +1,218 @@
+"""The simulator's physics, each test a scene that would look wrong if the physics were wrong."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.sim import scenes
+from shared.sim.assets import dress, rectangle, tshirt
+from shared.sim.cloth import ClothSim
+from shared.sim.config import AirConfig, SimConfig
+from shared.sim.coverage import CoverageMeter
+from shared.sim.crumple import crumple
+from shared.sim.mesh import BACK, FRONT, SEAM
+
+pytestmark = pytest.mark.slow
+METER = CoverageMeter()
+
+
+def coverage(sim: ClothSim, c: int = 0) -> float:
+    return METER.coverage(sim.positions(c), sim.triangles(c), sim.assets[c].flat_area)
+
+
+def edge_strain(sim: ClothSim, c: int = 0, tension_only: bool = False) -> np.ndarray:
+    mesh = sim.assets[c].mesh
+    x = sim.positions(c)
+    d = np.linalg.norm(x[mesh.stretch[:, 0]] - x[mesh.stretch[:, 1]], axis=1)
+    e = d / mesh.rest_lengths(mesh.stretch) - 1.0
+    return np.maximum(e, 0.0) if tension_only else np.abs(e)
+
+
+def close_pairs(sim: ClothSim, c: int, dist: float, hops: int = 3) -> int:
+    """Particle pairs closer than ``dist`` that are more than ``hops`` mesh edges apart."""
+    mesh = sim.assets[c].mesh
+    x = sim.positions(c)
+    n = len(x)
+    adj = [set() for _ in range(n)]
+    for i, j in np.concatenate([mesh.stretch, mesh.shear]):
+        adj[i].add(j)
+        adj[j].add(i)
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1)
+    ii, jj = np.nonzero(np.triu(d < dist, 1))
+    count = 0
+    for i, j in zip(ii, jj, strict=True):
+        ring, seen = {i}, {i}
+        for _ in range(hops):
+            ring = {k for r in ring for k in adj[r]} - seen
+            seen |= ring
+        count += j not in seen
+    return count
+
+
+def test_flat_drop_settles_flat() -> None:
+    sim = ClothSim([rectangle(0.9, 0.7), rectangle(0.45, 0.45, resolution=40)])
+    for c in range(2):
+        x = sim.positions(c).copy()
+        x[:, 2] += 0.15
+        sim.set_positions(c, x)
+    sim.step(150)
+    for c in range(2):
+        assert sim.positions(c)[:, 2].max() < 0.01  # on the table
+        assert 0.98 <= coverage(sim, c) <= 1.02
+        assert edge_strain(sim, c).mean() < 0.02
+        assert sim.kinetic_speed(c) < 0.05
+
+
+def test_cloth_falling_onto_itself_does_not_interpenetrate() -> None:
+    a = rectangle(0.6, 0.6, resolution=30)
+    thick = ClothSim([a]).thickness[0]
+    counts = {}
+    for collide in (True, False):
+        sim = ClothSim([a], SimConfig(self_collision=collide))
+        crumple(sim, [5])
+        counts[collide] = close_pairs(sim, 0, 0.5 * thick)
+    assert counts[True] == 0
+    assert counts[False] > 5  # the check would see it: without self-collision layers overlap
+
+
+def test_same_seed_same_positions_bit_for_bit() -> None:
+    a, b = rectangle(0.5, 0.4, resolution=24), tshirt(2, resolution=24)
+    alone = ClothSim([b], seeds=[7])
+    crumple(alone, [7])
+    batch = ClothSim([a, b], seeds=[3, 7])
+    crumple(batch, [3, 7])
+    again = ClothSim([a, b], seeds=[3, 7])
+    crumple(again, [3, 7])
+    assert np.array_equal(batch.positions(0), again.positions(0))
+    assert np.array_equal(batch.positions(1), again.positions(1))
+    assert np.array_equal(alone.positions(0), batch.positions(1))  # the batch does not matter
+    other = ClothSim([b], seeds=[8])
+    crumple(other, [8])
+    assert not np.allclose(other.positions(0), alone.positions(0))
+
+
+def test_two_pinned_corners_lift_the_cloth_and_release_drops_it() -> None:
+    sim = ClothSim([rectangle(0.8, 0.8, resolution=40)])
+    idx = scenes.near_corners(sim, 0)
+    x = sim.positions(0)
+    for g, i in enumerate(idx):
+        assert sim.grasp(0, g, x[i], radius=0.03) >= 1
+    y = float(x[idx[0], 1])
+    scenes.move_grippers(sim, 0, {0: (-0.4, y, 1.2), 1: (0.4, y, 1.2)}, speed=0.8)
+    sim.step(100)
+    z = sim.positions(0)[:, 2]
+    assert z.min() > 0.2  # all of it hangs in the air
+    assert z.max() == pytest.approx(1.2, abs=0.02)
+    # One XPBD iteration per substep stretches the edges right at the pins most (known,
+    # local); the cloth as a whole keeps its length.
+    strain = edge_strain(sim, tension_only=True)
+    assert np.percentile(strain, 99) < 0.08 and strain.max() < 0.3
+    for g in range(2):
+        sim.release(0, g)
+        assert sim.holding(0, g) == 0
+    sim.step(70)
+    assert sim.positions(0)[:, 2].max() < 0.45  # falling
+    sim.step(80)
+    assert sim.positions(0)[:, 2].max() < 0.1  # on the table
+
+
+def _blow_half_folded(yaw: float) -> tuple[float, float]:
+    sim = ClothSim([rectangle(0.9, 0.9, resolution=40)])
+    scenes.fold_in_half(sim, 0)
+    scenes.hold_near_edge(sim, 0, height=0.10, width=0.82)
+    before = coverage(sim)
+    scenes.aim_blower(sim, 0, yaw=yaw)
+    sim.step(250)
+    sim.set_blower(0, on=False)
+    y = sim.gripper_position(0, 0)[1]
+    scenes.move_grippers(sim, 0, {0: (-0.41, y + 0.05, 0.02), 1: (0.41, y + 0.05, 0.02)}, 0.5)
+    for g in range(2):
+        sim.release(0, g)
+    sim.step(150)
+    return before, coverage(sim)
+
+
+def test_blower_unfolds_a_half_folded_cloth() -> None:
+    before, after = _blow_half_folded(yaw=0.0)
+    assert before < 0.55
+    assert after > before + 0.12
+
+
+def test_blower_aimed_away_does_nothing() -> None:
+    before, after = _blow_half_folded(yaw=math.pi)
+    assert abs(after - before) < 0.03
+
+
+def _jet_force(distance: float, tilt_deg: float = 0.0, speed: float = 5.0, frames: int = 60):
+    """Mean air force (N) on a 1.6 m pinned square sheet facing a horizontal jet."""
+    sheet = rectangle(1.6, 1.6, resolution=48)
+    air = AirConfig(thrust_n=1.0, exit_speed=speed, lifetime=max(0.3, 3 * distance / speed))
+    sim = ClothSim([sheet], SimConfig(self_collision=False), air)
+    p = sheet.mesh.pattern
+    t = math.radians(tilt_deg)
+    # Vertical sheet in the x-z plane at y = distance, turned by ``tilt`` about z.
+    x = np.stack([p[:, 0] * math.cos(t), distance + p[:, 0] * math.sin(t), 1.0 + p[:, 1]], 1)
+    sim.set_positions(0, x)
+    sim.w[:] = 0.0  # pinned everywhere: a rigid plate
+    sim.set_blower(0, on=True, position=(0.0, 0.0, 1.0), yaw=0.0, pitch=0.0, snap=True)
+    sim.step(int(math.ceil(2 * distance / (speed * sim.config.dt))) + 5)
+    total = np.zeros(3)
+    escaped = 0
+    for _ in range(frames):
+        sim.step()
+        total += sim.air_force(0).sum(axis=0)
+        a = sim.air_particles(0)
+        normal = np.array([-math.sin(t), math.cos(t), 0.0])
+        escaped += int(((a - [0, distance, 1.0]) @ normal > 0.01).sum())
+    return total / frames, escaped
+
+
+@pytest.mark.parametrize("distance", [0.2, 0.6])
+def test_jet_on_a_large_plate_pushes_with_its_thrust(distance: float) -> None:
+    force, escaped = _jet_force(distance)
+    assert force[1] == pytest.approx(1.0, rel=0.2)
+    assert escaped == 0
+
+
+def test_jet_never_pushes_more_than_twice_its_thrust() -> None:
+    for tilt in (0.0, 30.0, 60.0, 80.0):
+        force, _ = _jet_force(0.4, tilt_deg=tilt, frames=30)
+        assert np.linalg.norm(force) <= 2.0
+
+
+def test_fast_air_cannot_pass_through_the_cloth() -> None:
+    force, escaped = _jet_force(0.3, speed=50.0, frames=30)  # 10 x the default speed
+    assert escaped == 0
+    assert force[1] == pytest.approx(1.0, rel=0.2)
+
+
+@pytest.mark.parametrize("make", [tshirt, dress])
+def test_garment_layers_stay_sewn_after_a_crumple(make) -> None:
+    asset = make(4, resolution=32)
+    sim = ClothSim([asset])
+    crumple(sim, [4])
+    mesh = asset.mesh
+    strain = edge_strain(sim, tension_only=True)
+    at_seam = (mesh.layer[mesh.stretch] == SEAM).any(axis=1)
+    # No seam tore open. (A particle squeezed between two layers in a fold tighter than two
+    # collision thicknesses can keep one edge stretched: the percentile, not the max.)
+    assert np.percentile(strain, 99) < 0.15
+    assert np.median(strain[at_seam]) < 0.03 and np.percentile(strain[at_seam], 95) < 0.15
+    # Every front particle stays near its back twin (same pattern point): the panels are sewn,
+    # so the two layers cannot drift apart.
+    x = sim.positions(0)
+    front = np.nonzero(mesh.layer == FRONT)[0]
+    back = np.nonzero(mesh.layer == BACK)[0]
+    key = {tuple(np.round(mesh.pattern[i], 6)): i for i in back}
+    pairs = [
+        (i, key[tuple(np.round(mesh.pattern[i], 6))])
+        for i in front
+        if tuple(np.round(mesh.pattern[i], 6)) in key
+    ]
+    sep = np.array([np.linalg.norm(x[i] - x[j]) for i, j in pairs])
+    garment = np.linalg.norm(np.ptp(mesh.pattern, axis=0))
+    assert np.median(sep) < 0.5 * garment
+    assert close_pairs(sim, 0, 0.5 * sim.thickness[0]) == 0
