@@ -140,7 +140,6 @@ class ClothSim:
         self._pin_off = np.zeros_like(self.x)
         self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
         self._grip_to = np.zeros((nc, MAX_GRIPPERS, 3))
-        self._grip_held = np.zeros((nc, MAX_GRIPPERS), bool)
         self.spacing = np.array([a.mesh.spacing for a in self.assets])
         # Keep the collision distance below half the spacing: neighbouring triangles of one
         # sheet must never count as touching.
@@ -303,7 +302,6 @@ class ClothSim:
         self.w[idx] = 0.0
         self._grip_from[c, g] = p
         self._grip_to[c, g] = p
-        self._grip_held[c, g] = free.size > 0
         return int(free.size)
 
     def move_gripper(self, c: int, g: int, target: npt.ArrayLike) -> None:
@@ -332,7 +330,6 @@ class ClothSim:
         idx = np.nonzero(self.pin_g[sl] == g)[0] + sl.start
         self.pin_g[idx] = -1
         self.w[idx] = self._w_base[idx]
-        self._grip_held[c, g] = False
 
     # ---------------------------------------------------------------- blower
     def set_blower(

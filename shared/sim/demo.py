@@ -15,7 +15,6 @@ stays in the middle facing forward (the paper's fixed blow).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -220,42 +219,20 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
         p0, p1 = sim.gripper_position(0, 0), sim.gripper_position(0, 1)
         half = 0.5 * min(float(np.linalg.norm((p1 - p0)[:2])), MAX_WIDTH)
         left, right = (0, 1) if p0[0] <= p1[0] else (1, 0)
-        scenes.move_grippers(
-            sim,
-            0,
-            {
-                left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-                right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-            },
-            ARM_SPEED,
-            film,
-        )
+
+        def hold_at(half: float, y: float, z: float, speed: float) -> None:
+            """Both grippers to (+-half, y, z), symmetric about x = 0."""
+            scenes.move_grippers(sim, 0, {left: (-half, y, z), right: (half, y, z)}, speed, film)
+
+        hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, ARM_SPEED)
         mark("lifted")
         # Stretch with the front camera: widen 2 cm at a time until the top edge is straight.
         while half < 0.5 * MAX_WIDTH and _top_sag(film.cams, sim) > 0.015:
             half = min(half + 0.01, 0.5 * MAX_WIDTH)
-            scenes.move_grippers(
-                sim,
-                0,
-                {
-                    left: (-half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-                    right: (half, GRIPPER_LINE_Y, LIFT_HEIGHT),
-                },
-                0.2,
-                film,
-            )
+            hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, 0.2)
         sim.step(20)
         mark("stretched")
-        scenes.move_grippers(
-            sim,
-            0,
-            {
-                left: (-half, GRIPPER_LINE_Y, HOLD_HEIGHT),
-                right: (half, GRIPPER_LINE_Y, HOLD_HEIGHT),
-            },
-            ARM_SPEED,
-            film,
-        )
+        hold_at(half, GRIPPER_LINE_Y, HOLD_HEIGHT, ARM_SPEED)
         mark("lowered")
         scenes.aim_blower(sim, 0, x=0.0, yaw=0.0)
         for k in range(NUM_BLOWS):
@@ -265,16 +242,7 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
             mark(f"blow {k + 1}")
         sim.set_blower(0, on=False)
         # Place: lower to 2 cm while moving 5 cm forward, release, settle.
-        scenes.move_grippers(
-            sim,
-            0,
-            {
-                left: (-half, GRIPPER_LINE_Y + 0.05, 0.02),
-                right: (half, GRIPPER_LINE_Y + 0.05, 0.02),
-            },
-            ARM_SPEED,
-            film,
-        )
+        hold_at(half, GRIPPER_LINE_Y + 0.05, 0.02, ARM_SPEED)
         for g in range(2):
             sim.release(0, g)
         for _ in range(300):
@@ -308,6 +276,3 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
         )
     )
     return result
-
-
-__all__ = ["DemoConfig", "DemoResult", "heuristic_grasp_points", "math", "run_demo"]
