@@ -91,7 +91,7 @@ class ClothSim:
         self.p_range[1:, 0] = self.p_range[:-1, 1]
         n = int(self.p_range[-1, 1])
 
-        xs, ms, tris, ci, cj, crest, calpha, nbr_off, nbr = [], [], [], [], [], [], [], [0], []
+        xs, ms, tris, ci, cj, crest, calpha, excl_off, excl = [], [], [], [], [], [], [], [0], []
         self.k_range = np.zeros((nc, 2), np.int64)
         self.t_range = np.zeros((nc, 2), np.int64)
         k_total = t_total = 0
@@ -117,14 +117,15 @@ class ClothSim:
             k_total += nk
             self.t_range[c] = (t_total, t_total + len(mesh.triangles))
             t_total += len(mesh.triangles)
-            o, idx = mesh.neighbours()
-            nbr_off.extend((o[1:] + nbr_off[-1]).tolist())
-            nbr.append(idx.astype(np.int64) + off)
+            o, idx = mesh.collision_exclusions()
+            excl_off.extend((o[1:] + excl_off[-1]).tolist())
+            excl.append(idx + off)
 
         self.x = np.ascontiguousarray(np.concatenate(xs))
         self.v = np.zeros_like(self.x)
         self._xp = np.zeros_like(self.x)
         self._x_build = np.full_like(self.x, 1e9)
+        self._pmargin = np.zeros(n)
         self.mass = np.concatenate(ms)
         self._w_base = 1.0 / self.mass
         self.w = self._w_base.copy()
@@ -134,8 +135,8 @@ class ClothSim:
         self.tri = np.ascontiguousarray(np.concatenate(tris))
         self._ci, self._cj = np.concatenate(ci), np.concatenate(cj)
         self._crest, self._calpha = np.concatenate(crest), np.concatenate(calpha)
-        self._nbr_off = np.asarray(nbr_off, np.int64)
-        self._nbr = np.concatenate(nbr)
+        self._excl_off = np.asarray(excl_off, np.int64)
+        self._excl = np.concatenate(excl)
         self.pin_g = np.full(n, -1, np.int64)
         self._pin_off = np.zeros_like(self.x)
         self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
@@ -175,6 +176,8 @@ class ClothSim:
         self._fp[K.FP_TABLE] = cfg.table_offset
         self._fp[K.FP_MAX_SPEED] = cfg.max_speed
         self._fp[K.FP_MARGIN] = cfg.collision_margin
+        self._fp[K.FP_MARGIN_MAX] = cfg.collision_margin_max
+        self._fp[K.FP_LOOKAHEAD] = cfg.collision_lookahead
         self._fp[K.FP_AIR_THRUST] = air.thrust_n
         self._fp[K.FP_AIR_SPEED] = air.exit_speed
         self._fp[K.FP_AIR_SIGMA] = air.angular_sigma
@@ -389,6 +392,7 @@ class ClothSim:
                 self.v,
                 self._xp,
                 self._x_build,
+                self._pmargin,
                 self.w,
                 self.f_ext,
                 self.f_air,
@@ -401,8 +405,8 @@ class ClothSim:
                 self.tri,
                 self.t_range,
                 self.p_range,
-                self._nbr_off,
-                self._nbr,
+                self._excl_off,
+                self._excl,
                 self.pin_g,
                 self._pin_off,
                 self._grip_from,

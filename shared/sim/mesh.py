@@ -130,6 +130,19 @@ class ClothMesh:
         np.cumsum(counts, out=offsets[1:])
         return offsets, both[:, 1].astype(np.int32)
 
+    def collision_exclusions(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """CSR (offsets (T+1,), indices) of the particles that never collide with each triangle:
+        its vertices and their stretch and shear neighbours (they touch it through the sheet)."""
+        off, idx = self.neighbours()
+        groups = []
+        for tri in self.triangles:
+            near = [tri] + [idx[off[q] : off[q + 1]] for q in tri]
+            groups.append(np.unique(np.concatenate(near)))
+        counts = np.array([len(g) for g in groups], dtype=np.int64)
+        offsets = np.zeros(len(groups) + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        return offsets, np.concatenate(groups).astype(np.int64)
+
     @classmethod
     def from_triangles(
         cls,
