@@ -125,7 +125,6 @@ class ClothSim:
         self.v = np.zeros_like(self.x)
         self._xp = np.zeros_like(self.x)
         self._x_build = np.full_like(self.x, 1e9)
-        self._pmargin = np.zeros(n)
         self.mass = np.concatenate(ms)
         self._w_base = 1.0 / self.mass
         self.w = self._w_base.copy()
@@ -176,8 +175,6 @@ class ClothSim:
         self._fp[K.FP_TABLE] = cfg.table_offset
         self._fp[K.FP_MAX_SPEED] = cfg.max_speed
         self._fp[K.FP_MARGIN] = cfg.collision_margin
-        self._fp[K.FP_MARGIN_MAX] = cfg.collision_margin_max
-        self._fp[K.FP_LOOKAHEAD] = cfg.collision_lookahead
         self._fp[K.FP_AIR_THRUST] = air.thrust_n
         self._fp[K.FP_AIR_SPEED] = air.exit_speed
         self._fp[K.FP_AIR_SIGMA] = air.angular_sigma
@@ -392,7 +389,6 @@ class ClothSim:
                 self.v,
                 self._xp,
                 self._x_build,
-                self._pmargin,
                 self.w,
                 self.f_ext,
                 self.f_air,

@@ -89,17 +89,10 @@ class SimConfig:
     thickness: float = 0.008
     """Self-collision distance between a particle and another layer's triangle, in m; capped at
     0.45 x the particle spacing so that neighbouring triangles of one sheet never collide."""
-    collision_margin: float = 0.5
-    """Smallest per-particle margin of the self-collision candidate list, in collision
-    thicknesses. Each particle may move its margin (relative to the cloth's mean motion) before
-    the list is rebuilt; a pair is tracked while the particle is within thickness + both
-    margins of the triangle."""
-    collision_margin_max: float = 3.0
-    """Largest per-particle margin, in collision thicknesses."""
-    collision_lookahead: float = 1.0
-    """A particle's margin covers this many frames of its current speed (relative to the
-    cloth's mean motion), within [collision_margin, collision_margin_max]: a fast flapping edge
-    gets a wide margin instead of forcing a rebuild every substep."""
+    collision_margin: float = 1.0
+    """Verlet margin of the self-collision candidate list, in collision thicknesses: pairs
+    within (1 + margin) thicknesses are tracked, and the list is rebuilt once particles have
+    moved half a margin relative to the cloth's mean motion."""
     table_offset: float = 0.003
     """Height of cloth particles resting on the table, in m (half a thick fabric)."""
     self_collision: bool = True
@@ -122,13 +115,6 @@ class SimConfig:
         check_range("SimConfig.self_friction", self.self_friction, lo=0.0, hi=5.0)
         check_range("SimConfig.thickness", self.thickness, lo=0.0005, hi=0.05)
         check_range("SimConfig.collision_margin", self.collision_margin, lo=0.1, hi=10.0)
-        check_range(
-            "SimConfig.collision_margin_max",
-            self.collision_margin_max,
-            lo=self.collision_margin,
-            hi=20.0,
-        )
-        check_range("SimConfig.collision_lookahead", self.collision_lookahead, lo=0.0, hi=10.0)
         check_range("SimConfig.table_offset", self.table_offset, lo=0.0, hi=0.05)
         check_range("SimConfig.max_speed", self.max_speed, lo=0.1, hi=1000.0)
 

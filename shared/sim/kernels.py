@@ -26,8 +26,8 @@ FP_DT, FP_GRAVITY, FP_DAMPING, FP_DRAG, FP_FRICTION, FP_SELF_FRICTION = 0, 1, 2,
 FP_TABLE, FP_MAX_SPEED = 6, 7
 FP_AIR_THRUST, FP_AIR_SPEED, FP_AIR_SIGMA, FP_AIR_LIFE, FP_AIR_RADIUS = 8, 9, 10, 11, 12
 FP_AIR_E_CLOTH, FP_AIR_KEEP_T, FP_AIR_E_TABLE, FP_AIR_STEP_M, FP_AIR_STEP_RAD = 13, 14, 15, 16, 17
-FP_MARGIN, FP_MARGIN_MAX, FP_LOOKAHEAD = 18, 19, 20
-NUM_FP = 21
+FP_MARGIN = 18
+NUM_FP = 19
 # Indices into the int parameter vector ``ip``.
 IP_SUBSTEPS, IP_ITERATIONS, IP_SELF_COLLISION, IP_AIR_EMIT, IP_AIR_BOUNCES = 0, 1, 2, 3, 4
 NUM_IP = 5
@@ -113,44 +113,6 @@ def _point_triangle_dist2(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     return q0 * q0 + q1 * q1 + q2 * q2
 
 
-@nb.njit(cache=True, inline="always")
-def _closest_bary(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
-    """Barycentric weights (u, v, w) of the point of triangle abc closest to p (Ericson)."""
-    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
-    ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
-    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
-    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
-    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
-    if d1 <= 0.0 and d2 <= 0.0:
-        return 1.0, 0.0, 0.0
-    bp0, bp1, bp2 = p0 - b0, p1 - b1, p2 - b2
-    d3 = ab0 * bp0 + ab1 * bp1 + ab2 * bp2
-    d4 = ac0 * bp0 + ac1 * bp1 + ac2 * bp2
-    if d3 >= 0.0 and d4 <= d3:
-        return 0.0, 1.0, 0.0
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        t = d1 / (d1 - d3)
-        return 1.0 - t, t, 0.0
-    cp0, cp1, cp2 = p0 - c0, p1 - c1, p2 - c2
-    d5 = ab0 * cp0 + ab1 * cp1 + ab2 * cp2
-    d6 = ac0 * cp0 + ac1 * cp1 + ac2 * cp2
-    if d6 >= 0.0 and d5 <= d6:
-        return 0.0, 0.0, 1.0
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        t = d2 / (d2 - d6)
-        return 1.0 - t, 0.0, t
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return 0.0, 1.0 - t, t
-    den = 1.0 / (va + vb + vc)
-    v = vb * den
-    w = vc * den
-    return 1.0 - v - w, v, w
-
-
 @nb.njit(cache=True)
 def _tri_cells(x, a, b, d, inflate, inv):
     """Integer cell range (lo0, lo1, lo2, hi0, hi1, hi2) of a triangle's inflated box."""
@@ -204,61 +166,27 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
 def _rebuild_pairs(
-    c,
-    x,
-    v,
-    tri,
-    t_range,
-    p_range,
-    excl_off,
-    excl,
-    thick,
-    m_min,
-    m_max,
-    lookahead,
-    pmargin,
-    pair_p,
-    pair_t,
-    pair_side,
-    n_pairs,
-    stats,
+    c, x, tri, t_range, p_range, excl_off, excl, radius, pair_p, pair_t, pair_side, n_pairs, stats
 ):
-    """Candidate (particle, triangle) pairs that may touch before the list is rebuilt.
+    """Candidate (particle, triangle) pairs closer than ``radius``.
 
-    Each particle gets its own margin, what it may move (relative to the cloth's mean motion)
-    before the next rebuild: ``lookahead`` x its speed over one frame, within [m_min, m_max]
-    (stored in ``pmargin``; the caller rebuilds once any particle has moved farther). A pair is
-    tracked when the particle is within thick + its margin + the triangle's (its vertices'
-    largest) of the triangle, so that no untracked pair can come within ``thick`` first.
-
-    Particles are counting-sorted into a dense grid with z the fastest index, each into every
-    cell its margin box touches, so a column of cells is one contiguous run; each triangle reads
-    the runs under its box inflated by thick + its margin and tests the particles there (once
-    each, against the exact per-pair radius): off the triangle's plane and beyond each edge's
-    line by less than that radius, not the triangle's own vertex nor a neighbour of one
-    (``excl``, marked seen up front), and within the radius of the triangle.
+    Particles are counting-sorted into a dense grid over the cloth's bounding box with z the
+    fastest index, so the particles of a column of cells are one contiguous run. Each triangle
+    marks its own vertices and their neighbours (``excl``: they touch it through the sheet) as
+    seen, then reads, for every (x, y) cell under its box inflated by ``radius``, the run of
+    cells the box spans in z, and keeps the particles there that are off its plane and beyond
+    each of its edges' lines by less than ``radius`` and within ``radius`` of it.
     """
     p0, p1 = p_range[c, 0], p_range[c, 1]
     t0, t1 = t_range[c, 0], t_range[c, 1]
     np_ = p1 - p0
-    dt = lookahead
-    mv0 = mv1 = mv2 = 0.0
-    for i in range(p0, p1):
-        mv0 += v[i, 0]
-        mv1 += v[i, 1]
-        mv2 += v[i, 2]
-    mv0, mv1, mv2 = mv0 / np_, mv1 / np_, mv2 / np_
     lo0 = lo1 = lo2 = 1e30
     hi0 = hi1 = hi2 = -1e30
     for i in range(p0, p1):
-        sp = math.sqrt((v[i, 0] - mv0) ** 2 + (v[i, 1] - mv1) ** 2 + (v[i, 2] - mv2) ** 2)
-        pmargin[i] = min(max(sp * dt, m_min), m_max)
         lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
         lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
         lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
-    lo0, lo1, lo2 = lo0 - m_max, lo1 - m_max, lo2 - m_max
-    hi0, hi1, hi2 = hi0 + m_max, hi1 + m_max, hi2 + m_max
-    cell = 2.0 * (thick + m_min)
+    cell = 2.0 * radius
     # Bound the grid's size: a cloth spread over a huge box just gets coarser cells.
     while ((hi0 - lo0) / cell + 1) * ((hi1 - lo1) / cell + 1) * (
         (hi2 - lo2) / cell + 1
@@ -269,50 +197,65 @@ def _rebuild_pairs(
     g1 = int((hi1 - lo1) * inv) + 1
     g2 = int((hi2 - lo2) * inv) + 1
     ncell = g0 * g1 * g2
+    pcell = np.empty(np_, np.int64)
     pstart = np.zeros(ncell + 1, np.int64)
-    n_ins = 0
-    for i in range(p0, p1):
-        m = pmargin[i] - m_min  # zero for most: those go into their own cell only
-        for k0 in range(int((x[i, 0] - m - lo0) * inv), int((x[i, 0] + m - lo0) * inv) + 1):
-            for k1 in range(int((x[i, 1] - m - lo1) * inv), int((x[i, 1] + m - lo1) * inv) + 1):
-                kb = (k0 * g1 + k1) * g2
-                for k2 in range(int((x[i, 2] - m - lo2) * inv), int((x[i, 2] + m - lo2) * inv) + 1):
-                    pstart[kb + k2 + 1] += 1
-                    n_ins += 1
+    for i in range(np_):
+        k = (
+            min(int((x[p0 + i, 0] - lo0) * inv), g0 - 1) * g1
+            + min(int((x[p0 + i, 1] - lo1) * inv), g1 - 1)
+        ) * g2 + min(int((x[p0 + i, 2] - lo2) * inv), g2 - 1)
+        pcell[i] = k
+        pstart[k + 1] += 1
     for k in range(ncell):
         pstart[k + 1] += pstart[k]
     pfill = pstart[:-1].copy()
-    psorted = np.empty(n_ins, np.int64)
-    for i in range(p0, p1):
-        m = pmargin[i] - m_min
-        for k0 in range(int((x[i, 0] - m - lo0) * inv), int((x[i, 0] + m - lo0) * inv) + 1):
-            for k1 in range(int((x[i, 1] - m - lo1) * inv), int((x[i, 1] + m - lo1) * inv) + 1):
-                kb = (k0 * g1 + k1) * g2
-                for k2 in range(int((x[i, 2] - m - lo2) * inv), int((x[i, 2] + m - lo2) * inv) + 1):
-                    psorted[pfill[kb + k2]] = i
-                    pfill[kb + k2] += 1
+    psorted = np.empty(np_, np.int64)
+    for i in range(np_):
+        psorted[pfill[pcell[i]]] = p0 + i
+        pfill[pcell[i]] += 1
     seen = np.full(np_, -1, np.int64)
     cap = pair_p.shape[1]
     n = 0
     overflow = 0
+    r2max = radius * radius
     for t in range(t0, t1):
         a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
         a0, a1, a2 = x[a, 0], x[a, 1], x[a, 2]
         b0, b1, b2 = x[b, 0], x[b, 1], x[b, 2]
         d0, d1, d2 = x[d, 0], x[d, 1], x[d, 2]
-        rt = thick + max(pmargin[a], pmargin[b], pmargin[d])
-        rq = rt + m_min  # the query box: the rest of a particle's margin is in its insertion
-        c0lo = max(int((min(a0, b0, d0) - rq - lo0) * inv), 0)
-        c1lo = max(int((min(a1, b1, d1) - rq - lo1) * inv), 0)
-        c2lo = max(int((min(a2, b2, d2) - rq - lo2) * inv), 0)
-        c0hi = min(int((max(a0, b0, d0) + rq - lo0) * inv), g0 - 1)
-        c1hi = min(int((max(a1, b1, d1) + rq - lo1) * inv), g1 - 1)
-        c2hi = min(int((max(a2, b2, d2) + rq - lo2) * inv), g2 - 1)
-        ready = dead = False
-        # The triangle's vertices and their neighbours never pair with it: mark them seen.
+        c0lo = max(int((min(a0, b0, d0) - radius - lo0) * inv), 0)
+        c1lo = max(int((min(a1, b1, d1) - radius - lo1) * inv), 0)
+        c2lo = max(int((min(a2, b2, d2) - radius - lo2) * inv), 0)
+        c0hi = min(int((max(a0, b0, d0) + radius - lo0) * inv), g0 - 1)
+        c1hi = min(int((max(a1, b1, d1) + radius - lo1) * inv), g1 - 1)
+        c2hi = min(int((max(a2, b2, d2) + radius - lo2) * inv), g2 - 1)
+        if c0hi < c0lo or c1hi < c1lo or c2hi < c2lo:
+            continue
+        # The triangle's unit normal and its edges' in-plane outward normals (a->b, b->d,
+        # d->a: edge x normal).
+        e10, e11, e12 = b0 - a0, b1 - a1, b2 - a2
+        e20, e21, e22 = d0 - a0, d1 - a1, d2 - a2
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if ln < 1e-14:
+            continue  # degenerate now: no candidates this time
+        n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
+        u0, u1, u2 = e11 * n2 - e12 * n1, e12 * n0 - e10 * n2, e10 * n1 - e11 * n0
+        f0, f1, f2 = d0 - b0, d1 - b1, d2 - b2
+        v0, v1, v2 = f1 * n2 - f2 * n1, f2 * n0 - f0 * n2, f0 * n1 - f1 * n0
+        z0, z1, z2 = e22 * n1 - e21 * n2, e20 * n2 - e22 * n0, e21 * n0 - e20 * n1
+        lu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        lv = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        lz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+        if lu < 1e-12 or lv < 1e-12 or lz < 1e-12:
+            continue
+        u0, u1, u2 = u0 / lu, u1 / lu, u2 / lu
+        v0, v1, v2 = v0 / lv, v1 / lv, v2 / lv
+        z0, z1, z2 = z0 / lz, z1 / lz, z2 / lz
         for q in range(excl_off[t], excl_off[t + 1]):
             seen[excl[q] - p0] = t
-        n0 = n1 = n2 = u0 = u1 = u2 = v0 = v1 = v2 = z0 = z1 = z2 = 0.0
         for k0 in range(c0lo, c0hi + 1):
             for k1 in range(c1lo, c1hi + 1):
                 kb = (k0 * g1 + k1) * g2
@@ -320,50 +263,21 @@ def _rebuild_pairs(
                     i = psorted[q]
                     if seen[i - p0] == t:
                         continue
-                    seen[i - p0] = t
-                    if not ready:
-                        # The triangle's unit normal and its edges' in-plane outward normals
-                        # (a->b, b->d, d->a), computed once it has a candidate.
-                        e10, e11, e12 = b0 - a0, b1 - a1, b2 - a2
-                        e20, e21, e22 = d0 - a0, d1 - a1, d2 - a2
-                        n0 = e11 * e22 - e12 * e21
-                        n1 = e12 * e20 - e10 * e22
-                        n2 = e10 * e21 - e11 * e20
-                        ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-                        if ln < 1e-14:
-                            dead = True  # degenerate now: no candidates this time
-                            break
-                        n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
-                        u0, u1, u2 = e11 * n2 - e12 * n1, e12 * n0 - e10 * n2, e10 * n1 - e11 * n0
-                        f0, f1, f2 = d0 - b0, d1 - b1, d2 - b2
-                        v0, v1, v2 = f1 * n2 - f2 * n1, f2 * n0 - f0 * n2, f0 * n1 - f1 * n0
-                        z0, z1, z2 = e22 * n1 - e21 * n2, e20 * n2 - e22 * n0, e21 * n0 - e20 * n1
-                        lu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
-                        lv = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-                        lz = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
-                        if lu < 1e-12 or lv < 1e-12 or lz < 1e-12:
-                            dead = True
-                            break
-                        u0, u1, u2 = u0 / lu, u1 / lu, u2 / lu
-                        v0, v1, v2 = v0 / lv, v1 / lv, v2 / lv
-                        z0, z1, z2 = z0 / lz, z1 / lz, z2 / lz
-                        ready = True
-                    r = rt + pmargin[i]
                     xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
                     r0, r1, r2 = xi0 - a0, xi1 - a1, xi2 - a2
                     s = n0 * r0 + n1 * r1 + n2 * r2
-                    if abs(s) > r:
+                    if abs(s) > radius:
                         continue
-                    # Farther than r beyond an edge's line: not within r of the triangle.
-                    if u0 * r0 + u1 * r1 + u2 * r2 > r:
+                    # Farther than radius beyond an edge's line: not within radius of it.
+                    if u0 * r0 + u1 * r1 + u2 * r2 > radius:
                         continue
-                    if v0 * (xi0 - b0) + v1 * (xi1 - b1) + v2 * (xi2 - b2) > r:
+                    if v0 * (xi0 - b0) + v1 * (xi1 - b1) + v2 * (xi2 - b2) > radius:
                         continue
-                    if z0 * r0 + z1 * r1 + z2 * r2 > r:
+                    if z0 * r0 + z1 * r1 + z2 * r2 > radius:
                         continue
                     if (
                         _point_triangle_dist2(xi0, xi1, xi2, a0, a1, a2, b0, b1, b2, d0, d1, d2)
-                        > r * r
+                        > r2max
                     ):
                         continue
                     if n >= cap:
@@ -373,10 +287,6 @@ def _rebuild_pairs(
                     pair_t[c, n] = t
                     pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
                     n += 1
-                if dead:
-                    break
-            if dead:
-                break
     n_pairs[c] = n
     stats[c, ST_REBUILDS] += 1
     stats[c, ST_PAIRS] = n
@@ -384,10 +294,10 @@ def _rebuild_pairs(
 
 
 @nb.njit(cache=True)
-def _triangle_planes(xp, tri, t0, t1, tn):
-    """Unit normal and plane offset of triangles t0:t1 (tn[t - t0] = n0, n1, n2, n.a; a zero
-    normal marks a degenerate triangle)."""
-    for t in range(t0, t1):
+def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_side, n_pairs):
+    for k in range(n_pairs[c]):
+        i = pair_p[c, k]
+        t = pair_t[c, k]
         a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
         e10, e11, e12 = xp[b, 0] - xp[a, 0], xp[b, 1] - xp[a, 1], xp[b, 2] - xp[a, 2]
         e20, e21, e22 = xp[d, 0] - xp[a, 0], xp[d, 1] - xp[a, 1], xp[d, 2] - xp[a, 2]
@@ -395,36 +305,16 @@ def _triangle_planes(xp, tri, t0, t1, tn):
         n1 = e12 * e20 - e10 * e22
         n2 = e10 * e21 - e11 * e20
         ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-        tc = t - t0
         if ln < 1e-14:
-            tn[tc, 0] = tn[tc, 1] = tn[tc, 2] = tn[tc, 3] = 0.0
             continue
-        n0, n1, n2 = n0 / ln, n1 / ln, n2 / ln
-        tn[tc, 0], tn[tc, 1], tn[tc, 2] = n0, n1, n2
-        tn[tc, 3] = n0 * xp[a, 0] + n1 * xp[a, 1] + n2 * xp[a, 2]
-
-
-@nb.njit(cache=True)
-def _solve_self_collision(
-    c, x, xp, w, tri, t0, tn, thickness, mu, pair_p, pair_t, pair_side, n_pairs
-):
-    """One pass over the candidate pairs: push a particle that is closer than ``thickness`` to
-    its triangle (on the side it was on) back out, with Coulomb friction. The triangles' planes
-    ``tn`` are those at the start of the pass."""
-    for k in range(n_pairs[c]):
-        i = pair_p[c, k]
-        t = pair_t[c, k]
-        tc = t - t0
-        n0, n1, n2 = tn[tc, 0], tn[tc, 1], tn[tc, 2]
-        dist = n0 * xp[i, 0] + n1 * xp[i, 1] + n2 * xp[i, 2] - tn[tc, 3]
-        side = pair_side[c, k]
-        if side * dist >= thickness or (n0 == 0.0 and n1 == 0.0 and n2 == 0.0):
-            continue  # clear of the plane on its own side (the usual case): nothing to do
-        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
-        e10, e11, e12 = xp[b, 0] - xp[a, 0], xp[b, 1] - xp[a, 1], xp[b, 2] - xp[a, 2]
-        e20, e21, e22 = xp[d, 0] - xp[a, 0], xp[d, 1] - xp[a, 1], xp[d, 2] - xp[a, 2]
+        n0 /= ln
+        n1 /= ln
+        n2 /= ln
         r0, r1, r2 = xp[i, 0] - xp[a, 0], xp[i, 1] - xp[a, 1], xp[i, 2] - xp[a, 2]
         dist = r0 * n0 + r1 * n1 + r2 * n2
+        side = pair_side[c, k]
+        if side * dist >= thickness:
+            continue  # clear, on its own side (the usual case): no contact, no side change
         # Barycentric coordinates of the particle's projection onto the triangle's plane.
         q0, q1, q2 = r0 - dist * n0, r1 - dist * n1, r2 - dist * n2
         d00 = e10 * e10 + e11 * e11 + e12 * e12
@@ -439,39 +329,8 @@ def _solve_self_collision(
         bw = (d00 * d21 - d01 * d20) / den
         bu = 1.0 - bv - bw
         if bu < -0.05 or bv < -0.05 or bw < -0.05:
-            # Outside the triangle's prism the particle may change sides; it still keeps
-            # ``thickness`` from the triangle's nearest edge or corner (an open hem or neckline
-            # has no neighbouring triangle to catch it).
+            # Outside the triangle's prism: no contact, and the particle may change sides.
             pair_side[c, k] = 1.0 if dist >= 0.0 else -1.0
-            cu, cv, cw = _closest_bary(
-                xp[i, 0], xp[i, 1], xp[i, 2],
-                xp[a, 0], xp[a, 1], xp[a, 2],
-                xp[b, 0], xp[b, 1], xp[b, 2],
-                xp[d, 0], xp[d, 1], xp[d, 2],
-            )  # fmt: skip
-            g0 = xp[i, 0] - (cu * xp[a, 0] + cv * xp[b, 0] + cw * xp[d, 0])
-            g1 = xp[i, 1] - (cu * xp[a, 1] + cv * xp[b, 1] + cw * xp[d, 1])
-            g2 = xp[i, 2] - (cu * xp[a, 2] + cv * xp[b, 2] + cw * xp[d, 2])
-            gl = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            if gl >= thickness or gl < 1e-9:
-                continue
-            wsum = w[i] + cu * cu * w[a] + cv * cv * w[b] + cw * cw * w[d]
-            if wsum <= 0.0:
-                continue
-            lam = (thickness - gl) / (wsum * gl)
-            g0, g1, g2 = g0 * lam, g1 * lam, g2 * lam
-            xp[i, 0] += w[i] * g0
-            xp[i, 1] += w[i] * g1
-            xp[i, 2] += w[i] * g2
-            xp[a, 0] -= w[a] * cu * g0
-            xp[a, 1] -= w[a] * cu * g1
-            xp[a, 2] -= w[a] * cu * g2
-            xp[b, 0] -= w[b] * cv * g0
-            xp[b, 1] -= w[b] * cv * g1
-            xp[b, 2] -= w[b] * cv * g2
-            xp[d, 0] -= w[d] * cw * g0
-            xp[d, 1] -= w[d] * cw * g1
-            xp[d, 2] -= w[d] * cw * g2
             continue
         sd = side * dist
         cval = sd - thickness
@@ -799,7 +658,6 @@ def _step_cloth(
     v,
     xp,
     x_build,
-    pmargin,
     w,
     f_ext,
     f_air,
@@ -853,10 +711,8 @@ def _step_cloth(
     table = fp[FP_TABLE]
     vmax = fp[FP_MAX_SPEED]
     thick = thickness[c]
-    m_min = fp[FP_MARGIN] * thick
-    m_max = max(fp[FP_MARGIN_MAX] * thick, m_min)
-    lookahead = fp[FP_LOOKAHEAD] * dt
-    tn = np.empty((t1 - t0, 4))
+    margin = fp[FP_MARGIN] * thick
+    radius = thick + margin
 
     _move_blower(c, nozzle, nozzle_target, fp[FP_AIR_STEP_M], fp[FP_AIR_STEP_RAD])
     for i in range(p0, p1):
@@ -922,47 +778,34 @@ def _step_cloth(
         alpha = (sub + 1.0) / n_sub
         if ip[IP_SELF_COLLISION]:
             if not rebuild[c]:
-                # The candidate list holds every pair that can touch while no particle has
-                # moved farther than its margin relative to the cloth's mean motion: rebuild
-                # before one would (where it is plus one more substep at its speed).
+                # The candidate list depends only on relative positions: rebuild once some
+                # particle has moved half the margin relative to the cloth's mean motion
+                # (then no two particles have moved a full margin relative to each other).
                 m0 = m1 = m2 = 0.0
-                u0 = u1 = u2 = 0.0
                 for i in range(p0, p1):
                     m0 += x[i, 0] - x_build[i, 0]
                     m1 += x[i, 1] - x_build[i, 1]
                     m2 += x[i, 2] - x_build[i, 2]
-                    u0 += v[i, 0]
-                    u1 += v[i, 1]
-                    u2 += v[i, 2]
                 inv_n = 1.0 / (p1 - p0)
                 m0, m1, m2 = m0 * inv_n, m1 * inv_n, m2 * inv_n
-                u0, u1, u2 = u0 * inv_n, u1 * inv_n, u2 * inv_n
+                lim = (0.5 * margin) ** 2
                 for i in range(p0, p1):
                     dx0 = x[i, 0] - x_build[i, 0] - m0
                     dx1 = x[i, 1] - x_build[i, 1] - m1
                     dx2 = x[i, 2] - x_build[i, 2] - m2
-                    du0, du1, du2 = v[i, 0] - u0, v[i, 1] - u1, v[i, 2] - u2
-                    ahead = math.sqrt(dx0 * dx0 + dx1 * dx1 + dx2 * dx2) + h * math.sqrt(
-                        du0 * du0 + du1 * du1 + du2 * du2
-                    )
-                    if ahead > pmargin[i]:
+                    if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
                         rebuild[c] = True
                         break
             if rebuild[c]:
                 _rebuild_pairs(
                     c,
                     x,
-                    v,
                     tri,
                     t_range,
                     p_range,
                     excl_off,
                     excl,
-                    thick,
-                    m_min,
-                    m_max,
-                    lookahead,
-                    pmargin,
+                    radius,
                     pair_p,
                     pair_t,
                     pair_side,
@@ -1020,10 +863,9 @@ def _step_cloth(
                 xp[j, 0] += wj * dl * d0
                 xp[j, 1] += wj * dl * d1
                 xp[j, 2] += wj * dl * d2
-            if ip[IP_SELF_COLLISION] and n_pairs[c] > 0:
-                _triangle_planes(xp, tri, t0, t1, tn)
+            if ip[IP_SELF_COLLISION]:
                 _solve_self_collision(
-                    c, x, xp, w, tri, t0, tn, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
+                    c, x, xp, w, tri, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
                 )
         # Table contact with Coulomb friction (the tangential move is cut by mu x depth).
         for i in range(p0, p1):
@@ -1054,7 +896,6 @@ def step_batch(
     v,
     xp,
     x_build,
-    pmargin,
     w,
     f_ext,
     f_air,
@@ -1102,7 +943,6 @@ def step_batch(
                 v,
                 xp,
                 x_build,
-                pmargin,
                 w,
                 f_ext,
                 f_air,

@@ -136,8 +136,9 @@ class ClothMesh:
         off, idx = self.neighbours()
         groups = []
         for tri in self.triangles:
-            near = [tri] + [idx[off[q] : off[q + 1]] for q in tri]
-            groups.append(np.unique(np.concatenate(near)))
+            groups.append(
+                np.unique(np.concatenate([tri] + [idx[off[q] : off[q + 1]] for q in tri]))
+            )
         counts = np.array([len(g) for g in groups], dtype=np.int64)
         offsets = np.zeros(len(groups) + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
