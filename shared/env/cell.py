@@ -1,0 +1,95 @@
+"""The robot cell: where the three UR5s stand and whether an action's poses are reachable.
+
+Usage::
+
+    cell = Cell()
+    why = cell.check_grasp(left_point, right_point)      # "" when both arms can grasp
+    why = cell.check_hold(half_width=0.45, height=0.3)   # lift / stretch / hold poses
+    why = cell.check_blower(x=0.05, yaw=np.radians(20))
+
+Placement (derived from the paper's numbers; its Fig. 2 images are not in the text): the two
+gripper arms face each other across the workspace like FlingBot's, bases 1.5 m apart on the
+x axis at (-0.75, 0, 0) and (0.75, 0, 0), so each reaches its own half of the 1.1 m workspace
+and the grippers' line (y = -0.40) with the cloth held up to 1.0 m wide. The blower arm stands
+in front of that line at (0, -0.95, 0): the nozzle 5 cm in front of the grippers' line, 3 cm
+above the table, pitch -10 deg, sweeping p_x in [-0.1, 0.1] m and yaw in [-30, 30] deg, is
+0.45-0.6 m from its base. Grippers and the nozzle are modelled as a tool 0.15 m long along the
+flange axis (a WSG50 with fingers; a nozzle on a bracket). A pose is reachable when the UR5
+model's IK lands within 5 mm and 3 deg of it (``ur5.UR5Kinematics.reach``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+
+from shared.env.ur5 import UR5Kinematics
+
+LEFT_BASE = (-0.75, 0.0, 0.0)
+RIGHT_BASE = (0.75, 0.0, 0.0)
+BLOWER_BASE = (0.0, -0.95, 0.0)
+TOOL_LENGTH = 0.15
+"""Flange to gripper fingertip / nozzle tip, m."""
+GRIPPER_LINE_Y = -0.40
+NOZZLE_HEIGHT = 0.03
+NOZZLE_BEHIND = 0.05
+NOZZLE_PITCH = math.radians(-10.0)
+
+
+class Cell:
+    """The three arms' kinematic models (one PyBullet DIRECT world each)."""
+
+    def __init__(self) -> None:
+        self.left = UR5Kinematics("left", LEFT_BASE)
+        self.right = UR5Kinematics("right", RIGHT_BASE)
+        self.blower = UR5Kinematics("blower", BLOWER_BASE)
+
+    def close(self) -> None:
+        for arm in (self.left, self.right, self.blower):
+            arm.close()
+
+    def _down(self, arm: UR5Kinematics, tip: npt.ArrayLike, what: str) -> str:
+        tip = np.asarray(tip, np.float64)
+        r = arm.reach(tip + (0.0, 0.0, TOOL_LENGTH), down=True)
+        return "" if r.ok else f"{what}: {r.reason}"
+
+    def check_grasp(self, left_point: npt.ArrayLike, right_point: npt.ArrayLike) -> str:
+        """Why the left / right arm cannot grasp these points from above ("" if both can)."""
+        return self._down(self.left, left_point, "left grasp") or self._down(
+            self.right, right_point, "right grasp"
+        )
+
+    def check_pick(self, point: npt.ArrayLike) -> str:
+        """Single-arm pick or place at ``point``: either arm ("" if one can)."""
+        a = self._down(self.left, point, "pick")
+        return "" if not a else self._down(self.right, point, "pick")
+
+    def check_hold(self, half_width: float, height: float, y: float = GRIPPER_LINE_Y) -> str:
+        """Both grippers at (-+half_width, y, height), fingers down."""
+        return self._down(self.left, (-half_width, y, height), "left hold") or self._down(
+            self.right, (half_width, y, height), "right hold"
+        )
+
+    def check_blower(self, x: float, yaw: float, y_line: float = GRIPPER_LINE_Y) -> str:
+        """The nozzle at the paper's pose, offset x and turned by yaw ("" if reachable)."""
+        tip = np.array([x, y_line - NOZZLE_BEHIND, NOZZLE_HEIGHT])
+        # The nozzle points along +y turned by yaw and pitched down; the flange sits behind it.
+        d = np.array(
+            [
+                -math.sin(yaw) * math.cos(NOZZLE_PITCH),
+                math.cos(yaw) * math.cos(NOZZLE_PITCH),
+                math.sin(NOZZLE_PITCH),
+            ]
+        )
+        flange = tip - TOOL_LENGTH * d
+        # Tool z along d: a rotation taking z to d (about the horizontal axis z x d).
+        z = np.array([0.0, 0.0, 1.0])
+        axis = np.cross(z, d)
+        s, c = float(np.linalg.norm(axis)), float(np.dot(z, d))
+        ang = math.atan2(s, c)
+        axis = axis / s
+        quat = (*(math.sin(ang / 2) * axis), math.cos(ang / 2))
+        r = self.blower.reach(flange, orientation=quat)
+        return "" if r.ok else f"blower pose: {r.reason}"
