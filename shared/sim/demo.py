@@ -19,10 +19,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 from PIL import Image, ImageDraw
 from tqdm import tqdm
 
+from shared.env.sensing import heuristic_grasp_points, top_edge_sag
 from shared.sim import scenes
 from shared.sim.catalog import ASSET_KINDS, named_asset
 from shared.sim.cloth import ClothSim
@@ -141,41 +141,6 @@ class _Film:
             self.gif.append(img.resize((img.width // 2, img.height // 2)))
 
 
-def _top_sag(cams: Cameras, sim: ClothSim) -> float:
-    """How far (m) the held edge sags below the grippers, seen by the front camera alone."""
-    view = cams.front(sim.positions(0), sim.triangles(0), sim.assets[0].color)
-    (ew, eh), (w, h) = cams.config.side_extent, cams.config.side_resolution
-    grips = [sim.gripper_position(0, g) for g in range(2)]
-    u = sorted(int((p[0] + 0.5 * ew) * w / ew) for p in grips)
-    inner = u[0] + (u[1] - u[0]) // 10, u[1] - (u[1] - u[0]) // 10
-    if inner[1] <= inner[0]:
-        return 0.0
-    cols = view.mask[:, inner[0] : inner[1]]
-    top_rows = np.where(cols.any(axis=0), cols.argmax(axis=0), h)
-    z_top = eh - (top_rows.max() + 0.5) * eh / h  # the lowest point of the top edge
-    return max(0.0, float(np.mean([p[2] for p in grips])) - z_top)
-
-
-def heuristic_grasp_points(
-    cams: Cameras, sim: ClothSim, rng: np.random.Generator, pairs: int = 100
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
-    """The paper's heuristic: the farthest apart of ``pairs`` random pairs of cloth pixels."""
-    view = cams.top(sim.positions(0), sim.triangles(0), sim.assets[0].color)
-    vs, us = np.nonzero(view.mask)
-    if len(us) < 2:
-        return None
-    a = rng.integers(len(us), size=pairs)
-    b = rng.integers(len(us), size=pairs)
-    d = (us[a] - us[b]) ** 2 + (vs[a] - vs[b]) ** 2
-    k = int(np.argmax(d))
-    out = []
-    for i in (a[k], b[k]):
-        xy = cams.top_pixel_to_world([us[i], vs[i]])
-        z = cams.config.camera_height - float(view.depth[vs[i], us[i]])
-        out.append(np.array([xy[0], xy[1], z]))
-    return out[0], out[1]
-
-
 def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
     """Run the demo (see the module docstring); returns the coverage after each phase."""
     out = Path(cfg.out)
@@ -227,7 +192,7 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
         hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, ARM_SPEED)
         mark("lifted")
         # Stretch with the front camera: widen 2 cm at a time until the top edge is straight.
-        while half < 0.5 * MAX_WIDTH and _top_sag(film.cams, sim) > 0.015:
+        while half < 0.5 * MAX_WIDTH and top_edge_sag(film.cams, sim) > 0.015:
             half = min(half + 0.01, 0.5 * MAX_WIDTH)
             hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, 0.2)
         sim.step(20)

@@ -1,0 +1,59 @@
+"""The unfolding environment's primitives, as a policy drives them."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.env.sensing import heuristic_grasp_points
+from shared.env.unfold import UnfoldEnv, grasp_action
+
+pytestmark = pytest.mark.integration
+
+
+def _episode(seed: int) -> UnfoldEnv:
+    env = UnfoldEnv("normal-rect", seed=seed, resolution=24)
+    env.reset()
+    pts = heuristic_grasp_points(env.cams, env.sim, np.random.default_rng(seed))
+    pixel, angle = grasp_action(env.cams, pts)
+    res = env.grasp(pixel, angle)
+    assert res.ok, res.reason
+    env.blow(0.0, 0.0)
+    env.place()
+    return env
+
+
+def test_fixed_blow_episode_is_reproducible_and_sane() -> None:
+    a, b = _episode(7), _episode(7)
+    assert [n for n, _ in a.coverage_log] == ["start", "grasp", "blow", "place"]
+    assert a.coverage_log == b.coverage_log  # bit for bit
+    assert np.array_equal(a.sim.positions(0), b.sim.positions(0))
+    covs = np.array([c for _, c in a.coverage_log])
+    assert np.all((covs > 0.05) & (covs < 1.05))
+    # Lift 0.3 m at 0.5 m/s, carry, hold, one 1.5 s blow, place: several seconds of robot time.
+    assert 3.0 < a.robot_seconds < 30.0
+    obs = a.observe()
+    assert obs.rgb.shape == (256, 256, 3) and obs.depth.shape == obs.mask.shape == (256, 256)
+    assert obs.mask.sum() > 0 and obs.coverage == pytest.approx(covs[-1])
+
+
+def test_bad_actions_are_refused_with_the_value() -> None:
+    with pytest.raises(ValueError, match="task = 'huge-rect'"):
+        UnfoldEnv("huge-rect", seed=0)
+    env = UnfoldEnv("normal-rect", seed=3, resolution=24)
+    env.reset()
+    with pytest.raises(RuntimeError, match="no cloth is held"):
+        env.blow(0.0, 0.0)
+    off = env.grasp((2.0, 2.0), 0.0)  # the image corner: table, not cloth
+    assert not off.ok and "not on the cloth" in off.reason
+    assert not env.holding and env.sim.pin_g.max() < 0  # nothing grasped, nothing moved
+    pts = heuristic_grasp_points(env.cams, env.sim, np.random.default_rng(0))
+    assert env.grasp(*grasp_action(env.cams, pts)).ok
+    with pytest.raises(ValueError, match=r"blow px = 0.2"):
+        env.blow(0.2, 0.0)
+    with pytest.raises(ValueError, match=r"blow rz = .*\(40.0 deg\)"):
+        env.blow(0.0, math.radians(40))
+    with pytest.raises(ValueError, match="blow px"):
+        env.blow(float("nan"), 0.0)
