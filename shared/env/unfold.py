@@ -4,12 +4,15 @@ DextAIRity (grasp, lift and stretch, blow, place) as functions any policy can ca
 Usage::
 
     env = UnfoldEnv("xlarge-rect", seed=1000)
+    # DextAIRity:
     obs = env.reset()                                   # crumpled; obs.rgb (256, 256, 3) ...
     res = env.grasp(pixel=(128, 120), angle=0.3)        # edge-coincident grasp, lift, stretch
     if res.ok:
         for _ in range(4):
             obs = env.blow(px=0.0, rz=0.0)              # 1.5 s of air, a new observation
         obs = env.place()
+    env.fling(pixel=(128, 120), angle=0.3)              # FlingBot+ (width=...: FlingBot)
+    env.pick_place(pick=(100, 90), place=(60, 90))      # quasi-static, one arm
     print(env.coverage_log)                             # coverage after every primitive
 
 An unreachable or impossible action is rejected with the reason and nothing moves; an action
@@ -48,6 +51,16 @@ BLOW_FRAMES = 150
 BLOW_PX = 0.1
 BLOW_RZ = math.radians(30.0)
 GRASP_RADIUS = 0.03
+FLING_MAX_WIDTH = 0.7
+"""Widest stretch before a fling (the original code's cap)."""
+FLING_SPEED = 0.6
+"""FlingBot's fling speed, m/s (a UR5 allows ~1)."""
+FLING_STROKE = 0.2
+"""Forward and back by this much, m (FlingBot)."""
+FLING_LINE_Y = -0.2
+"""The line the grippers hold the cloth on before a fling, m."""
+PICK_SPEED = 0.3
+"""Quasi-static pick-and-place tool speed, m/s."""
 
 
 @dataclass(frozen=True)
@@ -150,17 +163,9 @@ class UnfoldEnv:
         g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
         if not g.ok:
             return GraspResult(False, g.reason)
-        left_pt, right_pt = g.points
-        why = self.cell.check_grasp(left_pt, right_pt)
+        why = self._grasp_points(g.points)
         if why:
             return GraspResult(False, why)
-        held = [self.sim.grasp(0, k, p, radius=GRASP_RADIUS) for k, p in enumerate(g.points)]
-        if min(held) == 0:
-            for k in range(2):
-                self.sim.release(0, k)
-            return GraspResult(False, "a gripper closed on no cloth")
-        self.holding = True
-        self._sides = (0, 1)
         # Straight up to the lift height, then onto the grippers' line, symmetric about x = 0.
         up = {k: (*g.points[k][:2], LIFT_HEIGHT) for k in range(2)}
         self._move(up, ARM_SPEED)
@@ -174,6 +179,125 @@ class UnfoldEnv:
         self.half_width = half
         self._log("grasp")
         return GraspResult(True, points=g.points, width=2 * half)
+
+    def _grasp_points(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
+        """Close both grippers on these points (left = smaller x); "" or why not."""
+        a, b = sorted(points, key=lambda p: float(p[0]))
+        why = self.cell.check_grasp(a, b)
+        if why:
+            return why
+        held = [self.sim.grasp(0, k, p, radius=GRASP_RADIUS) for k, p in enumerate((a, b))]
+        if min(held) == 0:
+            for k in range(2):
+                self.sim.release(0, k)
+            return "a gripper closed on no cloth"
+        self.holding = True
+        self._sides = (0, 1)
+        return ""
+
+    def fling(
+        self, pixel: tuple[float, float], angle: float, width: float | None = None
+    ) -> GraspResult:
+        """FlingBot's primitive: a dual-arm grasp with an explicit ``width`` (m, FlingBot's
+        center / angle / width) or edge-coincident when ``width`` is None (FlingBot+); lift to
+        0.3 m, stretch up to 0.7 m, lift until the cloth clears the table, fling forward and
+        back over 0.2 m at 0.6 m/s while lowering to 4 cm, release."""
+        if self.holding:
+            raise RuntimeError("fling: the cloth is already held; place it first")
+        obs = self.observe()
+        if width is None:
+            g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
+            if not g.ok:
+                return GraspResult(False, g.reason)
+            points = g.points
+        else:
+            check_finite("fling width", width)
+            if not 0.1 <= width <= 1.2:
+                raise ValueError(f"fling width = {width} m: expected within [0.1, 1.2]")
+            check_finite("pixel", pixel)
+            check_finite("angle", angle)
+            c = self.cams.top_pixel_to_world(np.floor(np.asarray(pixel, np.float64)))
+            # Image angle -> world direction (image v grows toward -y).
+            d = np.array([math.cos(angle), -math.sin(angle)])
+            points = []
+            for s in (-0.5, 0.5):
+                xy = c + s * width * d
+                uv = np.floor(self.cams.world_to_top_pixel(xy)).astype(int)
+                r = self.cams.config.resolution
+                if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
+                    return GraspResult(
+                        False, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
+                    )
+                z = self.cams.config.camera_height - float(obs.depth[uv[1], uv[0]])
+                points.append(np.array([xy[0], xy[1], max(z, 0.0)]))
+            points = tuple(points)
+        why = self._grasp_points(points)
+        if why:
+            return GraspResult(False, why)
+        gp = [self.sim.gripper_position(0, k) for k in range(2)]
+        self._move({k: (*gp[k][:2], LIFT_HEIGHT) for k in range(2)}, ARM_SPEED)
+        span = float(np.linalg.norm(gp[1][:2] - gp[0][:2]))
+        half = 0.5 * min(span, FLING_MAX_WIDTH)
+        self._hold_at(half, FLING_LINE_Y, LIFT_HEIGHT)
+        while half < 0.5 * FLING_MAX_WIDTH and top_edge_sag(self.cams, self.sim) > 0.015:
+            half = min(half + 0.01, 0.5 * FLING_MAX_WIDTH)
+            self._hold_at(half, FLING_LINE_Y, LIFT_HEIGHT, 0.2)
+        # Lift until the lowest point clears the table (as high as the arms reach).
+        z = LIFT_HEIGHT
+        while float(self.sim.positions(0)[:, 2].min()) < 0.02 and z < 0.7:
+            if self.cell.check_hold(half, z + 0.05, FLING_LINE_Y + FLING_STROKE):
+                break
+            z += 0.05
+            self._hold_at(half, FLING_LINE_Y, z)
+        self._hold_at(half, FLING_LINE_Y + FLING_STROKE, z, FLING_SPEED)
+        self._hold_at(half, FLING_LINE_Y - FLING_STROKE, 0.04, FLING_SPEED)
+        for k in range(2):
+            self.sim.release(0, k)
+        self.holding = False
+        self._settle()
+        self._log("fling")
+        return GraspResult(True, points=points, width=2 * half)
+
+    def pick_place(self, pick: tuple[float, float], place: tuple[float, float]) -> GraspResult:
+        """Quasi-static single-arm pick and place between two top-down pixels: pick, lift
+        10 cm, carry, lower to 2 cm, release, settle."""
+        if self.holding:
+            raise RuntimeError("pick_place: the cloth is already held; place it first")
+        check_finite("pick pixel", pick)
+        check_finite("place pixel", place)
+        obs = self.observe()
+        r = self.cams.config.resolution
+        u, v = (int(math.floor(a)) for a in pick)
+        pu, pv = (int(math.floor(a)) for a in place)
+        for name, (a, b) in (("pick", (u, v)), ("place", (pu, pv))):
+            if not (0 <= a < r and 0 <= b < r):
+                raise ValueError(f"{name} pixel = ({a}, {b}): expected inside the {r} x {r} image")
+        if not obs.mask[v, u]:
+            return GraspResult(False, f"pick pixel ({u}, {v}) is not on the cloth")
+        xy = self.cams.top_pixel_to_world([u, v])
+        z = max(self.cams.config.camera_height - float(obs.depth[v, u]), 0.0)
+        to = self.cams.top_pixel_to_world([pu, pv])
+        p_from, p_to = np.array([xy[0], xy[1], z]), np.array([to[0], to[1], 0.02])
+        why = self.cell.check_pick(p_from) or self.cell.check_pick(p_to)
+        if why:
+            return GraspResult(False, why)
+        if self.sim.grasp(0, 0, p_from, radius=GRASP_RADIUS) == 0:
+            self.sim.release(0, 0)
+            return GraspResult(False, "the gripper closed on no cloth")
+        lift = max(z + 0.1, 0.1)
+        self._move({0: (xy[0], xy[1], lift)}, PICK_SPEED)
+        self._move({0: (to[0], to[1], lift)}, PICK_SPEED)
+        self._move({0: (to[0], to[1], 0.02)}, PICK_SPEED)
+        self.sim.release(0, 0)
+        self._settle()
+        self._log("pick-place")
+        return GraspResult(True, points=(p_from, p_to))
+
+    def _settle(self, max_frames: int = 300) -> None:
+        for _ in range(max_frames):
+            self.sim.step()
+            if self.sim.kinetic_speed(0) < 0.01:
+                break
 
     def blow(self, px: float, rz: float) -> Observation:
         """One blow step: nozzle at the paper's pose offset by ``px`` (m, [-0.1, 0.1]) and
@@ -215,8 +339,5 @@ class UnfoldEnv:
         for k in range(2):
             self.sim.release(0, k)
         self.holding = False
-        for _ in range(300):
-            self.sim.step()
-            if self.sim.kinetic_speed(0) < 0.01:
-                break
+        self._settle()
         return self._log("place")

@@ -57,3 +57,35 @@ def test_bad_actions_are_refused_with_the_value() -> None:
         env.blow(0.0, math.radians(40))
     with pytest.raises(ValueError, match="blow px"):
         env.blow(float("nan"), 0.0)
+
+
+def test_fling_and_pick_place_primitives() -> None:
+    env = UnfoldEnv("normal-rect", seed=11, resolution=24)
+    obs = env.reset()
+    # FlingBot with an explicit width: a point off the cloth is refused, nothing moves.
+    c = env.cams.world_to_top_pixel(env.sim.positions(0)[:, :2].mean(axis=0))
+    frame = int(env.sim.frame[0])
+    too_wide = env.fling((c[0], c[1]), 0.0, width=1.2)
+    assert not too_wide.ok and "not on the cloth" in too_wide.reason
+    assert env.sim.frame[0] == frame and not env.holding
+    with pytest.raises(ValueError, match=r"fling width = 2\.0"):
+        env.fling((c[0], c[1]), 0.0, width=2.0)
+    # FlingBot+: edge-coincident grasp, fling, lay down; the cloth ends released on the table.
+    pts = heuristic_grasp_points(env.cams, env.sim, np.random.default_rng(1))
+    res = env.fling(*grasp_action(env.cams, pts))
+    assert res.ok, res.reason
+    assert 0.1 <= res.width <= 0.7 + 1e-9
+    assert env.sim.pin_g.max() < 0 and env.sim.positions(0)[:, 2].max() < 0.1
+    assert env.coverage_log[-1][0] == "fling"
+    # Pick and place: drag one cloth pixel 0.1 m toward -x.
+    obs = env.observe()
+    vs, us = np.nonzero(obs.mask)
+    k = int(np.argmax(us))  # the right-most cloth pixel
+    px = 0.1 / env.cams.top_pixel_size
+    moved = env.pick_place((us[k], vs[k]), (us[k] - px, vs[k]))
+    assert moved.ok, moved.reason
+    assert moved.points[1][0] == pytest.approx(moved.points[0][0] - 0.1, abs=0.01)
+    off = env.pick_place((0, 0), (10, 10))
+    assert not off.ok and "not on the cloth" in off.reason
+    with pytest.raises(ValueError, match=r"place pixel = \(300"):
+        env.pick_place((us[k], vs[k]), (300, 5))
