@@ -4,6 +4,8 @@ Usage::
 
     dextairity demo --asset xlarge-rect --seed 3 --out demo_out
     dextairity bench sim --json
+    dextairity eval --method dextairity-fixed --method flingbot-plus --task xlarge-rect
+    dextairity bench episode
 
 Each subcommand parses its arguments here and hands a validated config to a library function;
 errors in the input come back as one line naming the field and the value, with exit code 2.
@@ -33,7 +35,80 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace) -> int:
+    from shared.env.evaluate import EvalConfig, format_table, run_eval
+    from shared.env.methods import TEST_SEED0
+
+    cfg = EvalConfig(
+        methods=tuple(args.method),
+        task=args.task,
+        episodes=args.episodes,
+        seed=TEST_SEED0 if args.seed is None else args.seed,
+        workers=args.workers,
+        out=args.out,
+        resolution=args.resolution,
+    )
+    rows = run_eval(cfg, progress=not args.quiet)
+    print(format_table(rows))
+    print(f"wrote {cfg.out}/results.json, {cfg.out}/coverage.png, {cfg.out}/episodes.jsonl")
+    return 0
+
+
+def _bench_episode(args: argparse.Namespace) -> dict[str, object]:
+    import cProfile
+    import pstats
+    import time
+
+    from shared.env.methods import TEST_SEED0, run_episode
+
+    run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0, max_steps=1)  # compile, warm
+    prof = cProfile.Profile()
+    c0 = time.process_time()
+    prof.enable()
+    ep = run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0 + 1)
+    prof.disable()
+    cpu = time.process_time() - c0
+    stats = pstats.Stats(prof)
+    split = {"physics": 0.0, "rendering": 0.0, "kinematics": 0.0}
+    for (file, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.stats.items():
+        if func == "step" and file.endswith("cloth.py"):
+            split["physics"] += ct
+        elif func in ("top", "front") and file.endswith("render.py"):
+            split["rendering"] += ct
+        elif func == "reach" and file.endswith("ur5.py"):
+            split["kinematics"] += ct
+    return {
+        "method": "dextairity-fixed",
+        "task": "xlarge-rect",
+        "interaction_steps": len(ep.coverage) - 1,
+        "cpu_s_per_episode": cpu,
+        "split_cpu_s": split,
+        "other_cpu_s": cpu - sum(split.values()),
+        "robot_s_per_episode": ep.robot_s,
+        "coverage": ep.coverage,
+        "goal_cpu_s_per_episode": 15.0,
+        "met": cpu <= 15.0,
+    }
+
+
 def _bench(args: argparse.Namespace) -> int:
+    if args.target == "episode":
+        import numba
+
+        numba.set_num_threads(1)
+        r = _bench_episode(args)
+        if args.json:
+            print(json.dumps(r, indent=2))
+        else:
+            s = r["split_cpu_s"]
+            print(
+                f"one {r['interaction_steps']}-step dextairity-fixed episode on xlarge-rect, one "
+                f"core: {r['cpu_s_per_episode']:.1f} CPU-s (physics {s['physics']:.1f}, "
+                f"rendering {s['rendering']:.1f}, kinematics {s['kinematics']:.1f}, other "
+                f"{r['other_cpu_s']:.1f}); robot time {r['robot_s_per_episode']:.1f} s; goal "
+                f"<= 15 CPU-s: {'met' if r['met'] else 'NOT met'}"
+            )
+        return 0
     if args.target == "sim":
         from shared.sim.bench import BenchConfig, format_report, run_sim_bench
 
@@ -44,7 +119,7 @@ def _bench(args: argparse.Namespace) -> int:
         )
         print(json.dumps(report, indent=2) if args.json else format_report(report))
         return 0
-    raise ValueError(f"bench target = {args.target!r}: expected one of ['sim']")
+    raise ValueError(f"bench target = {args.target!r}: expected one of ['sim', 'episode']")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,8 +158,27 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_demo)
 
+    from shared.env.methods import METHODS
+
+    ev = sub.add_parser(
+        "eval",
+        help="run episodes of one or more methods and tabulate final and delta coverage",
+        description="Evaluate methods on a task (held-out test seeds): a table of final and "
+        "delta coverage with 95%% intervals, results.json, and coverage.png (coverage vs "
+        "steps).",
+    )
+    ev.add_argument("--method", action="append", required=True, choices=METHODS, help="repeatable")
+    ev.add_argument("--task", default="xlarge-rect", choices=ASSET_KINDS)
+    ev.add_argument("--episodes", type=int, default=50, help="episodes per method (default 50)")
+    ev.add_argument("--seed", type=int, default=None, help="first seed (default: test range)")
+    ev.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    ev.add_argument("--out", default="eval_out", help="output folder (default: eval_out)")
+    ev.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev.set_defaults(func=_eval)
+
     bench = sub.add_parser("bench", help="measure speed", description="Benchmarks.")
-    bench.add_argument("target", choices=["sim"], help="what to measure")
+    bench.add_argument("target", choices=["sim", "episode"], help="what to measure")
     bench.add_argument("--json", action="store_true", help="print JSON only")
     bench.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
     bench.add_argument("--no-pybullet", action="store_true", help="skip the PyBullet reference")

@@ -77,3 +77,56 @@ def test_bench_sim_json() -> None:
     assert drop["pybullet_cpu_s_per_sim_s"] > 0
     assert report["speedup_vs_pybullet"] == pytest.approx(drop["speedup_vs_pybullet"])
     assert report["speedup_vs_pybullet"] > 1.0  # ours is faster than PyBullet at equal size
+
+
+def test_eval_writes_table_json_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "ev"
+    res = run(
+        "eval",
+        "--method",
+        "dextairity-fixed",
+        "--method",
+        "pick-place",
+        "--task",
+        "normal-rect",
+        "--episodes",
+        "2",
+        "--workers",
+        "2",
+        "--resolution",
+        "16",
+        "--out",
+        str(out),
+        "--quiet",
+    )
+    assert res.returncode == 0, res.stderr
+    assert "dextairity-fixed" in res.stdout and "pick-place" in res.stdout
+    data = json.loads((out / "results.json").read_text())
+    rows = {r["method"]: r for r in data["results"]}
+    assert set(rows) == {"dextairity-fixed", "pick-place"}
+    for r in rows.values():
+        eps = r["per_episode"]
+        assert [e["seed"] for e in eps] == [1_000_000, 1_000_001]  # the same test cloths
+        finals = [e["coverage"][-1] for e in eps]
+        assert r["final_coverage"]["mean"] == pytest.approx(np.mean(finals))
+        lo, hi = r["final_coverage"]["ci95"]
+        assert lo <= r["final_coverage"]["mean"] <= hi
+        deltas = [e["coverage"][-1] - e["coverage"][0] for e in eps]
+        assert r["delta_coverage"]["mean"] == pytest.approx(np.mean(deltas))
+        assert len(r["coverage_per_step"]) == 6 and r["coverage_per_step"][-1] == pytest.approx(
+            np.mean(finals)
+        )
+    # Both methods start from the same crumpled cloths.
+    starts = {m: [e["coverage"][0] for e in r["per_episode"]] for m, r in rows.items()}
+    assert starts["dextairity-fixed"] == starts["pick-place"]
+    assert len(rows["dextairity-fixed"]["coverage_per_blow_step"]) == 4
+    assert Image.open(out / "coverage.png").size[0] > 300
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+
+
+def test_eval_refuses_a_method_without_its_network(tmp_path: Path) -> None:
+    res = run("eval", "--method", "dextairity", "--episodes", "1", "--out", str(tmp_path))
+    assert res.returncode == 2
+    assert "needs the trained grasp and blow networks" in res.stderr
+    res = run("eval", "--method", "dextairity-fixed", "--episodes", "0", "--out", str(tmp_path))
+    assert res.returncode == 2 and "episodes" in res.stderr

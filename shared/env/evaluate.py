@@ -1,0 +1,167 @@
+"""``dextairity eval``: episodes of one or more methods in parallel worker processes, summarised
+as the paper's Table I (final and delta coverage) and Fig. 7 (coverage vs steps).
+
+Usage::
+
+    report = run_eval(EvalConfig(methods=("dextairity-fixed", "flingbot-plus"),
+                                 task="xlarge-rect", episodes=50, workers=2, out="eval_out"))
+
+Writes ``out/results.json`` (one entry per method: ``method``, ``task``, ``final_coverage`` and
+``delta_coverage`` each with ``mean`` and the 95% interval ``ci95`` (mean +- 1.96 standard
+errors), the mean coverage after every interaction step and every blow step, and every
+episode), ``out/coverage.png`` (coverage vs steps per method) and prints a table. Episodes use
+the held-out test seeds ``seed, seed + 1, ...`` (default: methods.TEST_SEED0); every method
+sees the same cloths.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from shared.env.methods import MAX_STEPS, TEST_SEED0, EpisodeResult, check_method, run_episode
+from shared.sim.catalog import ASSET_KINDS
+from shared.validation import check_range
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    methods: tuple[str, ...] = ("dextairity-fixed",)
+    task: str = "xlarge-rect"
+    episodes: int = 50
+    seed: int = TEST_SEED0
+    workers: int = 2
+    out: str = "eval_out"
+    resolution: int = 40
+
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ValueError("methods is empty: expected at least one method")
+        for m in self.methods:
+            check_method(m)
+        if self.task not in ASSET_KINDS:
+            raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
+        check_range("episodes", self.episodes, lo=1, hi=100_000)
+        check_range("workers", self.workers, lo=1, hi=256)
+        check_range("resolution", self.resolution, lo=16, hi=200)
+
+
+def _init_worker() -> None:
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def _job(method: str, task: str, seed: int, resolution: int) -> dict[str, object]:
+    return run_episode(method, task, seed, resolution).to_dict()
+
+
+def _stat(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, np.float64)
+    half = 1.96 * float(a.std(ddof=1)) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
+    m = float(a.mean())
+    return {"mean": m, "ci95": [m - half, m + half], "n": len(a)}
+
+
+def _padded(cov: list[float], n: int) -> list[float]:
+    """Coverage after each of n steps; an episode that ended early keeps its last value."""
+    return (cov + [cov[-1]] * n)[: n + 1]
+
+
+def summarise(method: str, task: str, episodes: list[dict[str, object]]) -> dict[str, object]:
+    eps = sorted(episodes, key=lambda e: e["seed"])
+    steps = np.array([_padded(e["coverage"], MAX_STEPS) for e in eps])
+    blows = [b for e in eps for b in e["blows"]]
+    return {
+        "method": method,
+        "task": task,
+        "episodes": len(eps),
+        "final_coverage": _stat([e["final"] for e in eps]),
+        "delta_coverage": _stat([e["delta"] for e in eps]),
+        "coverage_per_step": steps.mean(axis=0).tolist(),
+        "coverage_per_blow_step": np.mean(blows, axis=0).tolist() if blows else [],
+        "cpu_s_per_episode": float(np.mean([e["cpu_s"] for e in eps])),
+        "robot_s_per_episode": float(np.mean([e["robot_s"] for e in eps])),
+        "ended_early": sum(1 for e in eps if e["ended"]),
+        "per_episode": eps,
+    }
+
+
+def format_table(rows: list[dict[str, object]]) -> str:
+    lines = [
+        f"{'method':<18} {'task':<12} {'n':>4} {'final coverage':>22} {'delta coverage':>22}",
+    ]
+    for r in rows:
+        f, d = r["final_coverage"], r["delta_coverage"]
+        lines.append(
+            f"{r['method']:<18} {r['task']:<12} {r['episodes']:>4} "
+            f"{100 * f['mean']:>7.1f} [{100 * f['ci95'][0]:5.1f}, {100 * f['ci95'][1]:5.1f}] "
+            f"{100 * d['mean']:>7.1f} [{100 * d['ci95'][0]:5.1f}, {100 * d['ci95'][1]:5.1f}]"
+        )
+    lines.append("(coverage in %, mean [95% interval: mean +- 1.96 standard errors])")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict[str, object]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for r in rows:
+        y = 100 * np.asarray(r["coverage_per_step"])
+        ax.plot(range(len(y)), y, marker="o", label=r["method"])
+    ax.set_xlabel("interaction step")
+    ax.set_ylabel("coverage (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(f"{rows[0]['task']}: coverage vs steps ({rows[0]['episodes']} episodes)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [
+        (m, cfg.task, cfg.seed + k, cfg.resolution)
+        for m in cfg.methods
+        for k in range(cfg.episodes)
+    ]
+    done: dict[str, list[dict[str, object]]] = {m: [] for m in cfg.methods}
+    bar = tqdm(total=len(jobs), desc="eval", unit="episode", disable=not progress)
+    partial = out / "episodes.jsonl"
+    with (
+        partial.open("w") as log,
+        ProcessPoolExecutor(
+            cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
+        ) as pool,
+    ):
+        futures = {pool.submit(_job, *j): j for j in jobs}
+        for fut in as_completed(futures):
+            ep = fut.result()
+            done[ep["method"]].append(ep)
+            log.write(json.dumps(ep) + "\n")  # nothing lost if the run is cut short
+            log.flush()
+            bar.set_postfix_str(f"{ep['method']} {ep['final']:.2f}")
+            bar.update(1)
+    bar.close()
+    rows = [summarise(m, cfg.task, done[m]) for m in cfg.methods]
+    (out / "results.json").write_text(
+        json.dumps({"config": asdict(cfg), "results": rows}, indent=2)
+    )
+    plot(rows, out / "coverage.png")
+    return rows
+
+
+__all__ = ["EpisodeResult", "EvalConfig", "format_table", "run_eval", "summarise"]
