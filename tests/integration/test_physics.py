@@ -216,3 +216,23 @@ def test_garment_layers_stay_sewn_after_a_crumple(make) -> None:
     garment = np.linalg.norm(np.ptp(mesh.pattern, axis=0))
     assert np.median(sep) < 0.5 * garment
     assert close_pairs(sim, 0, 0.5 * sim.thickness[0]) == 0
+
+
+def test_fine_cloth_in_the_jet_stays_calm() -> None:
+    """A 64 x 64 folded cloth fluttering in the jet keeps plausible speeds and a complete
+    collision list (a broad-phase variant with speed-sized margins exploded here in 5 frames)."""
+    from shared.sim import kernels as K
+
+    sim = ClothSim([rectangle(0.9, 0.9, resolution=64)])
+    scenes.fold_in_half(sim, 0, settle_frames=0)
+    scenes.hold_near_edge(sim, 0, height=0.10, width=0.82)
+    scenes.aim_blower(sim, 0)
+    fast = []
+    for _ in range(100):
+        sim.step()
+        fast.append(float(np.percentile(np.linalg.norm(sim.v, axis=1), 99.9)))
+    # m/s; the jet leaves the nozzle at 5 m/s. (A single particle can spike for a frame: see
+    # docs/simulator.md, known limits; the exploding variant had hundreds above 10 m/s.)
+    assert max(fast) < 10.0
+    assert sim.stats[0, K.ST_OVERFLOW] == 0
+    assert np.ptp(sim.positions(0)[:, 0]) < 0.95  # still a cloth, not a cloud
