@@ -134,8 +134,12 @@ def run_episode(
                 break
             pixel, angle = grasp_action(env.cams, pts)
             if method == "flingbot":
+                # FlingBot's parameters: the centre between the points, the angle, the width.
                 width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
-                res = env.fling(pixel, angle, width=min(max(width, 0.1), 1.2))
+                mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
+                res = env.fling(
+                    (float(mid[0]), float(mid[1])), angle, width=min(max(width, 0.1), 1.2)
+                )
             elif method == "flingbot-plus":
                 res = env.fling(pixel, angle)
             else:

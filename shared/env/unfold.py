@@ -80,11 +80,12 @@ class Observation:
 def grasp_action(
     cams: Cameras, points: tuple[npt.ArrayLike, npt.ArrayLike]
 ) -> tuple[tuple[float, float], float]:
-    """The (pixel, angle) of the line through two world points, centred between them: how a
-    point-pair policy (the paper's heuristic) drives the edge-coincident grasp."""
+    """The (pixel, angle) of the line through two cloth points, anchored at the first: how a
+    point-pair policy (the paper's heuristic) drives the edge-coincident grasp. (Anchoring at
+    the midpoint would fall off a folded or L-shaped cloth and end the episode.)"""
     uv = cams.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
-    c, d = uv.mean(axis=0), uv[1] - uv[0]
-    return (float(c[0]), float(c[1])), float(math.atan2(d[1], d[0]))
+    d = uv[1] - uv[0]
+    return (float(uv[0, 0]), float(uv[0, 1])), float(math.atan2(d[1], d[0]))
 
 
 @dataclass(frozen=True)
