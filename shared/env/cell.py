@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.env.ur5 import UR5Kinematics
+from shared.sim.scenes import NOZZLE_BEHIND, NOZZLE_HEIGHT, NOZZLE_PITCH
 
 LEFT_BASE = (-0.75, 0.0, 0.0)
 RIGHT_BASE = (0.75, 0.0, 0.0)
@@ -33,9 +34,6 @@ BLOWER_BASE = (0.0, -0.95, 0.0)
 TOOL_LENGTH = 0.15
 """Flange to gripper fingertip / nozzle tip, m."""
 GRIPPER_LINE_Y = -0.40
-NOZZLE_HEIGHT = 0.03
-NOZZLE_BEHIND = 0.05
-NOZZLE_PITCH = math.radians(-10.0)
 
 
 class Cell:

@@ -22,7 +22,10 @@ import numpy as np
 from PIL import Image, ImageDraw
 from tqdm import tqdm
 
+from shared.env.cell import GRIPPER_LINE_Y
+from shared.env.methods import NUM_BLOWS
 from shared.env.sensing import heuristic_grasp_points, top_edge_sag
+from shared.env.unfold import ARM_SPEED, BLOW_FRAMES, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH
 from shared.sim import scenes
 from shared.sim.catalog import ASSET_KINDS, named_asset
 from shared.sim.cloth import ClothSim
@@ -31,17 +34,6 @@ from shared.sim.coverage import CoverageMeter
 from shared.sim.crumple import crumple
 from shared.sim.render import Cameras
 from shared.validation import check_range
-
-GRIPPER_LINE_Y = -0.40
-"""y of the line the grippers hold the cloth on (the near side of the workspace)."""
-LIFT_HEIGHT = 0.30
-HOLD_HEIGHT = 0.10
-MAX_WIDTH = 1.0
-"""Widest the two grippers stretch a cloth before blowing (the original code's cap)."""
-ARM_SPEED = 0.5
-"""Gripper speed in m/s for lifting and moving (the original: 0.5 m/s)."""
-BLOW_FRAMES = 150
-NUM_BLOWS = 4
 
 
 @dataclass(frozen=True)
