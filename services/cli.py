@@ -54,7 +54,7 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_episode(args: argparse.Namespace) -> dict[str, object]:
+def _bench_episode() -> dict[str, object]:
     import cProfile
     import pstats
     import time
@@ -96,7 +96,7 @@ def _bench(args: argparse.Namespace) -> int:
         import numba
 
         numba.set_num_threads(1)
-        r = _bench_episode(args)
+        r = _bench_episode()
         if args.json:
             print(json.dumps(r, indent=2))
         else:

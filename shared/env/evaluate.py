@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from shared.env.methods import MAX_STEPS, TEST_SEED0, EpisodeResult, check_method, run_episode
+from shared.env.methods import MAX_STEPS, TEST_SEED0, check_method, run_episode
 from shared.sim.catalog import ASSET_KINDS
 from shared.validation import check_range
 
@@ -162,6 +162,3 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     )
     plot(rows, out / "coverage.png")
     return rows
-
-
-__all__ = ["EpisodeResult", "EvalConfig", "format_table", "run_eval", "summarise"]

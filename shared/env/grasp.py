@@ -80,9 +80,7 @@ def edge_coincident_grasp(
     ends = []
     for j in (k.min(), k.max()):
         u, v = int(uu[j]), int(vv[j])
-        xy = cams.top_pixel_to_world([u, v])
-        z = cams.config.camera_height - float(depth[v, u])
-        ends.append(((u, v), np.array([xy[0], xy[1], max(z, 0.0)])))
+        ends.append(((u, v), cams.top_pixel_to_point(u, v, depth)))
     ends.sort(key=lambda e: e[1][0])
     (pa, a), (pb, b) = ends
     width = float(np.linalg.norm(b[:2] - a[:2]))

@@ -73,10 +73,6 @@ class EpisodeResult:
 
 
 # ------------------------------------------------------------------------------- policies
-def heuristic_pair(env: UnfoldEnv, rng: np.random.Generator):
-    return heuristic_grasp_points(env.cams, env.sim, rng)
-
-
 def random_grasp(env: UnfoldEnv, rng: np.random.Generator) -> tuple[tuple[float, float], float]:
     """A random cloth pixel and a random angle (edge-coincident action space)."""
     mask = env.observe().mask
@@ -128,7 +124,7 @@ def run_episode(
             pick, place = heuristic_pick_place(env, rng)
             res = env.pick_place(pick, place)
         else:
-            pts = heuristic_pair(env, rng)
+            pts = heuristic_grasp_points(env.cams, env.sim, rng)
             if pts is None:
                 out.ended = "no cloth in view"
                 break

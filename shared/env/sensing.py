@@ -46,7 +46,5 @@ def heuristic_grasp_points(
     k = int(np.argmax(d))
     out = []
     for i in (a[k], b[k]):
-        xy = cams.top_pixel_to_world([us[i], vs[i]])
-        z = cams.config.camera_height - float(view.depth[vs[i], us[i]])
-        out.append(np.array([xy[0], xy[1], z]))
+        out.append(cams.top_pixel_to_point(int(us[i]), int(vs[i]), view.depth))
     return out[0], out[1]

@@ -229,8 +229,7 @@ class UnfoldEnv:
                     return GraspResult(
                         False, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
                     )
-                z = self.cams.config.camera_height - float(obs.depth[uv[1], uv[0]])
-                points.append(np.array([xy[0], xy[1], max(z, 0.0)]))
+                points.append(self.cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
             points = tuple(points)
         why = self._grasp_points(points)
         if why:
@@ -275,10 +274,10 @@ class UnfoldEnv:
                 raise ValueError(f"{name} pixel = ({a}, {b}): expected inside the {r} x {r} image")
         if not obs.mask[v, u]:
             return GraspResult(False, f"pick pixel ({u}, {v}) is not on the cloth")
-        xy = self.cams.top_pixel_to_world([u, v])
-        z = max(self.cams.config.camera_height - float(obs.depth[v, u]), 0.0)
+        p_from = self.cams.top_pixel_to_point(u, v, obs.depth)
         to = self.cams.top_pixel_to_world([pu, pv])
-        p_from, p_to = np.array([xy[0], xy[1], z]), np.array([to[0], to[1], 0.02])
+        p_to = np.array([to[0], to[1], 0.02])
+        xy, z = p_from[:2], p_from[2]
         why = self.cell.check_pick(p_from) or self.cell.check_pick(p_to)
         if why:
             return GraspResult(False, why)
@@ -317,12 +316,11 @@ class UnfoldEnv:
         why = self.cell.check_blower(px, rz)
         if why:
             raise RuntimeError(why)
-        y_line = GRIPPER_LINE_Y
         first = not bool(self.sim.blower_on[0])
         self.sim.set_blower(
             0,
             on=True,
-            position=(px, y_line - scenes.NOZZLE_BEHIND, scenes.NOZZLE_HEIGHT),
+            position=(px, GRIPPER_LINE_Y - scenes.NOZZLE_BEHIND, scenes.NOZZLE_HEIGHT),
             yaw=rz,
             pitch=scenes.NOZZLE_PITCH,
             snap=first,

@@ -151,6 +151,15 @@ class Cameras:
         s = self.top_pixel_size
         return np.stack([(uv[..., 0] + 0.5) * s - half, half - (uv[..., 1] + 0.5) * s], axis=-1)
 
+    def top_pixel_to_point(
+        self, u: int, v: int, depth: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """World (x, y, z) seen at top-down pixel (u, v), its height read from ``depth`` (the
+        top view's depth image); never below the table."""
+        xy = self.top_pixel_to_world([u, v])
+        z = max(self.config.camera_height - float(depth[v, u]), 0.0)
+        return np.array([xy[0], xy[1], z])
+
     def _render(self, uv, depth, x, tri, color, view_dir, w, h, far) -> View:
         rgb = np.empty((h, w, 3), np.uint8)
         rgb[:] = np.asarray(self.config.table_rgb, np.uint8)
