@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         help="run episodes of one or more methods and tabulate final and delta coverage",
         description="Evaluate methods on a task (held-out test seeds): a table of final and "
-        "delta coverage with 95%% intervals, results.json, and coverage.png (coverage vs "
+        "delta coverage with 95% intervals, results.json, and coverage.png (coverage vs "
         "steps).",
     )
     ev.add_argument("--method", action="append", required=True, choices=METHODS, help="repeatable")
