@@ -6,6 +6,9 @@ Usage::
     dextairity bench sim --json
     dextairity eval --method dextairity-fixed --method flingbot-plus --task xlarge-rect
     dextairity bench episode
+    dextairity train --method dextairity --stage blow --in-process --episodes 64 --run runs/b
+    dextairity eval --method dextairity --method dextairity-fixed --checkpoint runs/b
+    dextairity bench learner
 
 Each subcommand parses its arguments here and hands a validated config to a library function;
 errors in the input come back as one line naming the field and the value, with exit code 2.
@@ -47,10 +50,48 @@ def _eval(args: argparse.Namespace) -> int:
         workers=args.workers,
         out=args.out,
         resolution=args.resolution,
+        checkpoint=args.checkpoint,
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
     print(f"wrote {cfg.out}/results.json, {cfg.out}/coverage.png, {cfg.out}/episodes.jsonl")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from shared.learn.learner import LearnerConfig
+    from shared.learn.train import TrainConfig, train_in_process
+
+    if not args.in_process:
+        raise ValueError(
+            "--in-process is not set: training across processes and hosts over Zenoh is not "
+            "built yet; run `dextairity train --in-process ...` (actor and learner in one "
+            "process)"
+        )
+    cfg = TrainConfig(
+        method=args.method,
+        stage=args.stage,
+        task=args.task,
+        episodes=args.episodes,
+        run=args.run,
+        seed=args.seed,
+        resolution=args.resolution,
+        max_steps=args.max_steps,
+        checkpoint_every=args.checkpoint_every,
+        init=args.init,
+        init_blow=args.init_blow,
+        learner=LearnerConfig(
+            method=args.method,
+            stage=args.stage,
+            capacity=args.capacity,
+            min_replay=args.min_replay,
+            width=args.width,
+            blocks=args.blocks,
+        ),
+    )
+    summary = train_in_process(cfg, progress=not args.quiet)
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {cfg.run}/checkpoint, {cfg.run}/metrics.jsonl, {cfg.run}/curves.png")
     return 0
 
 
@@ -92,6 +133,12 @@ def _bench_episode() -> dict[str, object]:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.target == "learner":
+        from shared.learn.bench import format_report, run_learner_bench
+
+        r = run_learner_bench(repeats=2 if args.quick else 5)
+        print(json.dumps(r, indent=2) if args.json else format_report(r))
+        return 0
     if args.target == "episode":
         import numba
 
@@ -119,7 +166,9 @@ def _bench(args: argparse.Namespace) -> int:
         )
         print(json.dumps(report, indent=2) if args.json else format_report(report))
         return 0
-    raise ValueError(f"bench target = {args.target!r}: expected one of ['sim', 'episode']")
+    raise ValueError(
+        f"bench target = {args.target!r}: expected one of ['sim', 'episode', 'learner']"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -174,11 +223,49 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     ev.add_argument("--out", default="eval_out", help="output folder (default: eval_out)")
     ev.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
+    ev.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a training run (or its checkpoint/): the method it trained acts with its networks",
+    )
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=_eval)
 
+    from shared.learn.policy import LEARNED_METHODS, STAGES
+
+    tr = sub.add_parser(
+        "train",
+        help="train a method's networks (self-supervised, coverage as the label)",
+        description="Train the grasp and blow networks (or a baseline's) from episodes on a "
+        "task; checkpoints, metrics.jsonl and curves.png go in the run folder, and running "
+        "again with the same folder resumes.",
+    )
+    tr.add_argument("--method", default="dextairity", choices=LEARNED_METHODS)
+    tr.add_argument(
+        "--stage",
+        default="both",
+        choices=STAGES,
+        help="dextairity: grasp (with the fixed blow), blow (with the heuristic grasp) or both",
+    )
+    tr.add_argument("--task", default="normal-rect", choices=ASSET_KINDS)
+    tr.add_argument("--in-process", action="store_true", help="actor and learner in one process")
+    tr.add_argument("--episodes", type=int, default=64, help="total episodes (default 64)")
+    tr.add_argument("--run", default="runs/dextairity", help="run folder (default runs/dextairity)")
+    tr.add_argument("--seed", type=int, default=0, help="first training seed (default 0)")
+    tr.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
+    tr.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
+    tr.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
+    tr.add_argument("--init", default=None, help="start from this checkpoint's networks")
+    tr.add_argument("--init-blow", default=None, help="take the blow network from here")
+    tr.add_argument("--capacity", type=int, default=30_000, help="replay entries per network")
+    tr.add_argument("--min-replay", type=int, default=32, help="entries before training")
+    tr.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
+    tr.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_train)
+
     bench = sub.add_parser("bench", help="measure speed", description="Benchmarks.")
-    bench.add_argument("target", choices=["sim", "episode"], help="what to measure")
+    bench.add_argument("target", choices=["sim", "episode", "learner"], help="what to measure")
     bench.add_argument("--json", action="store_true", help="print JSON only")
     bench.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
     bench.add_argument("--no-pybullet", action="store_true", help="skip the PyBullet reference")

@@ -40,12 +40,29 @@ class EvalConfig:
     workers: int = 2
     out: str = "eval_out"
     resolution: int = 40
+    checkpoint: str | None = None
+    """A training run (or its checkpoint folder): the method it trained acts with its
+    networks, greedily; the other methods keep their heuristic policies."""
+
+    def learned_method(self) -> str | None:
+        """The method the checkpoint trained (None without one)."""
+        if self.checkpoint is None:
+            return None
+        from shared.learn.learner import Learner
+
+        return Learner.read_state(self.checkpoint)[1]["config"]["method"]
 
     def __post_init__(self) -> None:
         if not self.methods:
             raise ValueError("methods is empty: expected at least one method")
+        learned = self.learned_method()
         for m in self.methods:
-            check_method(m)
+            check_method(m, learned=m == learned)
+        if learned is not None and learned not in self.methods:
+            raise ValueError(
+                f"checkpoint {self.checkpoint!r} trained {learned!r}, which is not among the "
+                f"methods {list(self.methods)}"
+            )
         if self.task not in ASSET_KINDS:
             raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
         check_range("episodes", self.episodes, lo=1, hi=100_000)
@@ -55,12 +72,26 @@ class EvalConfig:
 
 def _init_worker() -> None:
     import numba
+    import torch
 
     numba.set_num_threads(1)
+    torch.set_num_threads(1)
 
 
-def _job(method: str, task: str, seed: int, resolution: int) -> dict[str, object]:
-    return run_episode(method, task, seed, resolution).to_dict()
+_POLICIES: dict[tuple[str, str], object] = {}
+
+
+def _job(
+    method: str, task: str, seed: int, resolution: int, checkpoint: str | None = None
+) -> dict[str, object]:
+    policy = None
+    if checkpoint is not None:
+        from shared.learn.learner import load_policy
+
+        if (checkpoint, method) not in _POLICIES:  # once per worker process
+            _POLICIES[checkpoint, method] = load_policy(checkpoint, method)
+        policy = _POLICIES[checkpoint, method]
+    return run_episode(method, task, seed, resolution, policy=policy).to_dict()
 
 
 def _stat(values: list[float]) -> dict[str, float]:
@@ -133,8 +164,9 @@ def plot(rows: list[dict[str, object]], path: Path) -> None:
 def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    learned = cfg.learned_method()
     jobs = [
-        (m, cfg.task, cfg.seed + k, cfg.resolution)
+        (m, cfg.task, cfg.seed + k, cfg.resolution, cfg.checkpoint if m == learned else None)
         for m in cfg.methods
         for k in range(cfg.episodes)
     ]

@@ -5,14 +5,15 @@ Usage::
     result = run_episode("dextairity-fixed", "xlarge-rect", seed=1_000_000)
     result.coverage          # [start, after step 1, ...]; result.blows: coverage per blow step
 
-Methods (the heuristic policies of the paper; learned networks arrive with issue 4):
+Methods (with the paper's heuristic policies; ``policy=`` plugs in learned ones, see
+shared.learn.policy):
 - ``dextairity-fixed``: heuristic grasp (the farthest of 100 random pairs of cloth pixels, as an
   edge-coincident grasp), lift and stretch, 4 blow steps with the fixed blow (middle, facing
   forward), place.
 - ``flingbot-plus``: the same grasp, then FlingBot's fling.
 - ``flingbot``: the heuristic pair as FlingBot's (center, angle, width) grasp, then the fling.
 - ``pick-place``: one arm drags a cloth pixel far from the cloth's centre outward.
-- ``dextairity``: the learned grasp and blow networks; refused until they exist.
+- ``dextairity``: the learned grasp and blow networks; refused without a ``policy``.
 Random policies for every action space are in ``random_*``.
 An episode has at most 5 interaction steps and ends early when a grasp is impossible.
 """
@@ -21,12 +22,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 
 from shared.env.sensing import heuristic_grasp_points
-from shared.env.unfold import BLOW_PX, BLOW_RZ, UnfoldEnv, grasp_action
+from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv, grasp_action
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
 TEST_SEED0 = 1_000_000
@@ -35,14 +38,16 @@ MAX_STEPS = 5
 NUM_BLOWS = 4
 
 
-def check_method(method: str) -> None:
+def check_method(method: str, learned: bool = False) -> None:
+    """Refuse an unknown method, and 'dextairity' without trained networks (``learned``)."""
     if method not in METHODS:
         raise ValueError(f"method = {method!r}: expected one of {list(METHODS)}")
-    if method == "dextairity":
+    if method == "dextairity" and not learned:
         raise ValueError(
-            "method = 'dextairity' needs the trained grasp and blow networks, which do not "
-            "exist yet (they come with `dextairity train`); use 'dextairity-fixed' for the "
-            "heuristic grasp with the fixed blow"
+            "method = 'dextairity' needs the trained grasp and blow networks: train them with "
+            "`dextairity train --method dextairity --in-process --run RUN` and pass "
+            "`--checkpoint RUN`; use 'dextairity-fixed' for the heuristic grasp with the fixed "
+            "blow"
         )
 
 
@@ -73,6 +78,35 @@ class EpisodeResult:
 
 
 # ------------------------------------------------------------------------------- policies
+@dataclass(frozen=True)
+class Decision:
+    """A policy's action for one primitive, and what a learner needs to learn from it."""
+
+    action: tuple[Any, ...]
+    """The primitive's arguments: grasp (pixel, angle); blow (px, rz); fling (pixel, angle,
+    width or None); pick_place (pick, place)."""
+    record: dict[str, Any] | None = None
+    """The network's view of the action (e.g. rotation and pixel), None for a heuristic one."""
+
+
+class Policy(Protocol):
+    """Chooses the action of each primitive; None: no action possible (the episode ends)."""
+
+    def grasp(
+        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None: ...
+
+    def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision: ...
+
+    def fling(
+        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None: ...
+
+    def pick_place(
+        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None: ...
+
+
 def random_grasp(env: UnfoldEnv, rng: np.random.Generator) -> tuple[tuple[float, float], float]:
     """A random cloth pixel and a random angle (edge-coincident action space)."""
     mask = env.observe().mask
@@ -108,45 +142,99 @@ def heuristic_pick_place(env: UnfoldEnv, rng: np.random.Generator):
     return (float(us[k]), float(vs[k])), (pu, pv)
 
 
+class HeuristicPolicy:
+    """The paper's heuristics: the farthest of 100 random pairs of cloth pixels as the grasp
+    (edge-coincident; for FlingBot as centre, angle and width), the fixed blow (middle, facing
+    forward), and the outward drag for pick-and-place."""
+
+    def __init__(self, method: str = "dextairity-fixed") -> None:
+        self.method = method
+
+    def _pair(self, env: UnfoldEnv, rng: np.random.Generator):
+        return heuristic_grasp_points(env.cams, env.sim, rng)
+
+    def grasp(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
+        pts = self._pair(env, rng)
+        return None if pts is None else Decision(grasp_action(env.cams, pts))
+
+    def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision:
+        return Decision((0.0, 0.0))
+
+    def fling(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
+        pts = self._pair(env, rng)
+        if pts is None:
+            return None
+        pixel, angle = grasp_action(env.cams, pts)
+        if self.method != "flingbot":
+            return Decision((pixel, angle, None))
+        # FlingBot's parameters: the centre between the points, the angle, the width.
+        width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
+        mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
+        return Decision(((float(mid[0]), float(mid[1])), angle, min(max(width, 0.1), 1.2)))
+
+    def pick_place(
+        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None:
+        return Decision(heuristic_pick_place(env, rng))
+
+
+Transition = Callable[[str, Observation, Decision, float], None]
+"""on_transition(kind, observation before, decision, coverage after): kind is "grasp" (coverage
+at the end of its blows), "blow" (after that blow step), "fling" or "pick" (after settling)."""
+
+
 # ------------------------------------------------------------------------------- episodes
 def run_episode(
-    method: str, task: str, seed: int, resolution: int = 40, max_steps: int = MAX_STEPS
+    method: str,
+    task: str,
+    seed: int,
+    resolution: int = 40,
+    max_steps: int = MAX_STEPS,
+    policy: Policy | None = None,
+    on_transition: Transition | None = None,
 ) -> EpisodeResult:
-    """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``."""
-    check_method(method)
+    """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
+    policy unless ``policy`` is given; ``on_transition`` sees every labelled action."""
+    check_method(method, learned=policy is not None)
+    policy = policy or HeuristicPolicy(method)
+    emit = on_transition or (lambda *a: None)
     c0 = time.process_time()
     env = UnfoldEnv(task, seed=seed, resolution=resolution)
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)
     out.coverage.append(env.reset().coverage)
     for _ in range(max_steps):
+        obs = env.observe()
         if method == "pick-place":
-            pick, place = heuristic_pick_place(env, rng)
-            res = env.pick_place(pick, place)
+            d, kind = policy.pick_place(env, obs, rng), "pick"
+            res = env.pick_place(*d.action) if d else None
+        elif method in ("flingbot", "flingbot-plus"):
+            d, kind = policy.fling(env, obs, rng), "fling"
+            res = env.fling(*d.action) if d else None
         else:
-            pts = heuristic_grasp_points(env.cams, env.sim, rng)
-            if pts is None:
-                out.ended = "no cloth in view"
-                break
-            pixel, angle = grasp_action(env.cams, pts)
-            if method == "flingbot":
-                # FlingBot's parameters: the centre between the points, the angle, the width.
-                width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
-                mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
-                res = env.fling(
-                    (float(mid[0]), float(mid[1])), angle, width=min(max(width, 0.1), 1.2)
-                )
-            elif method == "flingbot-plus":
-                res = env.fling(pixel, angle)
-            else:
-                res = env.grasp(pixel, angle)
-                if res.ok:
-                    out.blows.append([env.blow(0.0, 0.0).coverage for _ in range(NUM_BLOWS)])
-                    env.place()
+            d, kind = policy.grasp(env, obs, rng), "grasp"
+            res = env.grasp(*d.action) if d else None
+            if res is not None and res.ok:
+                seen, blows = env.observe(), []
+                for _ in range(NUM_BLOWS):
+                    bd = policy.blow(env, seen, rng)
+                    after = env.blow(*bd.action)
+                    emit("blow", seen, bd, after.coverage)
+                    seen = after
+                    blows.append(after.coverage)
+                out.blows.append(blows)
+                emit("grasp", obs, d, blows[-1])
+                env.place()
+        if res is None:
+            out.ended = "no cloth in view"
+            break
         if not res.ok:
             out.ended = res.reason
             break
-        out.coverage.append(env.observe().coverage)
+        cov = env.observe().coverage
+        if kind != "grasp":
+            emit(kind, obs, d, cov)
+        out.coverage.append(cov)
     out.cpu_s = time.process_time() - c0
     out.robot_s = env.robot_seconds
     env.cell.close()

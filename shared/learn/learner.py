@@ -1,0 +1,362 @@
+"""The learner: one FIFO replay per network, supervised regression of observed coverage, paced
+updates, versioned weights, and checkpoints that resume exactly.
+
+Usage::
+
+    learner = Learner(LearnerConfig(method="dextairity", stage="both"))
+    learner.insert(sample)              # a policy.Sample from an actor
+    learner.end_episode()
+    losses = learner.train_due()        # the updates the data allows: {"grasp": [...], ...}
+    version, blobs = learner.weights()  # safetensors bytes per network, for the actors
+    learner.save("runs/a/checkpoint")   # networks, optimisers, replays, counters, RNG
+    learner = Learner.load("runs/a/checkpoint")
+
+Loss: MSE between the predicted value of the action taken and the coverage observed after it
+(grasp: at the end of its blows; blow: after that blow step; fling, pick: after settling).
+Adam, lr 1e-4, weight decay 1e-6; batches of 16 (grasp, fling, pick) and 128 (blow). Pacing:
+``updates_per_episode`` updates per network per collected episode (the paper: 64 per 32
+episodes = 2), counted from when its replay first holds ``min_replay`` entries.
+
+A checkpoint is a folder of safetensors files (never pickle) and a JSON file with counters, the
+replay sampler's generator state (training draws no torch random numbers) and a SHA-256 of every file; it is written beside the old one and
+swapped in, so a crash while saving leaves the previous checkpoint whole.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors.numpy
+import safetensors.torch
+import torch
+import torch.nn.functional as F
+
+from shared.learn.nets import BlowNet
+from shared.learn.policy import Sample, check_stage, learned_nets, make_nets
+from shared.learn.replay import Replay, Spec
+from shared.validation import check_range
+
+FORMAT = 1
+"""Checkpoint format version."""
+FILES = ("nets.safetensors", "optim.safetensors", "replay.safetensors", "state.json")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    method: str = "dextairity"
+    stage: str = "both"
+    capacity: int = 30_000
+    """Entries per replay (FIFO)."""
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    grasp_batch: int = 16
+    """Batch of the grasp, fling and pick-and-place networks."""
+    blow_batch: int = 128
+    updates_per_episode: float = 2.0
+    min_replay: int = 32
+    """Entries a replay needs before its network trains."""
+    width: int = 32
+    """Channels of the rotated value nets' FCN."""
+    blocks: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_stage(self.method, self.stage)
+        check_range("LearnerConfig.capacity", self.capacity, lo=1)
+        check_range("LearnerConfig.lr", self.lr, lo=0.0, lo_open=True, hi=1.0)
+        check_range("LearnerConfig.weight_decay", self.weight_decay, lo=0.0, hi=1.0)
+        check_range("LearnerConfig.grasp_batch", self.grasp_batch, lo=1, hi=4096)
+        check_range("LearnerConfig.blow_batch", self.blow_batch, lo=1, hi=65536)
+        check_range("LearnerConfig.updates_per_episode", self.updates_per_episode, lo=0.0)
+        check_range("LearnerConfig.min_replay", self.min_replay, lo=1)
+        check_range("LearnerConfig.width", self.width, lo=8, hi=512)
+        check_range("LearnerConfig.blocks", self.blocks, lo=0, hi=32)
+
+
+def replay_spec(name: str, net: torch.nn.Module) -> Spec:
+    """The fields of one network's replay entries (what policy.LearnedPolicy.samples makes)."""
+    side = net.image if isinstance(net, BlowNet) else net.config.image
+    spec: Spec = {"image": ((side, side, 3), np.uint8), "target": ((), np.float32)}
+    if name == "blow":
+        return spec | {"a": ((2,), np.float32)}
+    keys = ("k", "s", "u", "v") if name == "fling" else ("k", "u", "v")
+    return spec | {k: ((), np.int64) for k in keys}
+
+
+def _images(batch: dict[str, np.ndarray]) -> torch.Tensor:
+    return torch.from_numpy(batch["image"]).permute(0, 3, 1, 2).float() / 255.0
+
+
+def predict(name: str, net: torch.nn.Module, batch: dict[str, np.ndarray]) -> torch.Tensor:
+    """The network's value of each entry's action (B,)."""
+    x = _images(batch)
+    if name == "blow":
+        return net(x, torch.from_numpy(batch["a"]))
+    k, u, v = (torch.from_numpy(batch[key]) for key in ("k", "u", "v"))
+    out = net.value_at(x, k, u, v)  # (B, C)
+    if name == "fling":
+        return out[torch.arange(len(k)), torch.from_numpy(batch["s"])]
+    return out[:, 0]
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class Learner:
+    def __init__(self, config: LearnerConfig | None = None) -> None:
+        self.config = cfg = config or LearnerConfig()
+        torch.manual_seed(cfg.seed)
+        self.nets = make_nets(cfg.method, cfg.width, cfg.blocks)
+        self.active = learned_nets(cfg.method, cfg.stage)
+        self.replays = {n: Replay(replay_spec(n, self.nets[n]), cfg.capacity) for n in self.active}
+        self.optims = {
+            n: torch.optim.Adam(self.nets[n].parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+            for n in self.active
+        }
+        self.rng = np.random.default_rng([cfg.seed, 7])
+        self.episodes = 0
+        self.updates = {n: 0 for n in self.active}
+        self.started = {n: -1 for n in self.active}
+        """Episode count when each replay first reached min_replay (-1: not yet)."""
+        self.version = 0
+        self.last_loss = {n: float("nan") for n in self.active}
+
+    # ---------------------------------------------------------------- data
+    def insert(self, sample: Sample) -> None:
+        if sample.net not in self.replays:
+            raise ValueError(
+                f"sample for network {sample.net!r}: this learner trains {list(self.active)}"
+            )
+        self.replays[sample.net].add(**sample.fields)
+
+    def end_episode(self) -> None:
+        self.episodes += 1
+        for n, rb in self.replays.items():
+            if self.started[n] < 0 and len(rb) >= self.config.min_replay:
+                self.started[n] = self.episodes - 1
+
+    def batch_size(self, name: str) -> int:
+        return self.config.blow_batch if name == "blow" else self.config.grasp_batch
+
+    def due(self, name: str) -> int:
+        """Updates network ``name`` may make now to keep pace with the data."""
+        if self.started[name] < 0:
+            return 0
+        allowed = int(self.config.updates_per_episode * (self.episodes - self.started[name]))
+        return max(0, allowed - self.updates[name])
+
+    # ---------------------------------------------------------------- training
+    def update(self, name: str) -> float:
+        """One gradient step of network ``name`` on a batch from its replay; the loss."""
+        net, opt = self.nets[name], self.optims[name]
+        batch = self.replays[name].sample(self.batch_size(name), self.rng)
+        loss = F.mse_loss(predict(name, net, batch), torch.from_numpy(batch["target"]))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        self.updates[name] += 1
+        value = loss.item()
+        self.last_loss[name] = value
+        return value
+
+    def train_due(self) -> dict[str, list[float]]:
+        """Every update due now; bumps the weights' version when any was made."""
+        out = {n: [self.update(n) for _ in range(self.due(n))] for n in self.active}
+        if any(out.values()):
+            self.version += 1
+        return out
+
+    def weights(self) -> tuple[int, dict[str, bytes]]:
+        """(version, safetensors bytes of every network's state)."""
+        return self.version, {
+            n: safetensors.torch.save(net.state_dict()) for n, net in self.nets.items()
+        }
+
+    # ---------------------------------------------------------------- checkpoints
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        final = Path(path)
+        tmp, old = final.with_name(final.name + ".new"), final.with_name(final.name + ".old")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        tensors = {
+            f"{n}.{k}": v.contiguous()
+            for n, net in self.nets.items()
+            for k, v in net.state_dict().items()
+        }
+        safetensors.torch.save_file(tensors, str(tmp / "nets.safetensors"))
+        optim: dict[str, torch.Tensor] = {}
+        groups = {}
+        for n, opt in self.optims.items():
+            sd = opt.state_dict()
+            groups[n] = sd["param_groups"]
+            for pid, st in sd["state"].items():
+                for key, val in st.items():
+                    optim[f"{n}.{pid}.{key}"] = torch.as_tensor(val).contiguous()
+        safetensors.torch.save_file(optim, str(tmp / "optim.safetensors"))
+        arrays = {f"{n}.{k}": a for n, rb in self.replays.items() for k, a in rb.state().items()}
+        safetensors.numpy.save_file(arrays, str(tmp / "replay.safetensors"))
+        state = {
+            "format": FORMAT,
+            "config": asdict(self.config),
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "started": self.started,
+            "version": self.version,
+            "last_loss": self.last_loss,
+            "replay_added": {n: rb.added for n, rb in self.replays.items()},
+            "optim_groups": groups,
+            "rng": self.rng.bit_generator.state,
+            "sha256": {f: _sha256(tmp / f) for f in FILES[:3]},
+        }
+        (tmp / "state.json").write_text(json.dumps(state, indent=1, default=int))
+        for f in FILES:
+            with (tmp / f).open("rb") as fh:
+                os.fsync(fh.fileno())
+        shutil.rmtree(old, ignore_errors=True)
+        if final.exists():
+            final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+        return final
+
+    @staticmethod
+    def find(path: str | os.PathLike[str]) -> Path:
+        """The checkpoint folder at ``path`` (a checkpoint, or a run folder holding one)."""
+        p = Path(path)
+        for cand in (p, p / "checkpoint", p.with_name(p.name + ".old"), p / "checkpoint.old"):
+            if (cand / "state.json").is_file():
+                return cand
+        raise ValueError(
+            f"checkpoint {str(p)!r}: no state.json there (expected a checkpoint "
+            "folder or a run folder with checkpoint/ in it)"
+        )
+
+    @staticmethod
+    def read_state(path: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
+        ck = Learner.find(path)
+        try:
+            state = json.loads((ck / "state.json").read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"checkpoint {ck}/state.json is corrupted: {e}") from None
+        if state.get("format") != FORMAT:
+            raise ValueError(
+                f"checkpoint {ck}: format = {state.get('format')!r}: expected {FORMAT}"
+            )
+        for f, digest in state.get("sha256", {}).items():
+            fp = ck / f
+            if not fp.is_file():
+                raise ValueError(f"checkpoint {ck}: {f} is missing")
+            if _sha256(fp) != digest:
+                raise ValueError(
+                    f"checkpoint {ck}: {f} is corrupted (its SHA-256 does not match state.json)"
+                )
+        return ck, state
+
+    @staticmethod
+    def load_nets(
+        nets: dict[str, torch.nn.Module], path: str | os.PathLike[str], only: tuple[str, ...] = ()
+    ) -> dict[str, Any]:
+        """Load network weights from a checkpoint into ``nets`` (all, or ``only`` these);
+        returns the checkpoint's state (config, counters)."""
+        ck, state = Learner.read_state(path)
+        tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+        for n, net in nets.items():
+            if not only or n in only:
+                _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
+        return state
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], expect: LearnerConfig | None = None) -> Learner:
+        """Resume from a checkpoint. With ``expect``, its method and stage must match."""
+        ck, state = cls.read_state(path)
+        known = {f.name for f in fields(LearnerConfig)}
+        cfg = LearnerConfig(**{k: v for k, v in state["config"].items() if k in known})
+        if expect is not None:
+            for key in ("method", "stage"):
+                if getattr(expect, key) != getattr(cfg, key):
+                    raise ValueError(
+                        f"checkpoint {ck}: {key} = {getattr(cfg, key)!r}: expected "
+                        f"{getattr(expect, key)!r} (use another --run folder)"
+                    )
+        self = cls(cfg)
+        tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+        for n, net in self.nets.items():
+            _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
+        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
+        for n, opt in self.optims.items():
+            st: dict[int, dict[str, torch.Tensor]] = {}
+            for k, v in optim.items():
+                net, pid, key = k.split(".", 2)
+                if net == n:
+                    st.setdefault(int(pid), {})[key] = v
+            try:
+                opt.load_state_dict({"state": st, "param_groups": state["optim_groups"][n]})
+            except (ValueError, KeyError, RuntimeError) as e:
+                raise ValueError(f"checkpoint {ck}: optimiser of {n!r} does not fit: {e}") from None
+        arrays = safetensors.numpy.load_file(str(ck / "replay.safetensors"))
+        for n, rb in self.replays.items():
+            try:
+                rb.load_state(_prefixed(arrays, n), state["replay_added"][n])
+            except (ValueError, KeyError) as e:
+                raise ValueError(f"checkpoint {ck}: replay of {n!r}: {e}") from None
+        self.episodes = int(state["episodes"])
+        self.updates = {n: int(state["updates"][n]) for n in self.active}
+        self.started = {n: int(state["started"][n]) for n in self.active}
+        self.version = int(state["version"])
+        self.last_loss = {n: float(state["last_loss"][n]) for n in self.active}
+        self.rng.bit_generator.state = state["rng"]
+        return self
+
+
+def _prefixed(d: dict[str, Any], name: str) -> dict[str, Any]:
+    """The entries of ``d`` under ``name.``, without the prefix."""
+    return {k[len(name) + 1 :]: v for k, v in d.items() if k.startswith(name + ".")}
+
+
+def _load_state(net: torch.nn.Module, sd: dict[str, torch.Tensor], where: str) -> None:
+    own = net.state_dict()
+    missing = sorted(set(own) - set(sd))
+    extra = sorted(set(sd) - set(own))
+    if missing or extra:
+        raise ValueError(f"{where}: missing tensors {missing[:3]}, unexpected {extra[:3]}")
+    for k, v in sd.items():
+        if tuple(v.shape) != tuple(own[k].shape):
+            raise ValueError(
+                f"{where}: tensor {k!r} has shape {tuple(v.shape)}: expected "
+                f"{tuple(own[k].shape)} (a network of another size?)"
+            )
+    net.load_state_dict(sd)
+
+
+def load_weights(nets: dict[str, torch.nn.Module], blobs: dict[str, bytes]) -> None:
+    """Load ``Learner.weights()`` bytes into an actor's copies of the networks."""
+    for n, blob in blobs.items():
+        _load_state(nets[n], safetensors.torch.load(blob), f"weights of {n!r}")
+
+
+def load_policy(path: str | os.PathLike[str], method: str):
+    """The greedy (eps = 0) policy of a checkpoint's networks, for evaluation."""
+    from shared.learn.policy import LearnedPolicy
+
+    _, state = Learner.read_state(path)
+    cfg = state["config"]
+    if cfg["method"] != method:
+        raise ValueError(
+            f"checkpoint {str(path)!r} holds networks of method {cfg['method']!r}: "
+            f"expected {method!r}"
+        )
+    nets = make_nets(method, cfg["width"], cfg["blocks"])
+    Learner.load_nets(nets, path)
+    return LearnedPolicy(method, nets, cfg["stage"])

@@ -1,0 +1,237 @@
+"""``dextairity train --in-process``: an actor and the learner in one process, with the same
+boundary the distributed run has (samples go in, versioned weight bytes come out).
+
+Usage::
+
+    summary = train_in_process(TrainConfig(method="dextairity", stage="blow",
+                                           task="normal-rect", episodes=64, run="runs/blow"))
+
+The run folder holds ``checkpoint/`` (see learner), ``metrics.jsonl`` (one line per episode:
+coverage, eps, updates, losses, CPU time) and ``curves.png``. Running again with the same
+folder resumes where the last checkpoint stopped (episodes after it are collected again, from
+the same seeds, so the result equals an uninterrupted run). Training seeds are
+``seed, seed + 1, ...``, below the held-out test range.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
+from shared.learn.learner import Learner, LearnerConfig, load_weights
+from shared.learn.policy import LearnedPolicy, make_nets
+from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.sim.catalog import ASSET_KINDS
+from shared.validation import check_range
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    method: str = "dextairity"
+    stage: str = "both"
+    task: str = "normal-rect"
+    episodes: int = 64
+    """Train until this many episodes have been collected (counting resumed ones)."""
+    run: str = "runs/dextairity"
+    seed: int = 0
+    resolution: int = 40
+    max_steps: int = MAX_STEPS
+    checkpoint_every: int = 8
+    """Episodes between checkpoints (and at the end)."""
+    init: str | None = None
+    """A checkpoint to take the networks' weights from (the paper's stage 3 starts from the
+    grasp of stage 1 and the blow of stage 2): ``init`` for all, see ``init_blow``."""
+    init_blow: str | None = None
+    """A checkpoint to take the blow network from (overrides ``init`` for it)."""
+    learner: LearnerConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.task not in ASSET_KINDS:
+            raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
+        check_range("episodes", self.episodes, lo=1, hi=10_000_000)
+        check_range("seed", self.seed, lo=0)
+        if self.seed + self.episodes > TEST_SEED0:
+            raise ValueError(
+                f"seed = {self.seed}: training seeds seed .. seed + episodes must stay below "
+                f"the held-out test seeds ({TEST_SEED0})"
+            )
+        check_range("resolution", self.resolution, lo=16, hi=200)
+        check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        check_range("checkpoint_every", self.checkpoint_every, lo=1)
+
+    def learner_config(self) -> LearnerConfig:
+        base = self.learner or LearnerConfig()
+        return LearnerConfig(
+            **{**base.__dict__, "method": self.method, "stage": self.stage, "seed": self.seed}
+        )
+
+
+def exploration(episodes: int) -> dict[str, float]:
+    """eps per network after ``episodes`` collected episodes (the paper's schedules)."""
+    g = epsilon(episodes, GRASP_HORIZON)
+    return {"grasp": g, "fling": g, "pick": g, "blow": epsilon(episodes, BLOW_HORIZON)}
+
+
+class InProcessActor:
+    """The actor role: its own copy of the networks, refreshed from versioned weight bytes."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        lc = cfg.learner_config()
+        self.nets = make_nets(cfg.method, lc.width, lc.blocks)
+        self.version = -1
+
+    def sync(self, version: int, blobs: dict[str, bytes]) -> None:
+        if version != self.version:
+            load_weights(self.nets, blobs)
+            self.version = version
+
+    def episode(self, index: int):
+        cfg = self.cfg
+        eps = exploration(index)
+        policy = LearnedPolicy(cfg.method, self.nets, cfg.stage, eps)
+        samples = []
+        res = run_episode(
+            cfg.method,
+            cfg.task,
+            cfg.seed + index,
+            cfg.resolution,
+            cfg.max_steps,
+            policy=policy,
+            on_transition=lambda *t: samples.extend(policy.samples(*t)),
+        )
+        return res, samples, {n: eps[n] for n in policy.active}
+
+
+def _start(cfg: TrainConfig, run: Path) -> Learner:
+    try:
+        ck = Learner.find(run)
+    except ValueError:
+        learner = Learner(cfg.learner_config())
+        if cfg.init:
+            Learner.load_nets(learner.nets, cfg.init)
+        if cfg.init_blow:
+            Learner.load_nets(learner.nets, cfg.init_blow, only=("blow",))
+        return learner
+    return Learner.load(ck, expect=cfg.learner_config())
+
+
+def _trim_metrics(path: Path, episodes: int) -> None:
+    """Drop metric lines of episodes the checkpoint does not hold (collected again)."""
+    if not path.exists():
+        return
+    keep = [
+        ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["episode"] < episodes
+    ]
+    path.write_text("".join(ln + "\n" for ln in keep))
+
+
+def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, object]:
+    torch.set_num_threads(1)
+    run = Path(cfg.run)
+    run.mkdir(parents=True, exist_ok=True)
+    learner = _start(cfg, run)
+    actor = InProcessActor(cfg)
+    metrics = run / "metrics.jsonl"
+    _trim_metrics(metrics, learner.episodes)
+    bar = tqdm(
+        total=cfg.episodes, initial=learner.episodes, desc="train", unit="ep", disable=not progress
+    )
+    recent: list[float] = []
+    t0 = time.time()
+    with metrics.open("a") as log:
+        while learner.episodes < cfg.episodes:
+            if actor.version != learner.version:
+                actor.sync(*learner.weights())
+            index = learner.episodes
+            res, samples, eps = actor.episode(index)
+            for s in samples:
+                learner.insert(s)
+            learner.end_episode()
+            c0 = time.process_time()
+            losses = learner.train_due()
+            line = {
+                "episode": index,
+                "seed": res.seed,
+                "coverage": res.coverage,
+                "final": res.final,
+                "delta": res.delta,
+                "ended": res.ended,
+                "eps": eps,
+                "samples": len(samples),
+                "updates": dict(learner.updates),
+                "loss": {n: float(np.mean(v)) for n, v in losses.items() if v},
+                "version": learner.version,
+                "actor_cpu_s": res.cpu_s,
+                "learner_cpu_s": time.process_time() - c0,
+            }
+            log.write(json.dumps(line) + "\n")
+            log.flush()
+            recent = (recent + [res.final])[-32:]
+            bar.set_postfix_str(
+                " ".join(
+                    [f"steps={sum(learner.updates.values())}"]
+                    + [f"loss_{n}={v:.4f}" for n, v in learner.last_loss.items()]
+                    + [f"eps_{n}={v:.2f}" for n, v in eps.items()]
+                    + [f"cov={np.mean(recent):.2f}"]
+                )
+            )
+            bar.update(1)
+            if learner.episodes % cfg.checkpoint_every == 0 or learner.episodes >= cfg.episodes:
+                learner.save(run / "checkpoint")
+    bar.close()
+    lines = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln]
+    plot_curves(lines, run / "curves.png", f"{cfg.method} ({cfg.stage}) on {cfg.task}")
+    return {
+        "run": str(run),
+        "episodes": learner.episodes,
+        "updates": dict(learner.updates),
+        "version": learner.version,
+        "last_loss": dict(learner.last_loss),
+        "recent_final_coverage": float(np.mean(recent)) if recent else None,
+        "wall_s": time.time() - t0,
+    }
+
+
+def plot_curves(lines: list[dict], path: Path, title: str) -> None:
+    """Final coverage per episode (and its running mean) and each network's loss."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    ep = np.array([ln["episode"] for ln in lines])
+    final = np.array([ln["final"] for ln in lines])
+    a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
+    if len(final) >= 2:
+        w = min(16, len(final))
+        run_mean = np.convolve(final, np.ones(w) / w, mode="valid")
+        a.plot(ep[w - 1 :], 100 * run_mean, "-", label=f"mean of {w}")
+    a.set_xlabel("episode")
+    a.set_ylabel("coverage (%)")
+    a.set_ylim(0, 105)
+    a.grid(alpha=0.3)
+    a.legend()
+    names = sorted({n for ln in lines for n in ln["loss"]})
+    for n in names:
+        pts = [(ln["episode"], ln["loss"][n]) for ln in lines if n in ln["loss"]]
+        if pts:
+            x, y = zip(*pts, strict=True)
+            b.semilogy(x, y, label=f"{n} loss")
+    b.set_xlabel("episode")
+    b.set_ylabel("MSE")
+    b.grid(alpha=0.3)
+    if names:
+        b.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
