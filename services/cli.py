@@ -85,6 +85,7 @@ def _train(args: argparse.Namespace) -> int:
             stage=args.stage,
             capacity=args.capacity,
             min_replay=args.min_replay,
+            updates_per_episode=args.updates_per_episode,
             width=args.width,
             blocks=args.blocks,
         ),
@@ -259,6 +260,12 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-blow", default=None, help="take the blow network from here")
     tr.add_argument("--capacity", type=int, default=30_000, help="replay entries per network")
     tr.add_argument("--min-replay", type=int, default=32, help="entries before training")
+    tr.add_argument(
+        "--updates-per-episode",
+        type=float,
+        default=2.0,
+        help="updates per network per collected episode (default 2: the paper's 64 per 32)",
+    )
     tr.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
     tr.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
