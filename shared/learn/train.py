@@ -134,6 +134,11 @@ def _trim_metrics(path: Path, episodes: int) -> None:
 
 
 def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, object]:
+    """Collect and train until ``cfg.episodes`` (one core: the simulator and torch each run
+    one thread, so several runs or actors share a machine without oversubscribing it)."""
+    import numba
+
+    numba.set_num_threads(1)
     torch.set_num_threads(1)
     run = Path(cfg.run)
     run.mkdir(parents=True, exist_ok=True)

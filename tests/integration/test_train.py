@@ -130,3 +130,25 @@ def test_train_then_eval_the_checkpoint_from_the_command_line(tmp_path: Path) ->
     # A checkpoint for another method is refused with what it holds.
     res = run("eval", "--method", "flingbot", "--checkpoint", str(run_dir), "--out", str(out))
     assert res.returncode == 2 and "trained 'dextairity'" in res.stderr
+
+
+@pytest.mark.parametrize(
+    ("method", "net"), [("flingbot", "fling"), ("pick-place", "pick"), ("flingbot-plus", "grasp")]
+)
+def test_every_baseline_trains_its_network(tmp_path: Path, method: str, net: str) -> None:
+    cfg = TrainConfig(
+        method=method,
+        task="normal-rect",
+        episodes=1,
+        run=str(tmp_path),
+        resolution=16,
+        max_steps=2,
+        learner=LearnerConfig(min_replay=1, grasp_batch=2, width=8, blocks=0),
+    )
+    summary = train_in_process(cfg, progress=False)
+    learner = Learner.load(tmp_path)
+    line = json.loads((tmp_path / "metrics.jsonl").read_text())
+    steps = len(line["coverage"]) - 1
+    assert steps >= 1 and len(learner.replays[net]) == steps == line["samples"]
+    assert summary["updates"] == {net: 2}
+    assert 0.0 <= learner.replays[net].state()["target"].min() <= 1.2
