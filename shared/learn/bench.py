@@ -15,7 +15,8 @@ import numpy as np
 import torch
 
 from shared.learn.learner import Learner, LearnerConfig, replay_spec
-from shared.learn.policy import BLOW_CANDIDATES, Sample, image_tensor
+from shared.learn.policy import BLOW_CANDIDATES, image_tensor
+from shared.schema.messages import Sample
 
 FILL = 512
 """Entries put in each replay before timing (sampling cost does not grow with the size)."""
@@ -61,7 +62,9 @@ def run_learner_bench(repeats: int = 5) -> dict[str, object]:
             ds = _timed(lambda rb=rb, b=b: rb.sample(b, rng), 20 * repeats)
             report[f"{name}_replay_sample_ms"] = 1e3 * ds
             report[f"{name}_replay_gib_at_30000"] = (
-                30_000 * sum(int(np.prod(s)) * np.dtype(d).itemsize for s, d in spec.values()) / 2**30
+                30_000
+                * sum(int(np.prod(s)) * np.dtype(d).itemsize for s, d in spec.values())
+                / 2**30
             )
     nets = learners["dextairity"].nets
     img = rng.integers(0, 256, (256, 256, 3), dtype=np.uint8)

@@ -18,8 +18,9 @@ Adam, lr 1e-4, weight decay 1e-6; batches of 16 (grasp, fling, pick) and 128 (bl
 episodes = 2), counted from when its replay first holds ``min_replay`` entries.
 
 A checkpoint is a folder of safetensors files (never pickle) and a JSON file with counters, the
-replay sampler's generator state (training draws no torch random numbers) and a SHA-256 of every file; it is written beside the old one and
-swapped in, so a crash while saving leaves the previous checkpoint whole.
+replay sampler's generator state (training draws no torch random numbers) and a SHA-256 of
+every file; it is written beside the old one and swapped in, so a crash while saving leaves the
+previous checkpoint whole.
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ import torch
 import torch.nn.functional as F
 
 from shared.learn.nets import BlowNet
-from shared.learn.policy import Sample, check_stage, learned_nets, make_nets
+from shared.learn.policy import check_stage, learned_nets, make_nets
 from shared.learn.replay import Replay, Spec
+from shared.schema.messages import Sample
 from shared.validation import check_range
 
 FORMAT = 1

@@ -28,8 +28,6 @@ cell rejects (unreachable grasp points), best first.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
@@ -47,6 +45,7 @@ from shared.learn.nets import (
     GraspNet,
     PickPlaceNet,
 )
+from shared.schema.messages import Sample
 
 STAGES = ("grasp", "blow", "both")
 LEARNED_METHODS = ("dextairity", "flingbot-plus", "flingbot", "pick-place")
@@ -54,14 +53,6 @@ BLOW_CANDIDATES = 64
 """The paper's M: candidate blow actions scored per decision."""
 MAX_DECODE_TRIES = 64
 """Best-first candidates tried before a decision gives up (all unreachable)."""
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One labelled transition for the replay of network ``net``."""
-
-    net: str
-    fields: dict[str, Any]
 
 
 def check_stage(method: str, stage: str) -> None:

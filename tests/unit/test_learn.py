@@ -14,9 +14,10 @@ from shared.env.cell import Cell
 from shared.env.unfold import Observation
 from shared.learn.learner import Learner, LearnerConfig, load_weights, predict
 from shared.learn.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
-from shared.learn.policy import Sample, decode_grasp, make_nets
+from shared.learn.policy import decode_grasp, make_nets
 from shared.learn.replay import Replay
 from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.schema.messages import Sample
 from shared.sim.render import Cameras
 
 

@@ -1,0 +1,233 @@
+"""Encoding, validation and decoding of every message (defined in ``dextairity.proto``).
+
+Usage::
+
+    h = Headers(run_id="r1", source_id="actor-0")          # numbers seq, stamps time
+    payload = encode_transition(h.next(), sample, episode=3, step=1, weights_version=12)
+    header, sample, meta = decode_transition(payload)       # ValueError naming the field
+    payload = encode_weights(h.next(), version, blobs, method="dextairity", stage="both")
+
+A decoder checks the size first, then the schema version (a message of another version is
+refused with both versions), then every field's shape and range, and raises ValueError naming
+the field, the value and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from shared.schema import dextairity_pb2 as pb
+
+SCHEMA_VERSION = 1
+NETS = ("grasp", "blow", "fling", "pick")
+MAX_TRANSITION_BYTES = 4 << 20
+"""A transition carries one image of at most 512 x 512 x 3 (0.75 MiB); 4 MiB is generous."""
+MAX_WEIGHTS_BYTES = 256 << 20
+MAX_SMALL_BYTES = 1 << 20
+"""Episode ends, acks, metrics."""
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+def check_id(field_name: str, value: str) -> None:
+    """Run and source ids become key-expression chunks: letters, digits, '_', '.', '-'."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ValueError(
+            f"{field_name} = {value!r}: expected 1-64 characters of letters, digits, '_', '.', '-'"
+        )
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One labelled transition for the replay of network ``net`` (fields as the replay stores
+    them: ``image`` (S, S, 3) uint8, ``target``, and ``k``/``u``/``v``/``s`` or ``a``)."""
+
+    net: str
+    fields: dict[str, Any]
+
+
+@dataclass
+class Headers:
+    """Makes the headers of one source: schema version, ids, gap-free seq, time."""
+
+    run_id: str
+    source_id: str
+    seq: int = 0
+
+    def __post_init__(self) -> None:
+        check_id("run_id", self.run_id)
+        check_id("source_id", self.source_id)
+
+    def next(self) -> pb.Header:
+        h = pb.Header(
+            schema_version=SCHEMA_VERSION,
+            run_id=self.run_id,
+            source_id=self.source_id,
+            seq=self.seq,
+            time_ns=time.time_ns(),
+        )
+        self.seq += 1
+        return h
+
+
+# ------------------------------------------------------------------------------ checks
+def _parse(cls, payload: bytes, limit: int, what: str):
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise ValueError(f"{what} payload is {type(payload).__name__}: expected bytes")
+    n = len(payload)
+    if n > limit:
+        raise ValueError(f"{what} payload = {n} bytes: expected at most {limit} (oversize)")
+    msg = cls()
+    try:
+        msg.ParseFromString(bytes(payload))
+    except Exception as e:  # protobuf raises DecodeError and others for garbage
+        raise ValueError(f"{what} payload is malformed ({n} bytes): {e}") from None
+    _check_header(msg.header, what)
+    return msg
+
+
+def _check_header(h: pb.Header, what: str) -> None:
+    if h.schema_version != SCHEMA_VERSION:
+        raise ValueError(
+            f"{what} header.schema_version = {h.schema_version}: this program speaks schema "
+            f"version {SCHEMA_VERSION}"
+        )
+    check_id(f"{what} header.run_id", h.run_id)
+    check_id(f"{what} header.source_id", h.source_id)
+
+
+def _check_unit(name: str, value: float, lo: float, hi: float) -> None:
+    if not math.isfinite(value) or not lo <= value <= hi:
+        raise ValueError(f"{name} = {value}: expected a finite number in [{lo}, {hi}]")
+
+
+# ------------------------------------------------------------------------------ transitions
+def encode_transition(
+    header: pb.Header, sample: Sample, episode: int, step: int, weights_version: int = 0
+) -> bytes:
+    f = sample.fields
+    img = np.ascontiguousarray(f["image"], np.uint8)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"transition image has shape {img.shape}: expected (H, W, 3)")
+    msg = pb.Transition(
+        header=header,
+        episode=episode,
+        step=step,
+        net=sample.net,
+        target=float(f["target"]),
+        weights_version=weights_version,
+    )
+    msg.image.timestamp.FromNanoseconds(header.time_ns)
+    msg.image.frame_id = "top"
+    msg.image.width, msg.image.height = img.shape[1], img.shape[0]
+    msg.image.encoding = "rgb8"
+    msg.image.step = 3 * img.shape[1]
+    msg.image.data = img.tobytes()
+    for key in ("k", "u", "v", "s"):
+        if key in f:
+            setattr(msg, key, int(f[key]))
+    if "a" in f:
+        msg.action.extend(float(x) for x in np.asarray(f["a"]).ravel())
+    return msg.SerializeToString()
+
+
+def decode_transition(payload: bytes) -> tuple[pb.Header, Sample, dict[str, int]]:
+    """(header, the replay sample, {"episode", "step", "weights_version"})."""
+    m = _parse(pb.Transition, payload, MAX_TRANSITION_BYTES, "transition")
+    if m.net not in NETS:
+        raise ValueError(f"transition net = {m.net!r}: expected one of {list(NETS)}")
+    im = m.image
+    if im.encoding != "rgb8":
+        raise ValueError(f"transition image.encoding = {im.encoding!r}: expected 'rgb8'")
+    if not (16 <= im.width <= 1024 and im.height == im.width):
+        raise ValueError(
+            f"transition image is {im.width} x {im.height}: expected square, 16-1024 px"
+        )
+    if im.step != 3 * im.width or len(im.data) != 3 * im.width * im.height:
+        raise ValueError(
+            f"transition image.data = {len(im.data)} bytes (step {im.step}): expected "
+            f"{3 * im.width * im.height} ({3 * im.width} per row)"
+        )
+    _check_unit("transition target", m.target, 0.0, 2.0)
+    fields: dict[str, Any] = {
+        "image": np.frombuffer(im.data, np.uint8).reshape(im.height, im.width, 3).copy(),
+        "target": np.float32(m.target),
+    }
+    if m.net == "blow":
+        if len(m.action) != 2:
+            raise ValueError(f"transition action has {len(m.action)} values: expected 2")
+        for i, a in enumerate(m.action):
+            _check_unit(f"transition action[{i}]", a, -1.0, 1.0)
+        fields["a"] = np.asarray(m.action, np.float32)
+    else:
+        rotations = {"grasp": 8, "pick": 8, "fling": 12}[m.net]
+        limits = {"k": rotations, "u": im.width, "v": im.height}
+        if m.net == "fling":
+            limits["s"] = 8
+        for key, hi in limits.items():
+            val = getattr(m, key)
+            if val >= hi:
+                raise ValueError(f"transition {key} = {val}: expected < {hi} for net {m.net!r}")
+            fields[key] = np.int64(val)
+    meta = {"episode": m.episode, "step": m.step, "weights_version": m.weights_version}
+    return m.header, Sample(m.net, fields), meta
+
+
+# ------------------------------------------------------------------------------ episodes
+def encode_episode_end(header: pb.Header, **kw: Any) -> bytes:
+    return pb.EpisodeEnd(header=header, **kw).SerializeToString()
+
+
+def decode_episode_end(payload: bytes) -> pb.EpisodeEnd:
+    m = _parse(pb.EpisodeEnd, payload, MAX_SMALL_BYTES, "episode end")
+    for i, c in enumerate(list(m.coverage) + list(m.blow_coverage)):
+        _check_unit(f"episode end coverage[{i}]", c, 0.0, 2.0)
+    if m.complete and not m.coverage:
+        raise ValueError("episode end coverage is empty: expected the start coverage at least")
+    return m
+
+
+def encode_ack(header: pb.Header, actor_id: str, episode: int) -> bytes:
+    check_id("actor_id", actor_id)
+    return pb.Ack(header=header, actor_id=actor_id, episode=episode).SerializeToString()
+
+
+def decode_ack(payload: bytes) -> pb.Ack:
+    m = _parse(pb.Ack, payload, MAX_SMALL_BYTES, "ack")
+    check_id("ack actor_id", m.actor_id)
+    return m
+
+
+# ------------------------------------------------------------------------------ weights
+def encode_weights(
+    header: pb.Header, version: int, blobs: dict[str, bytes], method: str, stage: str
+) -> bytes:
+    msg = pb.Weights(header=header, version=version, method=method, stage=stage)
+    for name, blob in blobs.items():
+        msg.nets[name] = blob
+    return msg.SerializeToString()
+
+
+def decode_weights(payload: bytes) -> pb.Weights:
+    m = _parse(pb.Weights, payload, MAX_WEIGHTS_BYTES, "weights")
+    unknown = sorted(set(m.nets) - set(NETS))
+    if unknown or not m.nets:
+        raise ValueError(f"weights nets = {sorted(m.nets)}: expected some of {list(NETS)}")
+    return m
+
+
+def encode_metrics(header: pb.Header, **kw: Any) -> bytes:
+    maps = {k: kw.pop(k) for k in ("replay_sizes", "losses", "updates") if k in kw}
+    msg = pb.LearnerMetrics(header=header, **kw)
+    for k, d in maps.items():
+        getattr(msg, k).update(d)
+    return msg.SerializeToString()
+
+
+def decode_metrics(payload: bytes) -> pb.LearnerMetrics:
+    return _parse(pb.LearnerMetrics, payload, MAX_SMALL_BYTES, "metrics")
