@@ -1,0 +1,174 @@
+"""Episodes on disk: one MCAP file per episode, written as its messages arrive, readable by
+Foxglove and Rerun, and recoverable after a crash.
+
+Usage::
+
+    w = EpisodeWriter("runs/r1/episodes", source="actor-0", episode=7, run_config={...})
+    w.transition(payload)                    # each as it arrives (image on /camera/top/<net>)
+    path = w.finish(end)                     # the EpisodeEnd; the summary and index are written
+    ep = read_episode(path)                  # {"transitions": [...], "end": ..., "metadata": ...}
+    n = recover("broken.mcap", "fixed.mcap") # every complete message of a truncated file
+
+Topics: ``/transition/<net>`` (dextairity.Transition, its image moved out to the next topic),
+``/camera/top/<net>`` (foxglove.RawImage: what the network saw, shown as is by viewers),
+``/episode`` (dextairity.EpisodeEnd). Metadata records: ``run_config`` and ``episode``
+(source, episode number and, once finished, method, task, seed, complete). Chunks are small
+(64 KiB), so a crash loses at most the open chunk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.well_known import MessageEncoding
+from mcap.writer import Writer as McapWriter
+from mcap_protobuf.schema import register_schema
+
+from shared.schema import dextairity_pb2 as pb
+from shared.schema.messages import check_id, decode_transition
+
+CHUNK_BYTES = 64 << 10
+
+
+def episode_path(root: str | os.PathLike[str], source: str, episode: int) -> Path:
+    check_id("source", source)
+    return Path(root) / source / f"{int(episode):06d}.mcap"
+
+
+class EpisodeWriter:
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        source: str,
+        episode: int,
+        run_config: dict[str, Any] | None = None,
+    ) -> None:
+        self.path = episode_path(root, source, episode)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("wb")
+        self._w = McapWriter(self._file, chunk_size=CHUNK_BYTES)
+        self._w.start(profile="", library="dextairity")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.source, self.episode, self.count = source, int(episode), 0
+        cfg = {k: json.dumps(v) for k, v in (run_config or {}).items()}
+        self._w.add_metadata("run_config", cfg)
+
+    def _write(self, topic: str, msg: Any, t: int, seq: int) -> None:
+        if topic not in self._channels:
+            name = type(msg).DESCRIPTOR.full_name
+            if name not in self._schemas:
+                self._schemas[name] = register_schema(self._w, type(msg))
+            self._channels[topic] = self._w.register_channel(
+                topic, MessageEncoding.Protobuf, self._schemas[name]
+            )
+        self._w.add_message(self._channels[topic], t, msg.SerializeToString(), t, seq)
+
+    def transition(self, payload: bytes) -> None:
+        """Record one transition, as its (validated) payload arrived."""
+        msg = pb.Transition.FromString(payload)
+        image = RawImage()
+        image.CopyFrom(msg.image)
+        msg.ClearField("image")
+        t = msg.header.time_ns
+        self._write(f"/camera/top/{msg.net}", image, t, self.count)
+        self._write(f"/transition/{msg.net}", msg, t, self.count)
+        self.count += 1
+
+    def finish(self, end: pb.EpisodeEnd) -> Path:
+        self._write("/episode", end, end.header.time_ns, 0)
+        self._w.add_metadata(
+            "episode",
+            {
+                "source": self.source,
+                "episode": str(self.episode),
+                "method": end.method,
+                "task": end.task,
+                "seed": str(end.seed),
+                "complete": str(bool(end.complete)).lower(),
+                "transitions": str(self.count),
+            },
+        )
+        self._w.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        return self.path
+
+    def abandon(self) -> None:
+        """Close without an end (the file stays, truncated: ``recover`` reads it)."""
+        self._file.close()
+
+
+def read_episode(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Every message of an episode file, decoded: transitions (header, Sample, meta) in order,
+    the EpisodeEnd (or None) and the metadata."""
+    out: dict[str, Any] = {"transitions": [], "end": None, "metadata": {}}
+    images: dict[tuple[str, int], Any] = {}
+    with open(path, "rb") as f:
+        for rec in make_reader(f).iter_metadata():
+            out["metadata"][rec.name] = dict(rec.metadata)
+        f.seek(0)
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            topic, data = channel.topic, message.data
+            if topic.startswith("/camera/top/"):
+                images[topic.rsplit("/", 1)[1], message.sequence] = RawImage.FromString(data)
+            elif topic.startswith("/transition/"):
+                full = pb.Transition.FromString(data)
+                full.image.CopyFrom(images.pop((topic.rsplit("/", 1)[1], message.sequence)))
+                out["transitions"].append(decode_transition(full.SerializeToString()))
+            elif topic == "/episode":
+                out["end"] = pb.EpisodeEnd.FromString(data)
+    return out
+
+
+def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
+    """Rewrite the readable part of a (truncated) MCAP file as a valid file; returns the number
+    of messages kept. Metadata records are kept too."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    metadata: list[Metadata] = []
+    with open(src, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    messages.append(rec)
+                elif isinstance(rec, Metadata):
+                    metadata.append(rec)
+        except (McapError, EOFError, ValueError, OSError) as e:
+            if not messages and not schemas:
+                raise ValueError(f"{src}: nothing readable to recover ({e})") from None
+        except Exception as e:  # a chunk cut in the middle decompresses to garbage
+            if not messages and not schemas:
+                raise ValueError(f"{src}: nothing readable to recover ({e})") from None
+    with open(dst, "wb") as f:
+        w = McapWriter(f, chunk_size=CHUNK_BYTES)
+        w.start(profile="", library="dextairity recover")
+        sid = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in schemas.items()}
+        cid = {
+            i: w.register_channel(c.topic, c.message_encoding, sid.get(c.schema_id, 0), c.metadata)
+            for i, c in channels.items()
+            if c.schema_id in sid or c.schema_id == 0
+        }
+        kept = 0
+        for m in messages:
+            if m.channel_id in cid:
+                w.add_message(cid[m.channel_id], m.log_time, m.data, m.publish_time, m.sequence)
+                kept += 1
+        for md in metadata:
+            w.add_metadata(md.name, md.metadata)
+        w.finish()
+    return kept

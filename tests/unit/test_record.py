@@ -1,0 +1,95 @@
+"""Episode MCAP files: what is written reads back, and a truncated file is recovered."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from shared.record import EpisodeWriter, read_episode, recover
+from shared.schema.messages import (
+    Headers,
+    Sample,
+    decode_episode_end,
+    encode_episode_end,
+    encode_transition,
+)
+
+
+def _write(tmp_path, n: int, finish: bool = True):
+    h = Headers("run-1", "actor-0")
+    rng = np.random.default_rng(0)
+    w = EpisodeWriter(tmp_path / "episodes", "actor-0", 3, run_config={"task": "normal-rect"})
+    sent = []
+    for step in range(n):
+        img = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)  # incompressible
+        s = Sample(
+            "blow",
+            {
+                "image": img,
+                "a": np.array([0.1, -0.2], np.float32),
+                "target": np.float32(0.5 + 0.01 * step),
+            },
+        )
+        payload = encode_transition(h.next(), s, episode=3, step=step, weights_version=step // 2)
+        w.transition(payload)
+        sent.append(s)
+    if not finish:
+        w.abandon()
+        return w.path, sent
+    end = decode_episode_end(
+        encode_episode_end(
+            h.next(),
+            episode=3,
+            method="dextairity",
+            task="normal-rect",
+            seed=42,
+            coverage=[0.3, 0.6],
+            transitions=n,
+            complete=True,
+        )
+    )
+    return w.finish(end), sent
+
+
+def test_an_episode_file_holds_what_was_sent(tmp_path) -> None:
+    path, sent = _write(tmp_path, 6)
+    assert path == tmp_path / "episodes" / "actor-0" / "000003.mcap"
+    ep = read_episode(path)
+    assert len(ep["transitions"]) == 6
+    for (header, sample, meta), want in zip(ep["transitions"], sent, strict=True):
+        np.testing.assert_array_equal(sample.fields["image"], want.fields["image"])
+        assert sample.fields["target"] == want.fields["target"]
+        assert meta["episode"] == 3 and header.source_id == "actor-0"
+    assert [m["step"] for _, _, m in ep["transitions"]] == list(range(6))
+    assert [m["weights_version"] for _, _, m in ep["transitions"]] == [0, 0, 1, 1, 2, 2]
+    assert ep["end"].seed == 42 and list(ep["end"].coverage) == pytest.approx([0.3, 0.6])
+    assert ep["metadata"]["episode"]["complete"] == "true"
+    assert ep["metadata"]["run_config"] == {"task": '"normal-rect"'}
+    with open(path, "rb") as f:  # viewers see the images as foxglove.RawImage
+        summary = make_reader(f).get_summary()
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert topics["/camera/top/blow"] == "foxglove.RawImage"
+    assert topics["/transition/blow"] == "dextairity.Transition"
+
+
+def test_a_truncated_file_is_recovered_with_its_complete_messages(tmp_path) -> None:
+    path, sent = _write(tmp_path, 12, finish=False)  # crash: no summary, open chunk lost
+    size = path.stat().st_size
+    assert size > 64 << 10, "the test needs several chunks"
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: size - 1000])
+    with pytest.raises(Exception):  # noqa: B017 - the plain reader cannot use it
+        read_episode(cut)
+    fixed = tmp_path / "fixed.mcap"
+    kept = recover(cut, fixed)
+    ep = read_episode(fixed)
+    n = len(ep["transitions"])
+    assert 1 <= n < 12 and kept in (2 * n, 2 * n + 1)  # an image may precede its lost pair
+    for (_, sample, _meta), want in zip(ep["transitions"], sent, strict=False):
+        np.testing.assert_array_equal(sample.fields["image"], want.fields["image"])
+    assert [m["step"] for _, _, m in ep["transitions"]] == list(range(len(ep["transitions"])))
+    assert ep["metadata"]["run_config"] == {"task": '"normal-rect"'}
+    with pytest.raises(ValueError, match="nothing readable"):
+        (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+        recover(tmp_path / "junk.mcap", tmp_path / "out.mcap")
