@@ -21,6 +21,8 @@ import json
 import sys
 from collections.abc import Sequence
 
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
 
 def _demo(args: argparse.Namespace) -> int:
     from shared.sim.demo import DemoConfig, run_demo
@@ -59,7 +61,6 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from shared.learn.learner import LearnerConfig
     from shared.learn.train import TrainConfig, train_in_process
 
     if not args.in_process:
@@ -80,19 +81,94 @@ def _train(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         init=args.init,
         init_blow=args.init_blow,
-        learner=LearnerConfig(
-            method=args.method,
-            stage=args.stage,
-            capacity=args.capacity,
-            min_replay=args.min_replay,
-            updates_per_episode=args.updates_per_episode,
-            width=args.width,
-            blocks=args.blocks,
-        ),
+        learner=_learner_config(args),
     )
     summary = train_in_process(cfg, progress=not args.quiet)
     print(json.dumps(summary, indent=2))
     print(f"wrote {cfg.run}/checkpoint, {cfg.run}/metrics.jsonl, {cfg.run}/curves.png")
+    return 0
+
+
+def _learner_config(args: argparse.Namespace):
+    from shared.learn.learner import LearnerConfig
+
+    return LearnerConfig(
+        method=args.method,
+        stage=args.stage,
+        capacity=args.capacity,
+        min_replay=args.min_replay,
+        updates_per_episode=args.updates_per_episode,
+        width=args.width,
+        blocks=args.blocks,
+    )
+
+
+def _learner(args: argparse.Namespace) -> int:
+    from shared.dist.learner import LearnerServiceConfig, run_learner
+
+    cfg = LearnerServiceConfig(
+        run=args.run,
+        listen=tuple(args.listen or [DEFAULT_ENDPOINT]),
+        resume=args.resume,
+        episodes=args.episodes,
+        checkpoint_every=args.checkpoint_every,
+        runs_root=args.runs_root,
+        mode=args.mode,
+        learner=_learner_config(args),
+    )
+    run_learner(cfg, log=lambda s: print(s, flush=True))
+    return 0
+
+
+def _actor(args: argparse.Namespace) -> int:
+    from shared.dist.actor import ActorConfig, run_actor
+
+    cfg = ActorConfig(
+        run=args.run,
+        connect=tuple(args.connect or [DEFAULT_ENDPOINT]),
+        task=args.task,
+        method=args.method,
+        stage=args.stage,
+        actor_id=args.id,
+        seed=args.seed,
+        episodes=args.episodes,
+        resolution=args.resolution,
+        max_steps=args.max_steps,
+        runs_root=args.runs_root,
+        mode=args.mode,
+        width=args.width,
+        blocks=args.blocks,
+        keep_sent=args.keep_sent,
+    )
+    stats = run_actor(cfg, log=lambda s: print(s, flush=True))
+    print(json.dumps(stats), flush=True)
+    return 0
+
+
+def _launch(args: argparse.Namespace) -> int:
+    from shared.dist.launch import LaunchConfig, launch
+
+    cfg = LaunchConfig(
+        actors=args.actors,
+        task=args.task,
+        method=args.method,
+        stage=args.stage,
+        run=args.run,
+        episodes=args.episodes,
+        runs_root=args.runs_root,
+        resolution=args.resolution,
+        max_steps=args.max_steps,
+        resume=args.resume,
+    )
+    return launch(cfg, progress=not args.quiet)
+
+
+def _mcap(args: argparse.Namespace) -> int:
+    from shared.record import recover
+
+    out = args.out or str(args.file).removesuffix(".mcap") + ".recovered.mcap"
+    kept = recover(args.file, out)
+    print(f"recovered {kept} messages from {args.file} into {out}")
     return 0
 
 
@@ -170,6 +246,29 @@ def _bench(args: argparse.Namespace) -> int:
     raise ValueError(
         f"bench target = {args.target!r}: expected one of ['sim', 'episode', 'learner']"
     )
+
+
+def _net_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--capacity", type=int, default=30_000, help="replay entries per network")
+    p.add_argument("--min-replay", type=int, default=32, help="entries before training")
+    p.add_argument(
+        "--updates-per-episode",
+        type=float,
+        default=2.0,
+        help="updates per network per collected episode (default 2: the paper's 64 per 32)",
+    )
+    p.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
+    p.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
+
+
+def _service_args(p: argparse.ArgumentParser) -> None:
+    from shared.learn.policy import LEARNED_METHODS, STAGES
+
+    p.add_argument("--run", default="run", help="run id: files go to RUNS_ROOT/RUN")
+    p.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
+    p.add_argument("--method", default="dextairity", choices=LEARNED_METHODS)
+    p.add_argument("--stage", default="both", choices=STAGES)
+    p.add_argument("--mode", default="peer", choices=["peer", "client"], help="zenoh mode")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -258,18 +357,68 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
     tr.add_argument("--init", default=None, help="start from this checkpoint's networks")
     tr.add_argument("--init-blow", default=None, help="take the blow network from here")
-    tr.add_argument("--capacity", type=int, default=30_000, help="replay entries per network")
-    tr.add_argument("--min-replay", type=int, default=32, help="entries before training")
-    tr.add_argument(
-        "--updates-per-episode",
-        type=float,
-        default=2.0,
-        help="updates per network per collected episode (default 2: the paper's 64 per 32)",
-    )
-    tr.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
-    tr.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
+    _net_args(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_train)
+
+    ln = sub.add_parser(
+        "learner",
+        help="the learner service: stores episodes, trains, publishes weights over Zenoh",
+        description="Ingest transitions from actors over Zenoh, store each episode (MCAP and "
+        "replay), acknowledge it, train, and publish versioned weights.",
+    )
+    _service_args(ln)
+    ln.add_argument("--listen", action="append", default=None, help="endpoint (repeatable)")
+    ln.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
+    ln.add_argument("--episodes", type=int, default=None, help="stop after this many stored")
+    ln.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
+    _net_args(ln)
+    ln.set_defaults(func=_learner)
+
+    ac = sub.add_parser(
+        "actor",
+        help="a sim actor: runs episodes with the newest weights, streams transitions",
+        description="Run episodes with the newest weights and stream labelled transitions to "
+        "the learner over Zenoh; episodes stay on disk until acknowledged.",
+    )
+    _service_args(ac)
+    ac.add_argument("--connect", action="append", default=None, help="endpoint (repeatable)")
+    ac.add_argument("--task", default="normal-rect", choices=ASSET_KINDS)
+    ac.add_argument("--id", default="actor-0", help="this actor's id (default actor-0)")
+    ac.add_argument("--seed", type=int, default=0, help="episode e uses cloth seed SEED + e")
+    ac.add_argument("--episodes", type=int, default=None, help="stop after this many")
+    ac.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
+    ac.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
+    ac.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
+    ac.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
+    ac.add_argument("--keep-sent", action="store_true", help="keep acknowledged episodes")
+    ac.set_defaults(func=_actor)
+
+    la = sub.add_parser(
+        "launch",
+        help="a learner and N actors on this host, one command",
+        description="Start a learner and N actors on this host over loopback; stop on Ctrl-C "
+        "or once E episodes are stored.",
+    )
+    la.add_argument("--actors", type=int, default=2, help="actor processes (default 2)")
+    la.add_argument("--task", default="normal-rect", choices=ASSET_KINDS)
+    la.add_argument("--method", default="dextairity", choices=LEARNED_METHODS)
+    la.add_argument("--stage", default="both", choices=STAGES)
+    la.add_argument("--run", default="run", help="run id: runs/RUN (default run)")
+    la.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
+    la.add_argument("--episodes", type=int, default=None, help="stop once this many are stored")
+    la.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
+    la.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
+    la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
+    la.add_argument("--quiet", action="store_true", help="no progress bar")
+    la.set_defaults(func=_launch)
+
+    mc = sub.add_parser("mcap", help="episode files", description="MCAP episode files.")
+    mc_sub = mc.add_subparsers(dest="mcap_command", required=True)
+    rec = mc_sub.add_parser("recover", help="rewrite a truncated MCAP file into a valid one")
+    rec.add_argument("file")
+    rec.add_argument("--out", default=None, help="default: FILE.recovered.mcap")
+    rec.set_defaults(func=_mcap)
 
     bench = sub.add_parser("bench", help="measure speed", description="Benchmarks.")
     bench.add_argument("target", choices=["sim", "episode", "learner"], help="what to measure")

@@ -134,6 +134,8 @@ class Learner:
         """Episode count when each replay first reached min_replay (-1: not yet)."""
         self.version = 0
         self.last_loss = {n: float("nan") for n in self.active}
+        self.extra: dict[str, Any] = {}
+        """What a service keeps with the checkpoint (e.g. which episodes are stored)."""
 
     # ---------------------------------------------------------------- data
     def insert(self, sample: Sample) -> None:
@@ -221,6 +223,7 @@ class Learner:
             "optim_groups": groups,
             "rng": self.rng.bit_generator.state,
             "sha256": {f: _sha256(tmp / f) for f in FILES[:3]},
+            "extra": self.extra,
         }
         (tmp / "state.json").write_text(json.dumps(state, indent=1, default=int))
         for f in FILES:
@@ -319,6 +322,7 @@ class Learner:
         self.version = int(state["version"])
         self.last_loss = {n: float(state["last_loss"][n]) for n in self.active}
         self.rng.bit_generator.state = state["rng"]
+        self.extra = dict(state.get("extra", {}))
         return self
 
 

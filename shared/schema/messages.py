@@ -205,9 +205,14 @@ def decode_ack(payload: bytes) -> pb.Ack:
 
 # ------------------------------------------------------------------------------ weights
 def encode_weights(
-    header: pb.Header, version: int, blobs: dict[str, bytes], method: str, stage: str
+    header: pb.Header,
+    version: int,
+    blobs: dict[str, bytes],
+    method: str,
+    stage: str,
+    episodes: int = 0,
 ) -> bytes:
-    msg = pb.Weights(header=header, version=version, method=method, stage=stage)
+    msg = pb.Weights(header=header, version=version, method=method, stage=stage, episodes=episodes)
     for name, blob in blobs.items():
         msg.nets[name] = blob
     return msg.SerializeToString()

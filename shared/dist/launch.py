@@ -1,0 +1,144 @@
+"""``dextairity launch``: a learner and N actors on one host over loopback, one command.
+
+Usage::
+
+    code = launch(LaunchConfig(actors=2, task="normal-rect", method="dextairity",
+                               run="r1", episodes=64))
+
+Starts ``dextairity learner`` listening on a free loopback port and N ``dextairity actor``
+processes connected to it (peer mode, explicit endpoints, no multicast scouting), shows the
+learner's progress, and stops everything cleanly on Ctrl-C or once ``episodes`` episodes are
+stored: the learner checkpoints and exits, the actors are told to stop, and every process exits
+0. Each process's output goes to ``runs/RUN/logs/``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from shared.learn.policy import check_stage
+from shared.schema.messages import check_id
+from shared.validation import check_range
+
+ACTOR_SEED_STRIDE = 100_000
+"""Actor k draws its cloths from seeds k * 100,000 + episode."""
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    actors: int = 2
+    task: str = "normal-rect"
+    method: str = "dextairity"
+    stage: str = "both"
+    run: str = "run"
+    episodes: int | None = None
+    runs_root: str = "runs"
+    resolution: int = 40
+    max_steps: int = 5
+    resume: bool = False
+    extra_learner_args: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        check_range("actors", self.actors, lo=1, hi=256)
+        check_id("run", self.run)
+        check_stage(self.method, self.stage)
+        if self.episodes is not None:
+            check_range("episodes", self.episodes, lo=1)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+def launch(cfg: LaunchConfig, progress: bool = True) -> int:
+    run_dir = Path(cfg.runs_root) / cfg.run
+    logs = run_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", cfg.run, "--runs-root", cfg.runs_root]
+    learner_cmd = _cli(
+        "learner", *common, "--listen", endpoint, "--method", cfg.method, "--stage", cfg.stage,
+        *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
+        *(["--resume"] if cfg.resume else []),
+        *cfg.extra_learner_args,
+    )
+    learner = subprocess.Popen(
+        learner_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+    )
+    bar = tqdm(total=cfg.episodes, desc=f"run {cfg.run}", unit="ep", disable=not progress)
+    listening = threading.Event()
+    last: dict = {}
+
+    def pump() -> None:
+        with (logs / "learner.log").open("a") as f:
+            for line in learner.stdout:
+                f.write(line)
+                f.flush()
+                if "listening on" in line:
+                    listening.set()
+                if line.startswith("progress "):
+                    m = json.loads(line[len("progress ") :])
+                    last.update(m)
+                    bar.n = m["episodes"]
+                    bar.set_postfix_str(
+                        f"v{m['weights_version']} actors={m['actors']} "
+                        f"transitions={m['transitions']} rejected={m['rejected']}"
+                    )
+                    bar.refresh()
+
+    pumper = threading.Thread(target=pump, daemon=True)
+    pumper.start()
+    if not listening.wait(120) and learner.poll() is not None:
+        bar.close()
+        print((logs / "learner.log").read_text()[-2000:], file=sys.stderr)
+        raise ValueError(f"the learner exited with {learner.returncode}; see {logs}/learner.log")
+    print(f"run {cfg.run}: writing {run_dir} (learner on {endpoint})", file=sys.stderr)
+    actors = []
+    for k in range(cfg.actors):
+        cmd = _cli(
+            "actor", *common, "--connect", endpoint, "--task", cfg.task, "--method", cfg.method,
+            "--stage", cfg.stage, "--id", f"actor-{k}", "--seed", str(k * ACTOR_SEED_STRIDE),
+            "--resolution", str(cfg.resolution), "--max-steps", str(cfg.max_steps),
+        )
+        f = (logs / f"actor-{k}.log").open("a")
+        actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))
+    interrupted = False
+    try:
+        while learner.poll() is None:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        interrupted = True
+        learner.send_signal(signal.SIGTERM)
+        learner.wait(120)
+    for p, _f in actors:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    codes = [learner.returncode] + [p.wait(300) for p, _f in actors]
+    pumper.join(10)
+    for _p, f in actors:
+        f.close()
+    bar.close()
+    ok = all(c == 0 for c in codes)
+    print(
+        f"run {cfg.run}: {last.get('episodes', 0)} episodes stored in {run_dir}/episodes, "
+        f"checkpoint in {run_dir}/checkpoint; exit codes {codes}"
+        + (" (interrupted)" if interrupted else ""),
+        file=sys.stderr,
+    )
+    return 0 if ok else 1

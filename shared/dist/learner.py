@@ -1,0 +1,328 @@
+"""``dextairity learner``: ingests transitions over Zenoh, stores every episode (MCAP + replay),
+acknowledges it, trains, and publishes versioned weights.
+
+Usage::
+
+    run_learner(LearnerServiceConfig(run="r1", listen=["tcp/127.0.0.1:7447"]))
+
+- Transitions are held per (source, episode) until the episode's end arrives with all of
+  them; then the episode is written to ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples
+  go into the replays, and the actor gets an ack. Duplicates (a resend) are dropped by
+  (source, episode, step); an episode already stored is acknowledged again, never stored twice.
+  An episode reported incomplete is recorded (marked so) but never trained on.
+- A message that does not decode, has another schema version, is oversize, comes from another
+  run or names a sender other than its key's is rejected, logged and counted.
+- Weights: a put on every new version and a queryable answering the latest.
+- Actors are tracked through liveliness (joined, lost); metrics are published every 2 s and
+  printed as one JSON line (``progress {...}``) for ``dextairity launch``.
+- Checkpoints every ``checkpoint_every`` stored episodes and on SIGTERM/SIGINT; ``resume``
+  continues from the last one and first stores any episode file on disk that the checkpoint
+  does not hold (it was acknowledged after the checkpoint was taken).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numba
+import torch
+import zenoh
+
+from shared.dist.transport import open_session, reliable_publisher
+from shared.learn.learner import Learner, LearnerConfig
+from shared.record import EpisodeWriter, read_episode
+from shared.schema import dextairity_pb2 as pb
+from shared.schema import keys
+from shared.schema.messages import (
+    Headers,
+    check_id,
+    decode_episode_end,
+    decode_transition,
+    encode_ack,
+    encode_metrics,
+    encode_weights,
+)
+from shared.validation import check_range
+
+METRICS_S = 2.0
+
+
+@dataclass(frozen=True)
+class LearnerServiceConfig:
+    run: str = "run"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    resume: bool = False
+    episodes: int | None = None
+    """Stop (checkpoint, exit 0) once this many episodes are stored."""
+    checkpoint_every: int = 8
+    runs_root: str = "runs"
+    mode: str = "peer"
+    learner: LearnerConfig = LearnerConfig()
+
+    def __post_init__(self) -> None:
+        check_id("run", self.run)
+        check_range("checkpoint_every", self.checkpoint_every, lo=1)
+        if self.episodes is not None:
+            check_range("episodes", self.episodes, lo=1)
+
+
+class LearnerService:
+    def __init__(self, cfg: LearnerServiceConfig, log=print) -> None:
+        self.cfg, self.log = cfg, log
+        self.dir = Path(cfg.runs_root) / cfg.run
+        self.ckpt = self.dir / "checkpoint"
+        if cfg.resume:
+            self.learner = Learner.load(self.ckpt, expect=cfg.learner)
+        else:
+            if (self.ckpt / "state.json").exists():
+                raise ValueError(
+                    f"run {str(self.dir)!r} has a checkpoint: pass --resume to continue it, "
+                    "or choose another --run"
+                )
+            self.learner = Learner(cfg.learner)
+        self.stored: set[tuple[str, int]] = {
+            (s, int(e)) for s, e in self.learner.extra.get("stored", [])
+        }
+        self.pending: dict[tuple[str, int], dict] = {}
+        self.counts = {"transitions": 0, "duplicates": 0, "rejected": 0, "incomplete": 0}
+        self.actors: set[str] = set()
+        self.lags: list[int] = []
+        self.inbox: queue.Queue = queue.Queue()
+        self.hdr = Headers(cfg.run, "learner")
+        self._weights_lock = threading.Lock()
+        self._weights_payload = b""
+        self._published = -1
+        self.t0 = time.time()
+
+    # ---------------------------------------------------------------- storing
+    def _rebuild_from_disk(self) -> None:
+        """Store episode files the checkpoint does not hold (acked after it was taken)."""
+        for path in sorted((self.dir / "episodes").glob("*/*.mcap")):
+            key = (path.parent.name, int(path.stem))
+            if key in self.stored:
+                continue
+            try:
+                ep = read_episode(path)
+            except Exception as e:  # truncated while writing: not acked, it will come again
+                self.log(f"learner: {path} is unreadable ({e}); removed, its actor resends it")
+                path.unlink()
+                continue
+            if ep["end"] is None or not ep["end"].complete:
+                continue
+            for _h, sample, _m in ep["transitions"]:
+                self.learner.insert(sample)
+            self.learner.end_episode()
+            self.stored.add(key)
+            self.log(f"learner: stored {path} again from disk")
+
+    def _reject(self, what: str, key: str, why: str) -> None:
+        self.counts["rejected"] += 1
+        self.log(f"learner: rejected {what} on {key}: {why}")
+
+    def _check_sender(self, header: pb.Header, key: str) -> str:
+        if header.run_id != self.cfg.run:
+            return f"run_id = {header.run_id!r}: expected {self.cfg.run!r}"
+        if header.source_id != keys.source_of(key):
+            return f"unknown source: header.source_id = {header.source_id!r} on key {key}"
+        return ""
+
+    def on_transition(self, key: str, payload: bytes) -> None:
+        try:
+            header, sample, meta = decode_transition(payload)
+        except ValueError as e:
+            return self._reject("transition", key, str(e))
+        why = self._check_sender(header, key)
+        if not why and sample.net not in self.learner.replays:
+            why = f"net = {sample.net!r}: this learner trains {list(self.learner.replays)}"
+        if not why:
+            want = self.learner.replays[sample.net].spec["image"][0]
+            if sample.fields["image"].shape != want:
+                why = f"image has shape {sample.fields['image'].shape}: expected {want}"
+        if why:
+            return self._reject("transition", key, why)
+        ep = (header.source_id, meta["episode"])
+        if ep in self.stored:
+            self.counts["duplicates"] += 1
+            return None
+        steps = self.pending.setdefault(ep, {"steps": {}, "end": None})["steps"]
+        if meta["step"] in steps:
+            self.counts["duplicates"] += 1
+            return None
+        steps[meta["step"]] = (payload, sample, meta)
+        self.counts["transitions"] += 1
+        self._try_store(ep)
+        return None
+
+    def on_episode_end(self, key: str, payload: bytes) -> None:
+        try:
+            end = decode_episode_end(payload)
+        except ValueError as e:
+            return self._reject("episode end", key, str(e))
+        why = self._check_sender(end.header, key)
+        if why:
+            return self._reject("episode end", key, why)
+        ep = (end.header.source_id, end.episode)
+        if ep in self.stored:
+            self.counts["duplicates"] += 1
+            self._ack(ep)
+            return None
+        self.pending.setdefault(ep, {"steps": {}, "end": None})["end"] = end
+        self._try_store(ep)
+        return None
+
+    def _try_store(self, ep: tuple[str, int]) -> None:
+        p = self.pending[ep]
+        end = p["end"]
+        if end is None:
+            return
+        if end.complete and sorted(p["steps"]) != list(range(end.transitions)):
+            return  # more transitions to come
+        w = EpisodeWriter(
+            self.dir / "episodes", ep[0], ep[1], run_config=asdict(self.cfg.learner)
+        )
+        for step in sorted(p["steps"]):
+            w.transition(p["steps"][step][0])
+        w.finish(end)
+        del self.pending[ep]
+        self.stored.add(ep)
+        if end.complete:
+            for step in sorted(p["steps"]):
+                _payload, sample, meta = p["steps"][step]
+                self.learner.insert(sample)
+                self.lags.append(self.learner.version - meta["weights_version"])
+            self.learner.end_episode()
+            self.log(
+                f"learner: stored {ep[0]} episode {ep[1]} ({end.transitions} transitions, "
+                f"coverage {end.coverage[0]:.2f} -> {end.coverage[-1]:.2f})"
+            )
+        else:
+            self.counts["incomplete"] += 1
+            self.log(f"learner: {ep[0]} episode {ep[1]} is incomplete: recorded, not trained on")
+        self._ack(ep)
+        if end.complete and self.learner.episodes % self.cfg.checkpoint_every == 0:
+            self.checkpoint()
+
+    def _ack(self, ep: tuple[str, int]) -> None:
+        self.session.put(
+            keys.acks(self.cfg.run, ep[0]),
+            encode_ack(self.hdr.next(), ep[0], ep[1]),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    def checkpoint(self) -> None:
+        self.learner.extra = {"stored": sorted([s, e] for s, e in self.stored)}
+        self.learner.save(self.ckpt)
+
+    # ---------------------------------------------------------------- weights & metrics
+    def _publish_weights(self) -> None:
+        version, blobs = self.learner.weights()
+        c = self.cfg.learner
+        payload = encode_weights(
+            self.hdr.next(), version, blobs, c.method, c.stage, self.learner.episodes
+        )
+        with self._weights_lock:
+            self._weights_payload = payload
+        self.pub_w.put(payload)
+        self._published = version
+
+    def _on_query(self, query) -> None:
+        with self._weights_lock:
+            payload = self._weights_payload
+        query.reply(keys.weights_latest(self.cfg.run), payload)
+
+    def metrics(self) -> dict:
+        lag = sum(self.lags[-256:]) / max(1, len(self.lags[-256:]))
+        return {
+            "episodes": self.learner.episodes,
+            "transitions": self.counts["transitions"],
+            "transitions_per_s": self.counts["transitions"] / max(1e-9, time.time() - self.t0),
+            "replay_sizes": {n: len(r) for n, r in self.learner.replays.items()},
+            "losses": {n: v for n, v in self.learner.last_loss.items() if v == v},
+            "updates": dict(self.learner.updates),
+            "weights_version": self.learner.version,
+            "policy_lag": lag,
+            "actors": len(self.actors),
+            "rejected": self.counts["rejected"],
+        }
+
+    # ---------------------------------------------------------------- main loop
+    def run(self) -> dict:
+        numba.set_num_threads(1)
+        torch.set_num_threads(1)
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        self.session = open_session(mode=self.cfg.mode, listen=list(self.cfg.listen))
+        run = self.cfg.run
+        if self.cfg.resume:
+            self._rebuild_from_disk()
+        put = self.inbox.put
+        subs = [
+            self.session.declare_subscriber(
+                keys.transitions(run, "*"),
+                lambda s: put(("t", str(s.key_expr), s.payload.to_bytes())),
+            ),
+            self.session.declare_subscriber(
+                keys.episodes(run, "*"), lambda s: put(("e", str(s.key_expr), s.payload.to_bytes()))
+            ),
+            self.session.liveliness().declare_subscriber(
+                keys.alive(run, "actor", "*"),
+                lambda s: put(("alive", str(s.key_expr), str(s.kind))),
+                history=True,
+            ),
+            self.session.declare_queryable(keys.weights_latest(run), self._on_query),
+        ]
+        self.pub_w = reliable_publisher(self.session, keys.weights(run))
+        pub_m = self.session.declare_publisher(keys.metrics(run))
+        self._publish_weights()
+        token = self.session.liveliness().declare_token(keys.alive(run, "learner", "learner"))
+        self.log(f"learner: run {run} in {self.dir}, listening on {list(self.cfg.listen)}")
+        last_metrics = 0.0
+        try:
+            while not stop.is_set():
+                if self.cfg.episodes is not None and self.learner.episodes >= self.cfg.episodes:
+                    break
+                try:
+                    kind, key, data = self.inbox.get(timeout=0.2)
+                except queue.Empty:
+                    kind = None
+                if kind == "t":
+                    self.on_transition(key, data)
+                elif kind == "e":
+                    self.on_episode_end(key, data)
+                elif kind == "alive":
+                    actor = keys.source_of(key)
+                    if data.endswith("PUT"):
+                        self.actors.add(actor)
+                        self.log(f"learner: {actor} joined")
+                    else:
+                        self.actors.discard(actor)
+                        self.log(f"learner: {actor} lost")
+                if self.inbox.empty():
+                    self.learner.train_due()
+                    if self.learner.version != self._published:
+                        self._publish_weights()
+                if time.time() - last_metrics > METRICS_S:
+                    m = self.metrics()
+                    pub_m.put(encode_metrics(self.hdr.next(), **m))
+                    self.log("progress " + json.dumps(m))
+                    last_metrics = time.time()
+        finally:
+            self.checkpoint()
+            m = self.metrics()
+            self.log("progress " + json.dumps(m))
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+            self.session.close()
+        return m
+
+
+def run_learner(cfg: LearnerServiceConfig, log=print) -> dict:
+    return LearnerService(cfg, log).run()

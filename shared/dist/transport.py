@@ -1,0 +1,63 @@
+"""Zenoh sessions as dextairity uses them.
+
+Usage::
+
+    session = open_session(listen=["tcp/127.0.0.1:7447"])              # the learner
+    session = open_session(connect=["tcp/127.0.0.1:7447"])             # an actor
+    pub = reliable_publisher(session, keys.transitions(run, me))       # never drops
+
+One host needs nothing started by hand: peers with explicit endpoints, multicast scouting off
+(so runs on one machine do not find each other by accident). Across hosts, actors connect to a
+router in client mode (``mode="client"``; see deploy/).
+
+Congestion: Zenoh's default for puts is DROP (a full queue silently discards the sample).
+Transitions, episode ends, acks and weights use BLOCK with RELIABLE delivery: a publisher
+waits for room instead of losing data. The learner never blocks on its subscribers: their
+callbacks only append to a queue that its main loop drains.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+def zenoh_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast: bool = False,
+    config_file: str | None = None,
+) -> zenoh.Config:
+    if mode not in MODES:
+        raise ValueError(f"zenoh mode = {mode!r}: expected one of {list(MODES)}")
+    for name, eps in (("listen", listen), ("connect", connect)):
+        for ep in eps:
+            if "/" not in ep:
+                raise ValueError(
+                    f"{name} endpoint = {ep!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+                )
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    return conf
+
+
+def open_session(**kw) -> zenoh.Session:
+    return zenoh.open(zenoh_config(**kw))
+
+
+def reliable_publisher(session: zenoh.Session, key: str):
+    return session.declare_publisher(
+        key,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
