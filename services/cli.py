@@ -109,6 +109,7 @@ def _learner(args: argparse.Namespace) -> int:
     cfg = LearnerServiceConfig(
         run=args.run,
         listen=tuple(args.listen or [DEFAULT_ENDPOINT]),
+        connect=tuple(args.connect or []),
         resume=args.resume,
         episodes=args.episodes,
         checkpoint_every=args.checkpoint_every,
@@ -161,6 +162,13 @@ def _launch(args: argparse.Namespace) -> int:
         resume=args.resume,
     )
     return launch(cfg, progress=not args.quiet)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from shared.dist.transport import run_router
+
+    run_router(args.listen or ["tcp/0.0.0.0:7447"], args.config, log=lambda s: print(s, flush=True))
+    return 0
 
 
 def _mcap(args: argparse.Namespace) -> int:
@@ -369,6 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _service_args(ln)
     ln.add_argument("--listen", action="append", default=None, help="endpoint (repeatable)")
+    ln.add_argument("--connect", action="append", default=None, help="router endpoint")
     ln.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
     ln.add_argument("--episodes", type=int, default=None, help="stop after this many stored")
     ln.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
@@ -412,6 +421,15 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     la.set_defaults(func=_launch)
+
+    ro = sub.add_parser(
+        "router",
+        help="a Zenoh router for runs across hosts",
+        description="Run a Zenoh router (PyPI ships no zenohd binary) until SIGTERM/SIGINT.",
+    )
+    ro.add_argument("--listen", action="append", default=None, help="default tcp/0.0.0.0:7447")
+    ro.add_argument("--config", default=None, help="a zenoh JSON5 config (TLS, access control)")
+    ro.set_defaults(func=_router)
 
     mc = sub.add_parser("mcap", help="episode files", description="MCAP episode files.")
     mc_sub = mc.add_subparsers(dest="mcap_command", required=True)

@@ -57,6 +57,8 @@ METRICS_S = 2.0
 class LearnerServiceConfig:
     run: str = "run"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    """Routers to connect to (across hosts; with mode "client", listen is not used)."""
     resume: bool = False
     episodes: int | None = None
     """Stop (checkpoint, exit 0) once this many episodes are stored."""
@@ -258,7 +260,10 @@ class LearnerService:
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
-        self.session = open_session(mode=self.cfg.mode, listen=list(self.cfg.listen))
+        listen = [] if self.cfg.mode == "client" else list(self.cfg.listen)
+        self.session = open_session(
+            mode=self.cfg.mode, listen=listen, connect=list(self.cfg.connect)
+        )
         run = self.cfg.run
         if self.cfg.resume:
             self._rebuild_from_disk()
@@ -282,7 +287,8 @@ class LearnerService:
         pub_m = self.session.declare_publisher(keys.metrics(run))
         self._publish_weights()
         token = self.session.liveliness().declare_token(keys.alive(run, "learner", "learner"))
-        self.log(f"learner: run {run} in {self.dir}, listening on {list(self.cfg.listen)}")
+        where = f"connected to {list(self.cfg.connect)}" if not listen else f"on {listen}"
+        self.log(f"learner: run {run} in {self.dir}, listening {where}")
         last_metrics = 0.0
         try:
             while not stop.is_set():

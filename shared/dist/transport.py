@@ -61,3 +61,24 @@ def reliable_publisher(session: zenoh.Session, key: str):
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+def run_router(
+    listen: Sequence[str], config_file: str | None = None, log=print, ready=None
+) -> None:
+    """A Zenoh router in this process until SIGTERM/SIGINT (PyPI ships no zenohd binary)."""
+    import signal
+    import threading
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = zenoh.open(zenoh_config(mode="router", listen=listen, config_file=config_file))
+    log(f"router: listening on {list(listen)}")
+    if ready is not None:
+        ready()
+    try:
+        stop.wait()
+    finally:
+        session.close()
+        log("router: stopped")

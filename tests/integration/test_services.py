@@ -1,0 +1,229 @@
+"""Learner and actors as real processes over Zenoh on loopback: episodes arrive, are stored
+once, match what was sent; bad messages are refused; crashes lose nothing acknowledged."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shared.dist.launch import free_port
+from shared.dist.outbox import END, Outbox
+from shared.record import read_episode
+from shared.schema.messages import (
+    Headers,
+    Sample,
+    decode_episode_end,
+    decode_transition,
+    encode_transition,
+)
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+SMALL = ["--resolution", "16", "--max-steps", "1", "--task", "normal-rect"]
+NETS = ["--width", "8", "--blocks", "0"]
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+def start(args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen(cli(*args), stdout=log.open("a"), stderr=subprocess.STDOUT)
+
+
+def wait_for(pred, timeout: float, what: str) -> None:
+    t = time.time() + timeout
+    while time.time() < t:
+        if pred():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def progress(log: Path) -> dict:
+    lines = [x for x in log.read_text().splitlines() if x.startswith("progress ")]
+    return json.loads(lines[-1][len("progress ") :]) if lines else {}
+
+
+def stored_files(root: Path) -> list[Path]:
+    return sorted(root.glob("episodes/*/*.mcap"))
+
+
+def test_two_actors_and_a_learner(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "t1", "--runs-root", str(tmp_path)]
+    learner = start(
+        ["learner", *common, "--listen", ep, "--episodes", "6", "--min-replay", "2", *NETS],
+        tmp_path / "learner.log",
+    )
+    actors = [
+        start(
+            [
+                "actor",
+                *common,
+                "--connect",
+                ep,
+                "--id",
+                f"a{k}",
+                "--seed",
+                str(1000 * k),
+                "--keep-sent",
+                *SMALL,
+                *NETS,
+            ],
+            tmp_path / f"a{k}.log",
+        )
+        for k in range(2)
+    ]
+    assert learner.wait(400) == 0, (tmp_path / "learner.log").read_text()[-3000:]
+    for a in actors:
+        a.send_signal(signal.SIGTERM)
+    assert [a.wait(120) for a in actors] == [0, 0]
+    run = tmp_path / "t1"
+    m = progress(tmp_path / "learner.log")
+    assert m["episodes"] == 6 and m["rejected"] == 0
+    assert m["weights_version"] >= 1 and m["updates"]["blow"] > 0
+    # Weight versions advanced on the actors.
+    versions = [
+        int(line.rsplit("weights v", 1)[1])
+        for k in range(2)
+        for line in (tmp_path / f"a{k}.log").read_text().splitlines()
+        if "weights v" in line
+    ]
+    assert max(versions) >= 1
+    # Every stored episode is one readable MCAP file holding exactly what its actor sent.
+    files = stored_files(run)
+    assert len(files) == 6
+    sent = {}
+    for k in range(2):
+        for e, recs in Outbox(run / "actors" / f"a{k}").sent():
+            sent[f"a{k}", e] = recs
+    assert set(sent) == {(p.parent.name, int(p.stem)) for p in files}
+    for p in files:
+        got = read_episode(p)
+        recs = sent[p.parent.name, int(p.stem)]
+        want = [decode_transition(x) for kind, x in recs if kind != END]
+        assert len(got["transitions"]) == len(want) >= 1
+        for (_, s1, m1), (_, s2, m2) in zip(got["transitions"], want, strict=True):
+            assert m1 == m2 and s1.net == s2.net
+            np.testing.assert_array_equal(s1.fields["image"], s2.fields["image"])
+            assert s1.fields["target"] == s2.fields["target"]
+        end = decode_episode_end(recs[-1][1])
+        assert list(got["end"].coverage) == list(end.coverage)
+        assert got["metadata"]["episode"]["complete"] == "true"
+
+
+def _put(ep: str, key: str, payload: bytes) -> None:
+    import zenoh
+
+    from shared.dist.transport import open_session
+
+    s = open_session(connect=[ep])
+    time.sleep(0.5)
+    s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.3)
+    s.close()
+
+
+def test_bad_messages_are_rejected_counted_and_survived(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "t2", "--runs-root", str(tmp_path)]
+    log = tmp_path / "learner.log"
+    learner = start(["learner", *common, "--listen", ep, "--episodes", "1", *NETS], log)
+    wait_for(lambda: "listening" in log.read_text(), 120, "the learner")
+    key = "dextairity/t2/transitions/intruder"
+    good = Sample(
+        "blow",
+        {
+            "image": np.zeros((128, 128, 3), np.uint8),
+            "a": np.zeros(2, np.float32),
+            "target": np.float32(0.5),
+        },
+    )
+    _put(ep, key, b"\x08\x96\x01 not a transition")  # malformed
+    wrong = bytearray(encode_transition(Headers("t2", "intruder").next(), good, 0, 0))
+    wrong[wrong.index(b"\x08\x01") + 1] = 9  # header.schema_version = 9
+    _put(ep, key, bytes(wrong))
+    _put(ep, key, b"\x00" * (5 << 20))  # oversize
+    _put(ep, key, encode_transition(Headers("t2", "someone-else").next(), good, 0, 0))
+    wait_for(lambda: progress(log).get("rejected") == 4, 30, "4 rejections")
+    text = log.read_text()
+    for why in ("malformed", "schema_version = 9", "oversize", "unknown source"):
+        assert why in text, why
+    # Still alive: an actor's episode is stored and the learner stops as asked.
+    actor = start(
+        ["actor", *common, "--connect", ep, "--id", "a0", *SMALL, *NETS], tmp_path / "a0.log"
+    )
+    assert learner.wait(300) == 0, text[-3000:]
+    actor.send_signal(signal.SIGTERM)
+    assert actor.wait(60) == 0
+    assert progress(log)["episodes"] == 1
+
+
+def test_killed_actor_and_learner_lose_nothing_acknowledged(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "t3", "--runs-root", str(tmp_path)]
+    run = tmp_path / "t3"
+    llog = tmp_path / "learner.log"
+    learner = start(["learner", *common, "--listen", ep, "--checkpoint-every", "2", *NETS], llog)
+    wait_for(lambda: "listening" in llog.read_text(), 120, "the learner")
+    alog = tmp_path / "a0.log"
+    actor_args = ["actor", *common, "--connect", ep, "--id", "a0", "--keep-sent", *SMALL, *NETS]
+    actor_args[actor_args.index("--max-steps") + 1] = "2"  # wider windows to kill in
+    actor = start(actor_args, alog)
+    box = Outbox(run / "actors" / "a0")
+
+    # kill -9 the actor in the middle of an episode (one with transitions sent, no end yet),
+    # after it has finished at least one.
+    def mid_episode() -> bool:
+        return "episode 0 " in alog.read_text() and any(recs for _, recs in box.abandoned())
+
+    t = time.time() + 300
+    while not mid_episode():
+        assert time.time() < t, "timed out waiting for an episode in progress"
+        time.sleep(0.01)
+    os.kill(actor.pid, signal.SIGKILL)
+    actor.wait(30)
+    before = progress(llog).get("episodes", 0)
+    unacked_before = {e for e, _ in box.unacked()}
+    actor = start(actor_args, alog)
+    wait_for(lambda: "was cut short" in alog.read_text(), 120, "the restart")
+    wait_for(lambda: progress(llog).get("episodes", 0) >= before + 2, 300, "more episodes")
+    # kill -9 the learner; restart it with --resume: the actor reconnects by itself.
+    os.kill(learner.pid, signal.SIGKILL)
+    learner.wait(30)
+    learner = start(
+        ["learner", *common, "--listen", ep, "--resume", "--checkpoint-every", "2", *NETS], llog
+    )
+    wait_for(lambda: llog.read_text().count("listening") == 2, 120, "the learner's restart")
+    n0 = len(stored_files(run))
+    wait_for(lambda: len(stored_files(run)) >= n0 + 2, 300, "episodes after the restart")
+    actor.send_signal(signal.SIGTERM)
+    assert actor.wait(120) == 0
+    learner.send_signal(signal.SIGTERM)
+    assert learner.wait(120) == 0
+    files = stored_files(run)
+    stored = {int(p.stem) for p in files}
+    acked = {e for e, _ in box.sent()}
+    assert acked <= stored, "every acknowledged episode is stored"
+    assert unacked_before <= stored | {e for e, _ in box.unacked()}
+    ends = [read_episode(p)["end"] for p in files]
+    assert len(files) == len(stored)  # one file per episode: none stored twice
+    # The episode cut by the kill is recorded as incomplete, never mixed into another.
+    assert sum(1 for e in ends if not e.complete) == 1
+    for p, end in zip(files, ends, strict=True):
+        got = read_episode(p)
+        steps = [m["step"] for _, _, m in got["transitions"]]
+        assert steps == sorted(set(steps))
+        if end.complete:
+            assert len(steps) == end.transitions
+    m = progress(llog)
+    assert m["episodes"] == sum(1 for e in ends if e.complete)
