@@ -124,6 +124,11 @@ def _learner(args: argparse.Namespace) -> int:
 def _actor(args: argparse.Namespace) -> int:
     from shared.dist.actor import ActorConfig, run_actor
 
+    if args.envs > 1:
+        from shared.dist.launch import run_children
+
+        return run_children(_actor_children(args))
+
     cfg = ActorConfig(
         run=args.run,
         connect=tuple(args.connect or [DEFAULT_ENDPOINT]),
@@ -144,6 +149,28 @@ def _actor(args: argparse.Namespace) -> int:
     stats = run_actor(cfg, log=lambda s: print(s, flush=True))
     print(json.dumps(stats), flush=True)
     return 0
+
+
+def _actor_children(args: argparse.Namespace) -> list[list[str]]:
+    """--envs K: K actor processes ID-0 .. ID-(K-1), seeds SEED + k * 10,000."""
+    from shared.validation import check_range
+
+    check_range("envs", args.envs, lo=1, hi=256)
+    argv = list(args.argv)
+    out = []
+    for k in range(args.envs):
+        child = list(argv)
+        for flag, value in (
+            ("--envs", "1"),
+            ("--id", f"{args.id}-{k}"),
+            ("--seed", str(args.seed + 10_000 * k)),
+        ):
+            if flag in child:
+                child[child.index(flag) + 1] = value
+            else:
+                child += [flag, value]
+        out.append([sys.executable, "-m", "services.cli", *child])
+    return out
 
 
 def _launch(args: argparse.Namespace) -> int:
@@ -218,6 +245,12 @@ def _bench_episode() -> dict[str, object]:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.target == "transport":
+        from shared.dist.bench import format_report, run_transport_bench
+
+        r = run_transport_bench(actors=args.actors, messages=100 if args.quick else 400)
+        print(json.dumps(r, indent=2) if args.json else format_report(r))
+        return 0
     if args.target == "learner":
         from shared.learn.bench import format_report, run_learner_bench
 
@@ -252,7 +285,8 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2) if args.json else format_report(report))
         return 0
     raise ValueError(
-        f"bench target = {args.target!r}: expected one of ['sim', 'episode', 'learner']"
+        f"bench target = {args.target!r}: expected one of ['sim', 'episode', 'learner', "
+        "'transport']"
     )
 
 
@@ -401,6 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
     ac.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
     ac.add_argument("--keep-sent", action="store_true", help="keep acknowledged episodes")
+    ac.add_argument(
+        "--envs", type=int, default=1, help="environments: K actor processes ID-0 .. ID-(K-1)"
+    )
     ac.set_defaults(func=_actor)
 
     la = sub.add_parser(
@@ -439,7 +476,10 @@ def build_parser() -> argparse.ArgumentParser:
     rec.set_defaults(func=_mcap)
 
     bench = sub.add_parser("bench", help="measure speed", description="Benchmarks.")
-    bench.add_argument("target", choices=["sim", "episode", "learner"], help="what to measure")
+    bench.add_argument(
+        "target", choices=["sim", "episode", "learner", "transport"], help="what to measure"
+    )
+    bench.add_argument("--actors", type=int, default=2, help="transport: actor processes")
     bench.add_argument("--json", action="store_true", help="print JSON only")
     bench.add_argument("--quick", action="store_true", help="shorter runs (noisier numbers)")
     bench.add_argument("--no-pybullet", action="store_true", help="skip the PyBullet reference")
@@ -456,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         return int(args.func(args))
     except ValueError as exc:

@@ -142,3 +142,18 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
         file=sys.stderr,
     )
     return 0 if ok else 1
+
+
+def run_children(cmds: list[list[str]]) -> int:
+    """Run processes side by side, pass SIGTERM/SIGINT on to them, exit 0 if all did."""
+    procs = [subprocess.Popen(c) for c in cmds]
+
+    def forward(sig, _frame) -> None:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(sig)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, forward)
+    codes = [p.wait() for p in procs]
+    return 0 if all(c == 0 for c in codes) else 1

@@ -227,3 +227,63 @@ def test_killed_actor_and_learner_lose_nothing_acknowledged(tmp_path: Path) -> N
             assert len(steps) == end.transitions
     m = progress(llog)
     assert m["episodes"] == sum(1 for e in ends if e.complete)
+
+
+def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> None:
+    res = subprocess.run(
+        cli(
+            "launch",
+            "--actors",
+            "2",
+            "--episodes",
+            "3",
+            "--run",
+            "L",
+            "--runs-root",
+            str(tmp_path),
+            "--resolution",
+            "16",
+            "--max-steps",
+            "1",
+            "--quiet",
+        ),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"writing {tmp_path}/L" in res.stderr and "exit codes [0, 0, 0]" in res.stderr
+    assert len(stored_files(tmp_path / "L")) == 3
+    assert (tmp_path / "L" / "checkpoint" / "state.json").exists()
+    assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
+
+
+def test_mcap_recover_command(tmp_path: Path) -> None:
+    from shared.record import EpisodeWriter
+
+    w = EpisodeWriter(tmp_path, "a0", 0)
+    h = Headers("r", "a0")
+    img = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    for i in range(8):
+        s = Sample("blow", {"image": img, "a": np.zeros(2, np.float32), "target": np.float32(0.1)})
+        w.transition(encode_transition(h.next(), s, 0, i))
+    w.abandon()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(w.path.read_bytes()[:-500])
+    res = subprocess.run(
+        cli("mcap", "recover", str(cut)), capture_output=True, text=True, timeout=120
+    )
+    assert res.returncode == 0, res.stderr
+    fixed = tmp_path / "cut.recovered.mcap"
+    assert f"into {fixed}" in res.stdout
+    assert len(read_episode(fixed)["transitions"]) >= 1
+
+
+def test_bench_transport_json() -> None:
+    res = subprocess.run(
+        cli("bench", "transport", "--quick", "--json"), capture_output=True, text=True, timeout=600
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads(res.stdout)
+    assert r["lost"] == 0 and r["ours"]["received"] == r["ours"]["sent"] == 200
+    assert r["ratio_vs_raw"] > 0 and r["weights_to_all_actors_s"] > 0
