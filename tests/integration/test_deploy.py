@@ -119,3 +119,15 @@ def test_router_learner_and_actors_in_separate_namespaces(namespaces, tmp_path: 
                 p.wait(60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+@pytest.mark.parametrize(
+    "name", sorted(p.name for p in (Path(__file__).parents[2] / "deploy").glob("*.json5"))
+)
+def test_deploy_configs_are_valid_zenoh_configs(name: str) -> None:
+    import zenoh
+
+    path = Path(__file__).parents[2] / "deploy" / name
+    zenoh.Config.from_file(str(path))  # raises on an unknown key or a bad value
+    text = path.read_text()
+    assert "multicast: { enabled: false }" in text
