@@ -104,10 +104,19 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
 
     pumper = threading.Thread(target=pump, daemon=True)
     pumper.start()
-    if not listening.wait(120) and learner.poll() is not None:
-        bar.close()
-        print((logs / "learner.log").read_text()[-2000:], file=sys.stderr)
-        raise ValueError(f"the learner exited with {learner.returncode}; see {logs}/learner.log")
+    deadline = time.time() + 300
+    while not listening.wait(0.2):
+        if learner.poll() is not None or time.time() > deadline:
+            pumper.join(5)
+            bar.close()
+            tail = (logs / "learner.log").read_text().strip().splitlines()[-3:]
+            if learner.poll() is None:
+                learner.kill()
+            raise ValueError(
+                f"the learner did not start (exit {learner.returncode}): "
+                + " | ".join(tail)
+                + f" (see {logs}/learner.log)"
+            )
     print(f"run {cfg.run}: writing {run_dir} (learner on {endpoint})", file=sys.stderr)
     actors = []
     for k in range(cfg.actors):
@@ -119,6 +128,11 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
         f = (logs / f"actor-{k}.log").open("a")
         actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))
     interrupted = False
+
+    def on_term(*_) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)  # stop cleanly when killed politely, as on Ctrl-C
     try:
         while learner.poll() is None:
             time.sleep(0.2)
