@@ -30,6 +30,7 @@ import numpy as np
 
 from shared.env.sensing import heuristic_grasp_points
 from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv, grasp_action
+from shared.sim.cloth import SimulationDiverged
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
 TEST_SEED0 = 1_000_000
@@ -203,6 +204,19 @@ def run_episode(
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)
     out.coverage.append(env.reset().coverage)
+    try:
+        _steps(env, method, policy, emit, rng, out, max_steps)
+    except SimulationDiverged as e:
+        # Rare: the solver blew up. Nothing after the last good observation is reported.
+        out.ended = f"simulation diverged: {e}"
+    out.cpu_s = time.process_time() - c0
+    out.robot_s = env.robot_seconds
+    env.cell.close()
+    return out
+
+
+def _steps(env, method, policy, emit, rng, out, max_steps) -> None:
+    """The interaction steps of run_episode (one grasp and what follows it each)."""
     for _ in range(max_steps):
         obs = env.observe()
         if method == "pick-place":
@@ -215,16 +229,19 @@ def run_episode(
             d, kind = policy.grasp(env, obs, rng), "grasp"
             res = env.grasp(*d.action) if d else None
             if res is not None and res.ok:
-                seen, blows = env.observe(), []
+                seen, blows, labelled = env.observe(), [], []
                 for _ in range(NUM_BLOWS):
                     bd = policy.blow(env, seen, rng)
                     after = env.blow(*bd.action)
-                    emit("blow", seen, bd, after.coverage)
+                    labelled.append(("blow", seen, bd, after.coverage))
                     seen = after
                     blows.append(after.coverage)
-                out.blows.append(blows)
-                emit("grasp", obs, d, blows[-1])
                 env.place()
+                # Reported once the step is over: a step cut by a divergence reports nothing.
+                for t in labelled:
+                    emit(*t)
+                emit("grasp", obs, d, blows[-1])
+                out.blows.append(blows)
         if res is None:
             out.ended = "no cloth in view"
             break
@@ -235,7 +252,3 @@ def run_episode(
         if kind != "grasp":
             emit(kind, obs, d, cov)
         out.coverage.append(cov)
-    out.cpu_s = time.process_time() - c0
-    out.robot_s = env.robot_seconds
-    env.cell.close()
-    return out

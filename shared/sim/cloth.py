@@ -35,6 +35,14 @@ MAX_GRIPPERS = 3
 PAIRS_PER_PARTICLE = 40
 
 
+class SimulationDiverged(RuntimeError):
+    """The solver produced non-finite or runaway positions: the state is unusable."""
+
+
+MAX_EXTENT = 10.0
+"""A particle this far (m) from the cell's origin has been flung out by a divergence."""
+
+
 @dataclass(frozen=True, eq=False)
 class ClothAsset:
     """A cloth to simulate: its mesh, fabric and colour."""
@@ -428,6 +436,24 @@ class ClothSim:
                 self.stats,
             )
             self._grip_from[self.active] = self._grip_to[self.active]
+            self._check_diverged()
+
+    def _check_diverged(self) -> None:
+        """Raise SimulationDiverged as soon as a frame leaves a cloth non-finite or flung
+        out (so no observation, coverage or label is ever computed from such a state)."""
+        bad = ~np.isfinite(self.x).all(axis=1) | (np.abs(self.x).max(axis=1) > MAX_EXTENT)
+        if not bad.any():
+            return
+        for c in range(len(self.assets)):
+            lo, hi = (int(i) for i in self.p_range[c])
+            n = int(bad[lo:hi].sum())
+            if n and self.active[c]:
+                self.active[c] = False
+                raise SimulationDiverged(
+                    f"cloth {c} diverged at frame {int(self.frame[c])}: {n} of {hi - lo} "
+                    f"particles non-finite or beyond {MAX_EXTENT} m (blower "
+                    f"{'on' if self.blower_on[c] else 'off'}); the cloth is frozen"
+                )
 
     @staticmethod
     def set_threads(n: int) -> None:

@@ -96,3 +96,21 @@ def test_bad_indices_and_shapes(sim: ClothSim) -> None:
     with pytest.raises(ValueError, match=r"pitch = 2.0"):
         sim.set_blower(0, pitch=2.0)
     assert math.isfinite(sim.kinetic_speed(0))
+
+
+def test_a_diverged_cloth_raises_at_once_and_is_frozen() -> None:
+    import numpy as np
+
+    from shared.sim.catalog import named_asset
+    from shared.sim.cloth import ClothSim, SimulationDiverged
+
+    sim = ClothSim([named_asset("normal-rect", 0, 16)])
+    sim.step(2)
+    sim.x[3, 2] = np.nan  # what a solver blow-up leaves behind
+    with pytest.raises(SimulationDiverged, match=r"cloth 0 diverged at frame 3: \d+ of \d+ particles"):
+        sim.step()
+    assert not sim.active[0]
+    sim.set_active(0, True)
+    sim.x[3] = (0.0, 0.0, 50.0)  # flung out
+    with pytest.raises(SimulationDiverged, match="beyond 10.0 m"):
+        sim.step()
