@@ -160,6 +160,7 @@ class ClothSim:
         self._rebuild = np.ones(nc, np.bool_)
         self.active = np.ones(nc, np.bool_)
         self.stats = np.zeros((nc, K.NUM_ST), np.int64)
+        self._overflow_seen = np.zeros(nc, np.int64)
 
         air = self.air
         acap = air.capacity(cfg.dt)
@@ -441,7 +442,21 @@ class ClothSim:
     def _check_diverged(self) -> None:
         """Raise SimulationDiverged as soon as a frame leaves a cloth non-finite or flung
         out (so no observation, coverage or label is ever computed from such a state)."""
+        ov = self.stats[:, K.ST_OVERFLOW].copy()
+        overflow = ov > self._overflow_seen
+        self._overflow_seen[:] = ov  # (a caller may zero the stats)
         bad = ~np.isfinite(self.x).all(axis=1) | (np.abs(self.x).max(axis=1) > MAX_EXTENT)
+        if overflow.any():
+            # Contacts beyond the pair list's capacity are dropped: only a cloth in runaway
+            # motion packs that many layers that close (the step before NaN, in practice).
+            c = int(np.argmax(overflow))
+            if self.active[c]:
+                self.active[c] = False
+                raise SimulationDiverged(
+                    f"cloth {c} diverged at frame {int(self.frame[c])}: its self-collision "
+                    f"pairs overflowed the list ({self._pair_p.shape[1]} = "
+                    f"{PAIRS_PER_PARTICLE} per particle) in runaway motion; the cloth is frozen"
+                )
         if not bad.any():
             return
         for c in range(len(self.assets)):

@@ -114,3 +114,18 @@ def test_a_diverged_cloth_raises_at_once_and_is_frozen() -> None:
     sim.x[3] = (0.0, 0.0, 50.0)  # flung out
     with pytest.raises(SimulationDiverged, match="beyond 10.0 m"):
         sim.step()
+
+
+def test_a_pair_list_overflow_counts_as_divergence() -> None:
+    from shared.sim import kernels as K
+    from shared.sim.catalog import named_asset
+    from shared.sim.cloth import ClothSim, SimulationDiverged
+
+    sim = ClothSim([named_asset("normal-rect", 0, 16)])
+    sim.step()
+    sim.stats[0, K.ST_OVERFLOW] += 1  # what the broad phase counts when the list is full
+    with pytest.raises(SimulationDiverged, match="pairs overflowed the list"):
+        sim.step()
+    sim.stats[:] = 0  # a caller resetting the counters is not an overflow
+    sim.set_active(0, True)
+    sim.step()
