@@ -107,12 +107,14 @@ def test_a_diverged_cloth_raises_at_once_and_is_frozen() -> None:
     sim = ClothSim([named_asset("normal-rect", 0, 16)])
     sim.step(2)
     sim.x[3, 2] = np.nan  # what a solver blow-up leaves behind
-    with pytest.raises(SimulationDiverged, match=r"cloth 0 diverged at frame 3: \d+ of \d+ particles"):
+    with pytest.raises(
+        SimulationDiverged, match=r"cloth 0 diverged at frame 3: \d+ of \d+ particles"
+    ):
         sim.step()
     assert not sim.active[0]
     sim.set_active(0, True)
     sim.x[3] = (0.0, 0.0, 50.0)  # flung out
-    with pytest.raises(SimulationDiverged, match="beyond 10.0 m"):
+    with pytest.raises(SimulationDiverged, match=r"beyond 10\.0 m"):
         sim.step()
 
 
