@@ -313,3 +313,17 @@ def test_corrupted_or_mismatched_checkpoints_are_rejected(tmp_path) -> None:
     (ck / "state.json").write_text(json.dumps(state))
     with pytest.raises(ValueError, match=r"network 'grasp': tensor .* has shape"):
         Learner.load(ck)
+
+
+def test_a_stage_can_start_from_another_runs_networks(tmp_path) -> None:
+    """The paper's stage 3: the grasp of one run, the blow of another (--init, --init-blow)."""
+    a, b = Learner(_small_config(seed=1)), Learner(_small_config(seed=2, stage="blow"))
+    a.save(tmp_path / "a")
+    b.save(tmp_path / "b")
+    c = Learner(_small_config(seed=3))
+    Learner.load_nets(c.nets, tmp_path / "a")
+    Learner.load_nets(c.nets, tmp_path / "b", only=("blow",))
+    got, pa, pb = _params(c.nets), _params(a.nets), _params(b.nets)
+    assert all(torch.equal(got[k], pa[k]) for k in got if k.startswith("grasp."))
+    assert all(torch.equal(got[k], pb[k]) for k in got if k.startswith("blow."))
+    assert not torch.equal(pa["blow.head.5.weight"], pb["blow.head.5.weight"])
