@@ -158,9 +158,12 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
     # An episode cut short by a crash: tell the learner, never reuse its number.
     for e, recs in box.abandoned():
         end = encode_episode_end(hdr.next(), episode=e, transitions=len(recs), complete=False)
-        box.append(e, END, end, sync=True)
+        box.close_abandoned(e, end)
         log(f"{cfg.actor_id}: episode {e} was cut short; reported as incomplete")
 
+    # Routes form in a moment: wait (at most 5 s) to see the learner, so that the first
+    # transitions are not put before anyone can receive them (they would wait for a resend).
+    w.learner_seen.wait(5.0)
     nets = make_nets(cfg.method, cfg.width, cfg.blocks)
     version = -1
     last_send: dict[int, float] = {}

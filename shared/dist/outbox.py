@@ -90,6 +90,20 @@ class Outbox:
         """Episodes without an end record (the actor stopped in the middle)."""
         return [(e, recs) for e, recs in self._episodes() if not recs or recs[-1][0] != END]
 
+    def close_abandoned(self, episode: int, end_payload: bytes) -> int:
+        """End an abandoned episode: keep its complete records (a crash may have cut the last
+        one in the middle), then the end record. Returns the records kept."""
+        p = self._path(episode)
+        recs = self._read(p) if p.exists() else []
+        tmp = p.with_suffix(".tmp")
+        with tmp.open("wb") as f:
+            for kind, payload in [*recs, (END, end_payload)]:
+                f.write(_HEAD.pack(kind, len(payload)) + payload)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+        return len(recs)
+
     def ack(self, episode: int) -> bool:
         p = self._path(episode)
         if episode in self._files or not p.exists():

@@ -93,3 +93,22 @@ def test_a_truncated_file_is_recovered_with_its_complete_messages(tmp_path) -> N
     with pytest.raises(ValueError, match="nothing readable"):
         (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
         recover(tmp_path / "junk.mcap", tmp_path / "out.mcap")
+
+
+def test_an_outbox_episode_cut_mid_record_is_closed_cleanly(tmp_path) -> None:
+    from shared.dist.outbox import END, TRANSITION, Outbox
+
+    box = Outbox(tmp_path)
+    e = box.begin()
+    box.append(e, TRANSITION, b"first")
+    box.append(e, TRANSITION, b"second-record-payload")
+    path = tmp_path / "outbox" / f"{e:06d}.log"
+    path.write_bytes(path.read_bytes()[:-7])  # killed while writing the second record
+    box2 = Outbox(tmp_path)  # the restarted actor
+    assert box2.begin() == e + 1  # the cut episode's number is never reused
+    ((cut, recs),) = box2.abandoned()
+    assert cut == e and recs == [(TRANSITION, b"first")]
+    assert box2.close_abandoned(e, b"the-end") == 1
+    assert box2.abandoned() == []
+    assert box2.unacked() == [(e, [(TRANSITION, b"first"), (END, b"the-end")])]
+    assert box2.ack(e) and box2.pending() == 0
