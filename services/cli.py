@@ -21,8 +21,6 @@ import json
 import sys
 from collections.abc import Sequence
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-
 
 def _demo(args: argparse.Namespace) -> int:
     from shared.sim.demo import DemoConfig, run_demo
@@ -108,7 +106,7 @@ def _learner(args: argparse.Namespace) -> int:
 
     cfg = LearnerServiceConfig(
         run=args.run,
-        listen=tuple(args.listen or [DEFAULT_ENDPOINT]),
+        listen=tuple(args.listen or LearnerServiceConfig.listen),
         connect=tuple(args.connect or []),
         resume=args.resume,
         episodes=args.episodes,
@@ -131,7 +129,7 @@ def _actor(args: argparse.Namespace) -> int:
 
     cfg = ActorConfig(
         run=args.run,
-        connect=tuple(args.connect or [DEFAULT_ENDPOINT]),
+        connect=tuple(args.connect or ActorConfig.connect),
         task=args.task,
         method=args.method,
         stage=args.stage,

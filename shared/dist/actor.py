@@ -27,7 +27,7 @@ import numba
 import torch
 
 from shared.dist.outbox import END, TRANSITION, Outbox
-from shared.dist.transport import open_session, reliable_publisher
+from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
 from shared.learn.learner import load_weights
 from shared.learn.policy import LearnedPolicy, check_stage, make_nets
@@ -55,7 +55,7 @@ class _Stopped(Exception):
 class ActorConfig:
     run: str = "run"
     """The run id (also the folder name under ``runs_root``)."""
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     task: str = "normal-rect"
     method: str = "dextairity"
     stage: str = "both"

@@ -34,7 +34,7 @@ import numba
 import torch
 import zenoh
 
-from shared.dist.transport import open_session, reliable_publisher
+from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.learn.learner import Learner, LearnerConfig
 from shared.record import EpisodeWriter, read_episode
 from shared.schema import dextairity_pb2 as pb
@@ -56,7 +56,7 @@ METRICS_S = 2.0
 @dataclass(frozen=True)
 class LearnerServiceConfig:
     run: str = "run"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     connect: tuple[str, ...] = ()
     """Routers to connect to (across hosts; with mode "client", listen is not used)."""
     resume: bool = False

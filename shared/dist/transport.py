@@ -24,6 +24,8 @@ from collections.abc import Sequence
 import zenoh
 
 MODES = ("peer", "client", "router")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+"""Where a one-host learner listens and its actors connect unless told otherwise."""
 
 
 def zenoh_config(
@@ -47,6 +49,10 @@ def zenoh_config(
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if mode == "client" and not config_file:
+        # A client started before its router waits for it instead of exiting.
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
     return conf
 

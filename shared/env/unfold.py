@@ -88,6 +88,22 @@ def grasp_action(
     return (float(uv[0, 0]), float(uv[0, 1])), float(math.atan2(d[1], d[0]))
 
 
+def width_grasp_points(cams: Cameras, obs: Observation, centre, angle: float, width: float):
+    """FlingBot's grasp: the two points ``width`` m apart through the pixel ``centre`` at image
+    ``angle``, read from the observation; (points, "") or (None, why not)."""
+    c = cams.top_pixel_to_world(np.floor(np.asarray(centre, np.float64)))
+    d = np.array([math.cos(angle), -math.sin(angle)])  # image v grows toward -y
+    r = cams.config.resolution
+    points = []
+    for s in (-0.5, 0.5):
+        xy = c + s * width * d
+        uv = np.floor(cams.world_to_top_pixel(xy)).astype(int)
+        if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
+            return None, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
+        points.append(cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
+    return tuple(points), ""
+
+
 @dataclass(frozen=True)
 class GraspResult:
     ok: bool
@@ -217,20 +233,9 @@ class UnfoldEnv:
                 raise ValueError(f"fling width = {width} m: expected within [0.1, 1.2]")
             check_finite("pixel", pixel)
             check_finite("angle", angle)
-            c = self.cams.top_pixel_to_world(np.floor(np.asarray(pixel, np.float64)))
-            # Image angle -> world direction (image v grows toward -y).
-            d = np.array([math.cos(angle), -math.sin(angle)])
-            points = []
-            for s in (-0.5, 0.5):
-                xy = c + s * width * d
-                uv = np.floor(self.cams.world_to_top_pixel(xy)).astype(int)
-                r = self.cams.config.resolution
-                if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
-                    return GraspResult(
-                        False, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
-                    )
-                points.append(self.cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
-            points = tuple(points)
+            points, why = width_grasp_points(self.cams, obs, pixel, angle, width)
+            if points is None:
+                return GraspResult(False, why)
         why = self._grasp_points(points)
         if why:
             return GraspResult(False, why)

@@ -36,7 +36,7 @@ import torch
 
 from shared.env.grasp import edge_coincident_grasp
 from shared.env.methods import Decision, HeuristicPolicy
-from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv
+from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv, width_grasp_points
 from shared.learn.nets import (
     FLING_WIDTHS,
     PICK_DISTANCE,
@@ -84,8 +84,8 @@ def make_nets(method: str, width: int = 32, blocks: int = 2) -> dict[str, torch.
 
 def image_tensor(rgb: npt.NDArray[np.uint8], side: int | None = None) -> torch.Tensor:
     """(H, W, 3) uint8 -> (1, 3, side, side) float in [0, 1] (area-resized when side is given)."""
-    if side is not None and rgb.shape[0] != side:
-        rgb = cv2.resize(rgb, (side, side), interpolation=cv2.INTER_AREA)
+    if side is not None:
+        rgb = resized(rgb, side)
     return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
 
 
@@ -202,17 +202,8 @@ class LearnedPolicy(HeuristicPolicy):
     @staticmethod
     def _fling_ok(env: UnfoldEnv, obs: Observation, centre, angle: float, width: float) -> bool:
         """Both fling grasp points on the cloth and reachable."""
-        c = env.cams.top_pixel_to_world(np.floor(np.asarray(centre)))
-        d = np.array([math.cos(angle), -math.sin(angle)])
-        pts = []
-        r = obs.mask.shape[0]
-        for s in (-0.5, 0.5):
-            uv = np.floor(env.cams.world_to_top_pixel(c + s * width * d)).astype(int)
-            if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
-                return False
-            pts.append(env.cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
-        pts.sort(key=lambda p: float(p[0]))
-        return not env.cell.check_grasp(*pts)
+        pts, _ = width_grasp_points(env.cams, obs, centre, angle, width)
+        return pts is not None and not env.cell.check_grasp(*sorted(pts, key=lambda p: p[0]))
 
     def pick_place(
         self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
