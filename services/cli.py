@@ -9,6 +9,8 @@ Usage::
     dextairity train --method dextairity --stage blow --in-process --episodes 64 --run runs/b
     dextairity eval --method dextairity --method dextairity-fixed --checkpoint runs/b
     dextairity bench learner
+    dextairity launch --actors 2 --run first --episodes 8 --rerun save runs/first/live.rrd
+    dextairity view first --web                       # or --save first.rrd, or a native viewer
 
 Each subcommand parses its arguments here and hands a validated config to a library function;
 errors in the input come back as one line naming the field and the value, with exit code 2.
@@ -51,6 +53,8 @@ def _eval(args: argparse.Namespace) -> int:
         out=args.out,
         resolution=args.resolution,
         checkpoint=args.checkpoint,
+        max_steps=args.max_steps,
+        rerun=_rerun(args),
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
@@ -114,6 +118,7 @@ def _learner(args: argparse.Namespace) -> int:
         runs_root=args.runs_root,
         mode=args.mode,
         learner=_learner_config(args),
+        rerun=_rerun(args),
     )
     run_learner(cfg, log=lambda s: print(s, flush=True))
     return 0
@@ -143,6 +148,7 @@ def _actor(args: argparse.Namespace) -> int:
         width=args.width,
         blocks=args.blocks,
         keep_sent=args.keep_sent,
+        rerun=_rerun(args),
     )
     stats = run_actor(cfg, log=lambda s: print(s, flush=True))
     print(json.dumps(stats), flush=True)
@@ -156,6 +162,18 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
     check_range("envs", args.envs, lo=1, hi=256)
     argv = list(args.argv)
     out = []
+    target = _rerun(args)
+    if target is not None and target.mode == "spawn":  # one viewer for all the children
+        import rerun as rr
+
+        from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
+
+        check_display()
+        rr.spawn(connect=False)
+        target = RerunTarget("connect", DEFAULT_VIEWER)
+    if target is not None:  # each child its own --rerun (a file each when saving)
+        i = argv.index("--rerun")
+        del argv[i : i + len(args.rerun) + 1]
     for k in range(args.envs):
         child = list(argv)
         for flag, value in (
@@ -167,6 +185,8 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
                 child[child.index(flag) + 1] = value
             else:
                 child += [flag, value]
+        if target is not None:
+            child += target.for_process(f"{args.id}-{k}").argv()
         out.append([sys.executable, "-m", "services.cli", *child])
     return out
 
@@ -185,8 +205,39 @@ def _launch(args: argparse.Namespace) -> int:
         resolution=args.resolution,
         max_steps=args.max_steps,
         resume=args.resume,
+        rerun=_rerun(args),
     )
     return launch(cfg, progress=not args.quiet)
+
+
+def _rerun(args: argparse.Namespace):
+    from shared.viz.live import parse_target
+
+    return parse_target(args.rerun)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from shared.viz.view import view_run
+
+    if args.screenshot and not args.web:
+        raise ValueError("--screenshot needs --web (it photographs the web viewer)")
+    out = view_run(
+        args.run,
+        episodes=args.episode,
+        save=args.save,
+        web=args.web,
+        web_port=args.web_port,
+        grpc_port=args.grpc_port,
+        screenshot=args.screenshot,
+        screenshot_wait_s=args.wait,
+        runs_root=args.runs_root,
+        progress=not args.quiet,
+        bind=args.bind,
+    )
+    print(json.dumps(out, indent=2))
+    if args.save:
+        print(f"wrote {args.save}: open it with `rerun {args.save}`")
+    return 0
 
 
 def _router(args: argparse.Namespace) -> int:
@@ -249,6 +300,12 @@ def _bench(args: argparse.Namespace) -> int:
         r = run_transport_bench(actors=args.actors, messages=100 if args.quick else 400)
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         return 0
+    if args.target == "view":
+        from shared.viz.bench import format_report, run_view_bench
+
+        r = run_view_bench(max_steps=1 if args.quick else 2)
+        print(json.dumps(r, indent=2) if args.json else format_report(r))
+        return 0
     if args.target == "learner":
         from shared.learn.bench import format_report, run_learner_bench
 
@@ -284,7 +341,7 @@ def _bench(args: argparse.Namespace) -> int:
         return 0
     raise ValueError(
         f"bench target = {args.target!r}: expected one of ['sim', 'episode', 'learner', "
-        "'transport']"
+        "'transport', 'view']"
     )
 
 
@@ -299,6 +356,17 @@ def _net_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--width", type=int, default=32, help="grasp FCN channels (default 32)")
     p.add_argument("--blocks", type=int, default=2, help="dilated residual blocks (default 2)")
+
+
+def _rerun_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        default=None,
+        metavar="MODE",
+        help="stream to Rerun while running: spawn (a native viewer), connect [ADDR] (default "
+        "rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd",
+    )
 
 
 def _service_args(p: argparse.ArgumentParser) -> None:
@@ -368,7 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="a training run (or its checkpoint/): the method it trained acts with its networks",
     )
+    ev.add_argument("--max-steps", type=int, default=5, help="interaction steps (default 5)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    _rerun_arg(ev)
     ev.set_defaults(func=_eval)
 
     from shared.learn.policy import LEARNED_METHODS, STAGES
@@ -414,6 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     ln.add_argument("--episodes", type=int, default=None, help="stop after this many stored")
     ln.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
     _net_args(ln)
+    _rerun_arg(ln)
     ln.set_defaults(func=_learner)
 
     ac = sub.add_parser(
@@ -436,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument(
         "--envs", type=int, default=1, help="environments: K actor processes ID-0 .. ID-(K-1)"
     )
+    _rerun_arg(ac)
     ac.set_defaults(func=_actor)
 
     la = sub.add_parser(
@@ -455,7 +527,49 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
     la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
+    _rerun_arg(la)
     la.set_defaults(func=_launch)
+
+    vw = sub.add_parser(
+        "view",
+        help="browse a run in Rerun: what each step saw and chose, and how training went",
+        description="Build a Rerun recording from a run's MCAP files (per episode: camera, "
+        "value-map heatmap with the chosen grasp, blower arrow, blow candidates, coverage; "
+        "across the run: losses, eps, weights version, replay sizes, throughput, actors, "
+        "coverage over training) and open the viewer, save it, or serve the web viewer.",
+    )
+    vw.add_argument("run", help="run id (runs/RUN) or a run folder (e.g. a train --run)")
+    vw.add_argument(
+        "--episode",
+        action="append",
+        default=None,
+        help="only this episode: SOURCE/N (e.g. actor-0/3) or N (repeatable; default all)",
+    )
+    vw.add_argument("--save", default=None, metavar="FILE.rrd", help="write the recording")
+    vw.add_argument("--web", action="store_true", help="serve the web viewer on localhost")
+    vw.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    vw.add_argument("--grpc-port", type=int, default=9876, help="data port (default 9876)")
+    vw.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        help="address the web viewer listens on (default 127.0.0.1: this machine only; "
+        "reach it from elsewhere with ssh -L 9090:localhost:9090 -L 9876:localhost:9876)",
+    )
+    vw.add_argument(
+        "--screenshot",
+        default=None,
+        metavar="FILE.png",
+        help="with --web: photograph the viewer in headless Chromium, then stop",
+    )
+    vw.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        help="seconds before the first screenshot (then until the viewer has drawn, <= 120 s)",
+    )
+    vw.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
+    vw.add_argument("--quiet", action="store_true", help="no progress bar")
+    vw.set_defaults(func=_view)
 
     ro = sub.add_parser(
         "router",
@@ -475,7 +589,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="measure speed", description="Benchmarks.")
     bench.add_argument(
-        "target", choices=["sim", "episode", "learner", "transport"], help="what to measure"
+        "target",
+        choices=["sim", "episode", "learner", "transport", "view"],
+        help="what to measure",
     )
     bench.add_argument("--actors", type=int, default=2, help="transport: actor processes")
     bench.add_argument("--json", action="store_true", help="print JSON only")
@@ -497,7 +613,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = list(argv) if argv is not None else sys.argv[1:]
     try:
         return int(args.func(args))
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         print(f"dextairity {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

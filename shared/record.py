@@ -5,24 +5,35 @@ Usage::
 
     w = EpisodeWriter("runs/r1/episodes", source="actor-0", episode=7, run_config={...})
     w.transition(payload)                    # each as it arrives (image on /camera/top/<net>)
-    path = w.finish(end)                     # the EpisodeEnd; the summary and index are written
-    ep = read_episode(path)                  # {"transitions": [...], "end": ..., "metadata": ...}
+    w.view(payload)                          # each step view (images on /view/top, /view/value)
+    path = w.finish(end, stored=12)          # the EpisodeEnd; the summary and index are written
+    ep = read_episode(path)                  # {"transitions", "views", "end", "metadata"}
     n = recover("broken.mcap", "fixed.mcap") # every complete message of a truncated file
+    m = MetricsLog("runs/r1/learner"); m.write(payload); m.close()   # the learner's metrics
+    read_metrics("runs/r1/learner")          # every LearnerMetrics of every learner start
 
 Topics: ``/transition/<net>`` (dextairity.Transition, its image moved out to the next topic),
 ``/camera/top/<net>`` (foxglove.RawImage: what the network saw, shown as is by viewers),
-``/episode`` (dextairity.EpisodeEnd). Metadata records: ``run_config`` and ``episode``
-(source, episode number and, once finished, method, task, seed, complete). Chunks are small
-(64 KiB), so a crash loses at most the open chunk.
+``/view/step`` (dextairity.StepView without its images), ``/view/top`` (foxglove
+CompressedImage, JPEG: the camera before every primitive), ``/view/value`` (foxglove
+CompressedImage, 8-bit PNG: a learned choice's value map), ``/episode`` (dextairity.EpisodeEnd).
+Metadata records: ``run_config`` and ``episode`` (source, episode number and, once finished,
+method, task, seed, complete, and ``stored``: how many episodes the learner held before it).
+Chunks are small (64 KiB), so a crash loses at most the open chunk.
+
+The learner's metrics go to ``learner/metrics-<start time>.mcap`` (``/learner/metrics``,
+dextairity.LearnerMetrics), unchunked and flushed per message: a crash loses none.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -58,7 +69,7 @@ class EpisodeWriter:
         self._w.start(profile="", library="dextairity")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self.source, self.episode, self.count = source, int(episode), 0
+        self.source, self.episode, self.count, self.views = source, int(episode), 0, 0
         cfg = {k: json.dumps(v) for k, v in (run_config or {}).items()}
         self._w.add_metadata("run_config", cfg)
 
@@ -83,11 +94,29 @@ class EpisodeWriter:
         self._write(f"/transition/{msg.net}", msg, t, self.count)
         self.count += 1
 
-    def finish(self, end: pb.EpisodeEnd) -> Path:
+    def view(self, payload: bytes) -> None:
+        """Record one step view, as its (validated) payload arrived."""
+        msg = pb.StepView.FromString(payload)
+        t = msg.header.time_ns
+        image = CompressedImage()
+        image.CopyFrom(msg.image)
+        msg.ClearField("image")
+        self._write("/view/top", image, t, self.views)
+        if msg.HasField("value_map"):
+            value = CompressedImage()
+            value.CopyFrom(msg.value_map)
+            msg.ClearField("value_map")
+            self._write("/view/value", value, t, self.views)
+        self._write("/view/step", msg, t, self.views)
+        self.views += 1
+
+    def finish(self, end: pb.EpisodeEnd, stored: int | None = None) -> Path:
         self._write("/episode", end, end.header.time_ns, 0)
+        extra = {} if stored is None else {"stored": str(int(stored))}
         self._w.add_metadata(
             "episode",
-            {
+            extra
+            | {
                 "source": self.source,
                 "episode": str(self.episode),
                 "method": end.method,
@@ -95,6 +124,7 @@ class EpisodeWriter:
                 "seed": str(end.seed),
                 "complete": str(bool(end.complete)).lower(),
                 "transitions": str(self.count),
+                "views": str(self.views),
             },
         )
         self._w.finish()
@@ -109,10 +139,11 @@ class EpisodeWriter:
 
 
 def read_episode(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Every message of an episode file, decoded: transitions (header, Sample, meta) in order,
-    the EpisodeEnd (or None) and the metadata."""
-    out: dict[str, Any] = {"transitions": [], "end": None, "metadata": {}}
+    """Every message of an episode file, decoded: transitions (header, Sample, meta) and step
+    views (StepView with its images) in order, the EpisodeEnd (or None) and the metadata."""
+    out: dict[str, Any] = {"transitions": [], "views": [], "end": None, "metadata": {}}
     images: dict[tuple[str, int], Any] = {}
+    view_images: dict[tuple[str, int], CompressedImage] = {}
     with open(path, "rb") as f:
         for rec in make_reader(f).iter_metadata():
             out["metadata"][rec.name] = dict(rec.metadata)
@@ -125,9 +156,60 @@ def read_episode(path: str | os.PathLike[str]) -> dict[str, Any]:
                 full = pb.Transition.FromString(data)
                 full.image.CopyFrom(images.pop((topic.rsplit("/", 1)[1], message.sequence)))
                 out["transitions"].append(decode_transition(full.SerializeToString()))
+            elif topic in ("/view/top", "/view/value"):
+                view_images[topic, message.sequence] = CompressedImage.FromString(data)
+            elif topic == "/view/step":
+                view = pb.StepView.FromString(data)
+                view.image.CopyFrom(view_images.pop(("/view/top", message.sequence)))
+                value = view_images.pop(("/view/value", message.sequence), None)
+                if value is not None:
+                    view.value_map.CopyFrom(value)
+                out["views"].append(view)
             elif topic == "/episode":
                 out["end"] = pb.EpisodeEnd.FromString(data)
+    out["views"].sort(key=lambda v: v.index)
     return out
+
+
+class MetricsLog:
+    """One learner start's metrics: an unchunked MCAP file, flushed after every message."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        Path(root).mkdir(parents=True, exist_ok=True)
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        self.path = Path(root) / f"metrics-{stamp}-{os.getpid()}.mcap"
+        self._file = self.path.open("wb")
+        self._w = McapWriter(self._file, use_chunking=False)
+        self._w.start(profile="", library="dextairity")
+        schema = register_schema(self._w, pb.LearnerMetrics)
+        self._channel = self._w.register_channel(
+            "/learner/metrics", MessageEncoding.Protobuf, schema
+        )
+        self._seq = 0
+
+    def write(self, payload: bytes) -> None:
+        t = pb.LearnerMetrics.FromString(payload).header.time_ns
+        self._w.add_message(self._channel, t, payload, t, self._seq)
+        self._seq += 1
+        self._file.flush()
+
+    def close(self) -> None:
+        self._w.finish()
+        self._file.close()
+
+
+def read_metrics(root: str | os.PathLike[str]) -> list[pb.LearnerMetrics]:
+    """Every LearnerMetrics in ``root``'s metrics files (a file cut by a crash too), by time."""
+    out = []
+    for path in sorted(Path(root).glob("metrics-*.mcap")):
+        with open(path, "rb") as f:
+            try:
+                for rec in StreamReader(f, skip_magic=False).records:
+                    if isinstance(rec, Message):
+                        out.append(pb.LearnerMetrics.FromString(rec.data))
+            except (McapError, EOFError, ValueError, OSError):
+                pass  # the tail a crash cut off
+    return sorted(out, key=lambda m: m.header.time_ns)
 
 
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:

@@ -8,8 +8,9 @@ Usage::
 
 - Never waits for weights: it starts from fresh networks (eps = 1 explores at first anyway)
   or the learner's latest (asked once, 1 s timeout), and follows every newer version put.
-- Every transition is sent as soon as its label is known and appended to the outbox on disk;
-  the episode end follows. An episode stays in the outbox until the learner acknowledges it,
+- Every transition is sent as soon as its label is known and appended to the outbox on disk,
+  and so is every step view (what each primitive saw and chose, for viewers); the episode end
+  follows. An episode stays in the outbox until the learner acknowledges it,
   and is sent again after RESEND_S without an ack, and at once when a learner (re)appears.
 - After a crash, the episode that was cut short is reported as incomplete (the learner
   discards its transitions) and its number is never reused.
@@ -26,7 +27,7 @@ from pathlib import Path
 import numba
 import torch
 
-from shared.dist.outbox import END, TRANSITION, Outbox
+from shared.dist.outbox import END, TRANSITION, VIEW, Outbox
 from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
 from shared.learn.learner import load_weights
@@ -43,6 +44,8 @@ from shared.schema.messages import (
 )
 from shared.sim.catalog import ASSET_KINDS
 from shared.validation import check_range
+from shared.viz.live import LiveRerun, RerunTarget
+from shared.viz.views import encode_step
 
 RESEND_S = 20.0
 
@@ -72,6 +75,8 @@ class ActorConfig:
     blocks: int = 2
     keep_sent: bool = False
     """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
+    rerun: RerunTarget | None = None
+    """Stream this actor's views to Rerun (see shared.viz.live)."""
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
@@ -148,6 +153,9 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
     token = session.liveliness().declare_token(keys.alive(cfg.run, "actor", cfg.actor_id))
     pub_t = reliable_publisher(session, keys.transitions(cfg.run, cfg.actor_id))
     pub_e = reliable_publisher(session, keys.episodes(cfg.run, cfg.actor_id))
+    pub_v = reliable_publisher(session, keys.views(cfg.run, cfg.actor_id))
+    pubs = {TRANSITION: pub_t, VIEW: pub_v, END: pub_e}
+    live = LiveRerun(cfg.rerun, cfg.run, [cfg.actor_id], log=log) if cfg.rerun else None
     try:
         for reply in session.get(keys.weights_latest(cfg.run), timeout=1.0):
             if reply.ok is not None:
@@ -157,7 +165,10 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
 
     # An episode cut short by a crash: tell the learner, never reuse its number.
     for e, recs in box.abandoned():
-        end = encode_episode_end(hdr.next(), episode=e, transitions=len(recs), complete=False)
+        n = {k: sum(1 for kind, _ in recs if kind == k) for k in (TRANSITION, VIEW)}
+        end = encode_episode_end(
+            hdr.next(), episode=e, transitions=n[TRANSITION], views=n[VIEW], complete=False
+        )
         box.close_abandoned(e, end)
         log(f"{cfg.actor_id}: episode {e} was cut short; reported as incomplete")
 
@@ -175,7 +186,7 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
         for e, recs in todo:
             if force or now - last_send.get(e, 0.0) > RESEND_S:
                 for kind, payload in recs:
-                    (pub_t if kind == TRANSITION else pub_e).put(payload)
+                    pubs[kind].put(payload)
                 last_send[e] = now
                 stats["resent"] += 1
 
@@ -195,7 +206,7 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
             policy = LearnedPolicy(cfg.method, nets, cfg.stage, exploration(learned_episodes))
             with lock:
                 e = box.begin()
-            step = [0]
+            step, views = [0], [0]
 
             def emit(kind, obs, decision, target, e=e, policy=policy, step=step) -> None:
                 for s in policy.samples(kind, obs, decision, target):
@@ -205,11 +216,20 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
                     pub_t.put(payload)
                     step[0] += 1
 
+            def show(st, e=e, views=views) -> None:
+                payload = encode_step(hdr.next(), st, e, views[0], max(version, 0))
+                with lock:
+                    box.append(e, VIEW, payload)
+                pub_v.put(payload)
+                views[0] += 1
+                if live:
+                    live.view(cfg.actor_id, payload)
+
             seed = cfg.seed + e
             if seed >= TEST_SEED0:
                 raise ValueError(f"actor seed {seed} reached the held-out test seeds")
             res = run_episode(
-                cfg.method, cfg.task, seed, cfg.resolution, cfg.max_steps, policy, emit
+                cfg.method, cfg.task, seed, cfg.resolution, cfg.max_steps, policy, emit, show
             )
             end = encode_episode_end(
                 hdr.next(),
@@ -221,6 +241,7 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
                 blow_coverage=[c for b in res.blows for c in b],
                 ended=res.ended,
                 transitions=step[0],
+                views=views[0],
                 cpu_s=res.cpu_s,
                 robot_s=res.robot_s,
                 complete=True,
@@ -228,6 +249,8 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
             with lock:
                 box.append(e, END, end, sync=True)
             pub_e.put(end)
+            if live:
+                live.episode(cfg.actor_id, end, version=max(version, 0))
             last_send[e] = time.time()
             stats["episodes"] += 1
             stats["transitions"] += step[0]
@@ -249,5 +272,8 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
         for s in subs:
             s.undeclare()
         session.close()
+        if live:
+            live.close()
+            stats["rerun_dropped"] = live.dropped
     stats["unacked"] = box.pending()
     return stats

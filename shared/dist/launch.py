@@ -10,6 +10,9 @@ processes connected to it (peer mode, explicit endpoints, no multicast scouting)
 learner's progress, and stops everything cleanly on Ctrl-C or once ``episodes`` episodes are
 stored: the learner checkpoints and exits, the actors are told to stop, and every process exits
 0. Each process's output goes to ``runs/RUN/logs/``.
+
+``rerun``: the learner streams every actor's views, the stored episodes and its metrics (one
+process, one recording); ``spawn`` starts a native viewer here first.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from tqdm import tqdm
 from shared.learn.policy import check_stage
 from shared.schema.messages import check_id
 from shared.validation import check_range
+from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
 
 ACTOR_SEED_STRIDE = 100_000
 """Actor k draws its cloths from seeds k * 100,000 + episode."""
@@ -47,6 +51,7 @@ class LaunchConfig:
     max_steps: int = 5
     resume: bool = False
     extra_learner_args: tuple[str, ...] = ()
+    rerun: RerunTarget | None = None
 
     def __post_init__(self) -> None:
         check_range("actors", self.actors, lo=1, hi=256)
@@ -72,10 +77,21 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
     logs.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", cfg.run, "--runs-root", cfg.runs_root]
+    rerun: list[str] = []
+    if cfg.rerun is not None:
+        target = cfg.rerun
+        if target.mode == "spawn":  # one native viewer; the learner streams into it
+            import rerun as rr
+
+            check_display()
+            rr.spawn(connect=False)
+            target = RerunTarget("connect", DEFAULT_VIEWER)
+        rerun = target.argv()
     learner_cmd = _cli(
         "learner", *common, "--listen", endpoint, "--method", cfg.method, "--stage", cfg.stage,
         *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
         *(["--resume"] if cfg.resume else []),
+        *rerun,
         *cfg.extra_learner_args,
     )
     learner = subprocess.Popen(

@@ -5,16 +5,19 @@ Usage::
 
     run_learner(LearnerServiceConfig(run="r1", listen=["tcp/127.0.0.1:7447"]))
 
-- Transitions are held per (source, episode) until the episode's end arrives with all of
-  them; then the episode is written to ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples
+- Transitions and step views are held per (source, episode) until the episode's end arrives
+  with all of them; then the episode is written to ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples
   go into the replays, and the actor gets an ack. Duplicates (a resend) are dropped by
   (source, episode, step); an episode already stored is acknowledged again, never stored twice.
   An episode reported incomplete is recorded (marked so) but never trained on.
 - A message that does not decode, has another schema version, is oversize, comes from another
   run or names a sender other than its key's is rejected, logged and counted.
 - Weights: a put on every new version and a queryable answering the latest.
-- Actors are tracked through liveliness (joined, lost); metrics are published every 2 s and
-  printed as one JSON line (``progress {...}``) for ``dextairity launch``.
+- Actors are tracked through liveliness (joined, lost); metrics are published every 2 s,
+  appended to ``runs/RUN/learner/metrics-*.mcap`` and printed as one JSON line
+  (``progress {...}``) for ``dextairity launch``.
+- ``rerun``: every view as it arrives, every stored episode and the metrics stream to Rerun
+  (one tab per actor that joined), from a worker that never holds the loop up.
 - Checkpoints every ``checkpoint_every`` stored episodes and on SIGTERM/SIGINT; ``resume``
   continues from the last one and first stores any episode file on disk that the checkpoint
   does not hold (it was acknowledged after the checkpoint was taken).
@@ -36,7 +39,8 @@ import zenoh
 
 from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.learn.learner import Learner, LearnerConfig
-from shared.record import EpisodeWriter, read_episode
+from shared.learn.train import exploration
+from shared.record import EpisodeWriter, MetricsLog, read_episode
 from shared.schema import dextairity_pb2 as pb
 from shared.schema import keys
 from shared.schema.messages import (
@@ -44,11 +48,13 @@ from shared.schema.messages import (
     check_id,
     decode_episode_end,
     decode_transition,
+    decode_view,
     encode_ack,
     encode_metrics,
     encode_weights,
 )
 from shared.validation import check_range
+from shared.viz.live import LiveRerun, RerunTarget
 
 METRICS_S = 2.0
 
@@ -66,6 +72,7 @@ class LearnerServiceConfig:
     runs_root: str = "runs"
     mode: str = "peer"
     learner: LearnerConfig = LearnerConfig()
+    rerun: RerunTarget | None = None
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
@@ -94,6 +101,8 @@ class LearnerService:
         self.pending: dict[tuple[str, int], dict] = {}
         self.counts = {"transitions": 0, "duplicates": 0, "rejected": 0, "incomplete": 0}
         self.actors: set[str] = set()
+        self.seen_actors: set[str] = set()
+        self.live: LiveRerun | None = None
         self.lags: list[int] = []
         self.inbox: queue.Queue = queue.Queue()
         self.hdr = Headers(cfg.run, "learner")
@@ -152,12 +161,36 @@ class LearnerService:
         if ep in self.stored:
             self.counts["duplicates"] += 1
             return None
-        steps = self.pending.setdefault(ep, {"steps": {}, "end": None})["steps"]
+        steps = self._pending(ep)["steps"]
         if meta["step"] in steps:
             self.counts["duplicates"] += 1
             return None
         steps[meta["step"]] = (payload, sample, meta)
         self.counts["transitions"] += 1
+        self._try_store(ep)
+        return None
+
+    def _pending(self, ep: tuple[str, int]) -> dict:
+        return self.pending.setdefault(ep, {"steps": {}, "views": {}, "end": None})
+
+    def on_view(self, key: str, payload: bytes) -> None:
+        try:
+            view = decode_view(payload)
+        except ValueError as e:
+            return self._reject("step view", key, str(e))
+        why = self._check_sender(view.header, key)
+        if why:
+            return self._reject("step view", key, why)
+        ep = (view.header.source_id, view.episode)
+        views = self._pending(ep)["views"] if ep not in self.stored else None
+        if views is None or view.index in views:
+            self.counts["duplicates"] += 1
+            if ep in self.stored:
+                self.pending.pop(ep, None)
+            return None
+        views[view.index] = payload
+        if self.live:
+            self.live.view(ep[0], payload)
         self._try_store(ep)
         return None
 
@@ -174,7 +207,7 @@ class LearnerService:
             self.counts["duplicates"] += 1
             self._ack(ep)
             return None
-        self.pending.setdefault(ep, {"steps": {}, "end": None})["end"] = end
+        self._pending(ep)["end"] = end
         self._try_store(ep)
         return None
 
@@ -183,14 +216,24 @@ class LearnerService:
         end = p["end"]
         if end is None:
             return
-        if end.complete and sorted(p["steps"]) != list(range(end.transitions)):
-            return  # more transitions to come
+        if end.complete and (
+            sorted(p["steps"]) != list(range(end.transitions))
+            or sorted(p["views"]) != list(range(end.views))
+        ):
+            return  # more to come
         w = EpisodeWriter(
             self.dir / "episodes", ep[0], ep[1], run_config=asdict(self.cfg.learner)
         )
         for step in sorted(p["steps"]):
             w.transition(p["steps"][step][0])
-        w.finish(end)
+        for index in sorted(p["views"]):
+            w.view(p["views"][index])
+        stored_index = self.learner.episodes if end.complete else None
+        w.finish(end, stored=stored_index)
+        if self.live:
+            versions = [meta["weights_version"] for _p, _s, meta in p["steps"].values()]
+            version = max(versions) if versions else -1
+            self.live.episode(ep[0], end.SerializeToString(), stored_index, version)
         del self.pending[ep]
         self.stored.add(ep)
         if end.complete:
@@ -251,6 +294,12 @@ class LearnerService:
             "policy_lag": lag,
             "actors": len(self.actors),
             "rejected": self.counts["rejected"],
+            "actor_ids": sorted(self.actors),
+            "eps": {
+                n: v
+                for n, v in exploration(self.learner.episodes).items()
+                if n in self.learner.replays
+            },
         }
 
     # ---------------------------------------------------------------- main loop
@@ -276,6 +325,9 @@ class LearnerService:
             self.session.declare_subscriber(
                 keys.episodes(run, "*"), lambda s: put(("e", str(s.key_expr), s.payload.to_bytes()))
             ),
+            self.session.declare_subscriber(
+                keys.views(run, "*"), lambda s: put(("v", str(s.key_expr), s.payload.to_bytes()))
+            ),
             self.session.liveliness().declare_subscriber(
                 keys.alive(run, "actor", "*"),
                 lambda s: put(("alive", str(s.key_expr), str(s.kind))),
@@ -287,6 +339,9 @@ class LearnerService:
         pub_m = self.session.declare_publisher(keys.metrics(run))
         self._publish_weights()
         token = self.session.liveliness().declare_token(keys.alive(run, "learner", "learner"))
+        metrics_log = MetricsLog(self.dir / "learner")
+        if self.cfg.rerun:
+            self.live = LiveRerun(self.cfg.rerun, run, log=self.log)
         where = f"connected to {list(self.cfg.connect)}" if not listen else f"on {listen}"
         self.log(f"learner: run {run} in {self.dir}, listening {where}")
         last_metrics = 0.0
@@ -302,31 +357,48 @@ class LearnerService:
                     self.on_transition(key, data)
                 elif kind == "e":
                     self.on_episode_end(key, data)
+                elif kind == "v":
+                    self.on_view(key, data)
                 elif kind == "alive":
                     actor = keys.source_of(key)
                     if data.endswith("PUT"):
                         self.actors.add(actor)
+                        self.seen_actors.add(actor)
                         self.log(f"learner: {actor} joined")
                     else:
                         self.actors.discard(actor)
                         self.log(f"learner: {actor} lost")
+                    if self.live:
+                        self.live.set_sources(sorted(self.seen_actors))
                 if self.inbox.empty():
                     self.learner.train_due()
                     if self.learner.version != self._published:
                         self._publish_weights()
                 if time.time() - last_metrics > METRICS_S:
-                    m = self.metrics()
-                    pub_m.put(encode_metrics(self.hdr.next(), **m))
-                    self.log("progress " + json.dumps(m))
+                    m = self._report(pub_m, metrics_log)
                     last_metrics = time.time()
         finally:
             self.checkpoint()
-            m = self.metrics()
-            self.log("progress " + json.dumps(m))
+            m = self._report(pub_m, metrics_log)
+            metrics_log.close()
+            if self.live:
+                self.live.close()
             token.undeclare()
             for s in subs:
                 s.undeclare()
             self.session.close()
+        return m
+
+
+    def _report(self, pub_m, metrics_log: MetricsLog) -> dict:
+        """Metrics: published, appended to the metrics file, streamed, printed."""
+        m = self.metrics()
+        payload = encode_metrics(self.hdr.next(), **m)
+        pub_m.put(payload)
+        metrics_log.write(payload)
+        if self.live:
+            self.live.metrics(payload)
+        self.log("progress " + json.dumps(m))
         return m
 
 

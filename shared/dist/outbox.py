@@ -4,7 +4,7 @@ Usage::
 
     box = Outbox("runs/r1/actors/actor-0")
     e = box.begin()                          # a new episode number, never reused after a crash
-    box.append(e, TRANSITION, payload)       # as each transition is sent
+    box.append(e, TRANSITION, payload)       # as each transition is sent (VIEW: a step view)
     box.append(e, END, payload, sync=True)   # the episode end
     box.unacked()                            # [(episode, [(kind, payload), ...]), ...] to resend
     box.ack(e)                               # the learner has it: forget it
@@ -23,6 +23,7 @@ import struct
 from pathlib import Path
 
 TRANSITION = b"T"
+VIEW = b"V"
 END = b"E"
 _HEAD = struct.Struct("<cI")
 

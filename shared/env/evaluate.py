@@ -43,6 +43,10 @@ class EvalConfig:
     checkpoint: str | None = None
     """A training run (or its checkpoint folder): the method it trained acts with its
     networks, greedily; the other methods keep their heuristic policies."""
+    max_steps: int = MAX_STEPS
+    """Interaction steps per episode (the paper: 5)."""
+    rerun: object | None = None
+    """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
 
     def learned_method(self) -> str | None:
         """The method the checkpoint trained (None without one)."""
@@ -68,6 +72,7 @@ class EvalConfig:
         check_range("episodes", self.episodes, lo=1, hi=100_000)
         check_range("workers", self.workers, lo=1, hi=256)
         check_range("resolution", self.resolution, lo=16, hi=200)
+        check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
 
 
 def _init_worker() -> None:
@@ -82,8 +87,16 @@ _POLICIES: dict[tuple[str, str], object] = {}
 
 
 def _job(
-    method: str, task: str, seed: int, resolution: int, checkpoint: str | None = None
+    method: str,
+    task: str,
+    seed: int,
+    resolution: int,
+    checkpoint: str | None = None,
+    episode: int | None = None,
+    max_steps: int = MAX_STEPS,
 ) -> dict[str, object]:
+    """One episode; with ``episode`` (its number in the run), also its step views and end as
+    message payloads (keys ``_views``, ``_end``) for a viewer."""
     policy = None
     if checkpoint is not None:
         from shared.learn.learner import load_policy
@@ -91,7 +104,38 @@ def _job(
         if (checkpoint, method) not in _POLICIES:  # once per worker process
             _POLICIES[checkpoint, method] = load_policy(checkpoint, method)
         policy = _POLICIES[checkpoint, method]
-    return run_episode(method, task, seed, resolution, policy=policy).to_dict()
+    steps: list = []
+    res = run_episode(
+        method,
+        task,
+        seed,
+        resolution,
+        max_steps,
+        policy=policy,
+        on_step=steps.append if episode is not None else None,
+    )
+    out = res.to_dict()
+    if episode is not None:
+        from shared.schema.messages import Headers, encode_episode_end
+        from shared.viz.views import encode_step
+
+        hdr = Headers("eval", method)
+        out["_views"] = [encode_step(hdr.next(), st, episode, i) for i, st in enumerate(steps)]
+        out["_end"] = encode_episode_end(
+            hdr.next(),
+            episode=episode,
+            method=method,
+            task=task,
+            seed=seed,
+            coverage=res.coverage,
+            blow_coverage=[c for b in res.blows for c in b],
+            ended=res.ended,
+            views=len(steps),
+            cpu_s=res.cpu_s,
+            robot_s=res.robot_s,
+            complete=True,
+        )
+    return out
 
 
 def _stat(values: list[float]) -> dict[str, float]:
@@ -166,10 +210,24 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     out.mkdir(parents=True, exist_ok=True)
     learned = cfg.learned_method()
     jobs = [
-        (m, cfg.task, cfg.seed + k, cfg.resolution, cfg.checkpoint if m == learned else None)
+        (
+            m,
+            cfg.task,
+            cfg.seed + k,
+            cfg.resolution,
+            cfg.checkpoint if m == learned else None,
+            k if cfg.rerun else None,
+            cfg.max_steps,
+        )
         for m in cfg.methods
         for k in range(cfg.episodes)
     ]
+    live = None
+    if cfg.rerun:
+        from shared.viz.live import LiveRerun
+
+        run_id = f"eval-{out.resolve().name}"
+        live = LiveRerun(cfg.rerun, run_id, list(cfg.methods), 4096, 0, training=False)
     done: dict[str, list[dict[str, object]]] = {m: [] for m in cfg.methods}
     bar = tqdm(total=len(jobs), desc="eval", unit="episode", disable=not progress)
     partial = out / "episodes.jsonl"
@@ -182,12 +240,18 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
         futures = {pool.submit(_job, *j): j for j in jobs}
         for fut in as_completed(futures):
             ep = fut.result()
+            if live:
+                for payload in ep.pop("_views"):
+                    live.view(ep["method"], payload)
+                live.episode(ep["method"], ep.pop("_end"))
             done[ep["method"]].append(ep)
             log.write(json.dumps(ep) + "\n")  # nothing lost if the run is cut short
             log.flush()
             bar.set_postfix_str(f"{ep['method']} {ep['final']:.2f}")
             bar.update(1)
     bar.close()
+    if live:
+        live.close(30.0)
     rows = [summarise(m, cfg.task, done[m]) for m in cfg.methods]
     (out / "results.json").write_text(
         json.dumps({"config": asdict(cfg), "results": rows}, indent=2)

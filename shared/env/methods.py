@@ -27,9 +27,17 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from shared.env.sensing import heuristic_grasp_points
-from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv, grasp_action
+from shared.env.unfold import (
+    BLOW_PX,
+    BLOW_RZ,
+    Observation,
+    UnfoldEnv,
+    blower_pose,
+    grasp_action,
+)
 from shared.sim.cloth import SimulationDiverged
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
@@ -88,6 +96,30 @@ class Decision:
     width or None); pick_place (pick, place)."""
     record: dict[str, Any] | None = None
     """The network's view of the action (e.g. rotation and pixel), None for a heuristic one."""
+    info: dict[str, Any] | None = None
+    """Why, for viewers: ``policy`` ("learned" or "explore"), the chosen map ``values``,
+    ``predicted`` coverage, blow ``candidates`` and ``scores``; None for a heuristic one."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """One primitive as a viewer shows it (see shared.viz): what the camera saw before it, the
+    decision, and the geometry in top-down image pixels."""
+
+    kind: str
+    """"grasp", "blow", "fling" or "pick"."""
+    step: int
+    """The interaction step, from 0."""
+    blow: int
+    """The blow step within it, from 0; -1 for the grasp, fling or pick itself."""
+    obs: Observation
+    decision: Decision
+    coverage: float
+    """After the action: a grasp's after its blows (its label), the others' after settling."""
+    points: npt.NDArray[np.float64] | None = None
+    """(2, 2) pixels: the two grasp points, or pick-and-place's from and to."""
+    blower: npt.NDArray[np.float64] | None = None
+    """(2, 2) pixels: the nozzle and where its jet points 0.3 m ahead."""
 
 
 class Policy(Protocol):
@@ -180,6 +212,7 @@ class HeuristicPolicy:
 
 
 Transition = Callable[[str, Observation, Decision, float], None]
+StepViewer = Callable[[Step], None]
 """on_transition(kind, observation before, decision, coverage after): kind is "grasp" (coverage
 at the end of its blows), "blow" (after that blow step), "fling" or "pick" (after settling)."""
 
@@ -193,19 +226,22 @@ def run_episode(
     max_steps: int = MAX_STEPS,
     policy: Policy | None = None,
     on_transition: Transition | None = None,
+    on_step: StepViewer | None = None,
 ) -> EpisodeResult:
     """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
-    policy unless ``policy`` is given; ``on_transition`` sees every labelled action."""
+    policy unless ``policy`` is given; ``on_transition`` sees every labelled action and
+    ``on_step`` every primitive (for viewers), both once its step is over."""
     check_method(method, learned=policy is not None)
     policy = policy or HeuristicPolicy(method)
     emit = on_transition or (lambda *a: None)
+    show = on_step or (lambda s: None)
     c0 = time.process_time()
     env = UnfoldEnv(task, seed=seed, resolution=resolution)
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)
     out.coverage.append(env.reset().coverage)
     try:
-        _steps(env, method, policy, emit, rng, out, max_steps)
+        _steps(env, method, policy, emit, show, rng, out, max_steps)
     except SimulationDiverged as e:
         # Rare: the solver blew up. Nothing after the last good observation is reported.
         out.ended = f"simulation diverged: {e}"
@@ -215,9 +251,15 @@ def run_episode(
     return out
 
 
-def _steps(env, method, policy, emit, rng, out, max_steps) -> None:
+def _pixels(env: UnfoldEnv, points) -> npt.NDArray[np.float64] | None:
+    if points is None:
+        return None
+    return env.cams.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
+
+
+def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
     """The interaction steps of run_episode (one grasp and what follows it each)."""
-    for _ in range(max_steps):
+    for i in range(max_steps):
         obs = env.observe()
         if method == "pick-place":
             d, kind = policy.pick_place(env, obs, rng), "pick"
@@ -229,15 +271,20 @@ def _steps(env, method, policy, emit, rng, out, max_steps) -> None:
             d, kind = policy.grasp(env, obs, rng), "grasp"
             res = env.grasp(*d.action) if d else None
             if res is not None and res.ok:
-                seen, blows, labelled = env.observe(), [], []
-                for _ in range(NUM_BLOWS):
+                seen, blows, labelled, shown = env.observe(), [], [], []
+                for b in range(NUM_BLOWS):
                     bd = policy.blow(env, seen, rng)
                     after = env.blow(*bd.action)
                     labelled.append(("blow", seen, bd, after.coverage))
+                    nozzle = _pixels(env, blower_pose(*bd.action))
+                    shown.append(Step("blow", i, b, seen, bd, after.coverage, blower=nozzle))
                     seen = after
                     blows.append(after.coverage)
                 env.place()
                 # Reported once the step is over: a step cut by a divergence reports nothing.
+                show(Step("grasp", i, -1, obs, d, blows[-1], _pixels(env, res.points)))
+                for st in shown:
+                    show(st)
                 for t in labelled:
                     emit(*t)
                 emit("grasp", obs, d, blows[-1])
@@ -246,9 +293,11 @@ def _steps(env, method, policy, emit, rng, out, max_steps) -> None:
             out.ended = "no cloth in view"
             break
         if not res.ok:
+            show(Step(kind, i, -1, obs, d, obs.coverage))
             out.ended = res.reason
             break
         cov = env.observe().coverage
         if kind != "grasp":
             emit(kind, obs, d, cov)
+            show(Step(kind, i, -1, obs, d, cov, _pixels(env, res.points)))
         out.coverage.append(cov)

@@ -104,6 +104,15 @@ def width_grasp_points(cams: Cameras, obs: Observation, centre, angle: float, wi
     return tuple(points), ""
 
 
+def blower_pose(px: float, rz: float, ahead: float = 0.3) -> npt.NDArray[np.float64]:
+    """(2, 3): the nozzle's position for blow (px, rz), and the point ``ahead`` m along its jet
+    (yaw turns the jet about z from +y toward -x; pitch tilts it down)."""
+    nozzle = np.array([px, GRIPPER_LINE_Y - scenes.NOZZLE_BEHIND, scenes.NOZZLE_HEIGHT])
+    p = scenes.NOZZLE_PITCH
+    d = np.array([-math.sin(rz) * math.cos(p), math.cos(rz) * math.cos(p), math.sin(p)])
+    return np.stack([nozzle, nozzle + ahead * d])
+
+
 @dataclass(frozen=True)
 class GraspResult:
     ok: bool
@@ -325,7 +334,7 @@ class UnfoldEnv:
         self.sim.set_blower(
             0,
             on=True,
-            position=(px, GRIPPER_LINE_Y - scenes.NOZZLE_BEHIND, scenes.NOZZLE_HEIGHT),
+            position=tuple(blower_pose(px, rz)[0]),
             yaw=rz,
             pitch=scenes.NOZZLE_PITCH,
             snap=first,

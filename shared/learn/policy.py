@@ -28,6 +28,7 @@ cell rejects (unreachable grasp points), best first.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -120,6 +121,15 @@ def decode_grasp(
     return None
 
 
+def _map_info(values: npt.NDArray[np.float32], rec: dict[str, int], explore: bool) -> dict:
+    """What a viewer shows of a value-map decision: the chosen rotation's (and width's) map and
+    the chosen pixel's value; an exploring one only says so (its map is noise)."""
+    if explore:
+        return {"policy": "explore"}
+    m = values[rec["k"], rec["s"]] if "s" in rec else values[rec["k"]]
+    return {"policy": "learned", "values": m, "predicted": float(m[rec["v"], rec["u"]])}
+
+
 class LearnedPolicy(HeuristicPolicy):
     """eps-greedy over the learned networks of ``method`` at ``stage`` (see the module table);
     the rest is the heuristic policy. ``eps`` maps a network name to its exploration rate."""
@@ -149,7 +159,8 @@ class LearnedPolicy(HeuristicPolicy):
             return super().grasp(env, obs, rng)
         net: GraspNet = self.nets["grasp"]
         angles = net.angles().numpy()
-        if self._explore("grasp", rng):  # random values: a uniform valid action
+        explore = self._explore("grasp", rng)
+        if explore:  # random values: a uniform valid action
             values = rng.random((len(angles), *obs.mask.shape)).astype(np.float32)
         else:
             with torch.no_grad():
@@ -159,7 +170,8 @@ class LearnedPolicy(HeuristicPolicy):
                 f"grasp net image = {values.shape[-1]} px: expected the observation's "
                 f"{obs.mask.shape[-1]} px"
             )
-        return decode_grasp(values, obs, env, angles)
+        d = decode_grasp(values, obs, env, angles)
+        return None if d is None else replace(d, info=_map_info(values, d.record, explore))
 
     def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision:
         if "blow" not in self.active:
@@ -167,24 +179,33 @@ class LearnedPolicy(HeuristicPolicy):
         net: BlowNet = self.nets["blow"]
         cand = rng.uniform(-1.0, 1.0, size=(BLOW_CANDIDATES, 2)).astype(np.float32)
         if self._explore("blow", rng):
-            a = cand[0]
+            a, info = cand[0], {"policy": "explore"}
         else:
             with torch.no_grad():
                 scores = net(image_tensor(obs.rgb, net.image), torch.from_numpy(cand)).numpy()
-            a = cand[int(np.argmax(scores))]
-        return Decision((float(a[0]) * BLOW_PX, float(a[1]) * BLOW_RZ), {"a": a.copy()})
+            best = int(np.argmax(scores))
+            a = cand[best]
+            info = {
+                "policy": "learned",
+                "candidates": cand,
+                "scores": scores.astype(np.float32),
+                "predicted": float(scores[best]),
+            }
+        action = (float(a[0]) * BLOW_PX, float(a[1]) * BLOW_RZ)
+        return Decision(action, {"a": a.copy()}, info)
 
     def fling(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
         if self.method == "flingbot-plus":
             d = self.grasp(env, obs, rng)
-            return None if d is None else Decision((*d.action, None), d.record)
+            return None if d is None else Decision((*d.action, None), d.record, d.info)
         if "fling" not in self.active:
             return super().fling(env, obs, rng)
         net: FlingNet = self.nets["fling"]
         side, full = net.config.image, obs.mask.shape[0]
         small = cv2.resize(obs.mask.astype(np.uint8), (side, side), cv2.INTER_NEAREST) > 0
         angles = net.angles().numpy()
-        if self._explore("fling", rng):
+        explore = self._explore("fling", rng)
+        if explore:
             values = rng.random((len(angles), len(FLING_WIDTHS), side, side)).astype(np.float32)
         else:
             with torch.no_grad():
@@ -196,7 +217,7 @@ class LearnedPolicy(HeuristicPolicy):
             angle, width = float(angles[k]), FLING_WIDTHS[int(s)]
             if self._fling_ok(env, obs, centre, angle, width):
                 rec = {"k": int(k), "s": int(s), "u": int(u), "v": int(v)}
-                return Decision((centre, angle, width), rec)
+                return Decision((centre, angle, width), rec, _map_info(values, rec, explore))
         return None
 
     @staticmethod
@@ -212,7 +233,8 @@ class LearnedPolicy(HeuristicPolicy):
             return super().pick_place(env, obs, rng)
         net: PickPlaceNet = self.nets["pick"]
         angles = net.angles().numpy()
-        if self._explore("pick", rng):
+        explore = self._explore("pick", rng)
+        if explore:
             values = rng.random((len(angles), *obs.mask.shape)).astype(np.float32)
         else:
             with torch.no_grad():
@@ -230,7 +252,8 @@ class LearnedPolicy(HeuristicPolicy):
             ok = not (env.cell.check_pick(p_from) or env.cell.check_pick(p_to))
             if ok:
                 rec = {"k": int(k), "u": int(u), "v": int(v)}
-                return Decision(((float(u), float(v)), (pu, pv)), rec)
+                info = _map_info(values, rec, explore)
+                return Decision(((float(u), float(v)), (pu, pv)), rec, info)
         return None
 
     # ---------------------------------------------------------------- transitions

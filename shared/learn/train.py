@@ -7,7 +7,9 @@ Usage::
                                            task="normal-rect", episodes=64, run="runs/blow"))
 
 The run folder holds ``checkpoint/`` (see learner), ``metrics.jsonl`` (one line per episode:
-coverage, eps, updates, losses, CPU time) and ``curves.png``. Running again with the same
+coverage, eps, updates, losses, CPU time), ``curves.png`` and ``episodes/inprocess/N.mcap``
+(every episode: its step views, transitions and end, as the distributed learner writes them;
+``dextairity view`` shows them). Running again with the same
 folder resumes where the last checkpoint stopped (episodes after it are collected again, from
 the same seeds, so the result equals an uninterrupted run). Training seeds are
 ``seed, seed + 1, ...``, below the held-out test range.
@@ -16,8 +18,9 @@ the same seeds, so the result equals an uninterrupted run). Training seeds are
 from __future__ import annotations
 
 import json
+import re
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,13 @@ from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
 from shared.learn.learner import Learner, LearnerConfig, load_weights
 from shared.learn.policy import LearnedPolicy, make_nets
 from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.record import EpisodeWriter
+from shared.schema.messages import (
+    Headers,
+    decode_episode_end,
+    encode_episode_end,
+    encode_transition,
+)
 from shared.sim.catalog import ASSET_KINDS
 from shared.validation import check_range
 
@@ -97,7 +107,7 @@ class InProcessActor:
         cfg = self.cfg
         eps = exploration(index)
         policy = LearnedPolicy(cfg.method, self.nets, cfg.stage, eps)
-        samples = []
+        samples, steps = [], []
         res = run_episode(
             cfg.method,
             cfg.task,
@@ -106,8 +116,40 @@ class InProcessActor:
             cfg.max_steps,
             policy=policy,
             on_transition=lambda *t: samples.extend(policy.samples(*t)),
+            on_step=steps.append,
         )
-        return res, samples, {n: eps[n] for n in policy.active}
+        return res, samples, {n: eps[n] for n in policy.active}, steps
+
+
+SOURCE = "inprocess"
+
+
+def record_episode(run: Path, cfg: TrainConfig, index: int, res, samples, steps, version: int):
+    """The episode's MCAP file, as the distributed learner would write it."""
+    from shared.viz.views import encode_step
+
+    hdr = Headers(re.sub(r"[^A-Za-z0-9_.\-]", "_", run.resolve().name)[:64] or "run", SOURCE)
+    w = EpisodeWriter(run / "episodes", SOURCE, index, run_config=asdict(cfg.learner_config()))
+    for i, s in enumerate(samples):
+        w.transition(encode_transition(hdr.next(), s, index, i, max(version, 0)))
+    for i, st in enumerate(steps):
+        w.view(encode_step(hdr.next(), st, index, i, max(version, 0)))
+    end = encode_episode_end(
+        hdr.next(),
+        episode=index,
+        method=cfg.method,
+        task=cfg.task,
+        seed=res.seed,
+        coverage=res.coverage,
+        blow_coverage=[c for b in res.blows for c in b],
+        ended=res.ended,
+        transitions=len(samples),
+        views=len(steps),
+        cpu_s=res.cpu_s,
+        robot_s=res.robot_s,
+        complete=True,
+    )
+    w.finish(decode_episode_end(end), stored=index)
 
 
 def _start(cfg: TrainConfig, run: Path) -> Learner:
@@ -156,7 +198,8 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
             if actor.version != learner.version:
                 actor.sync(*learner.weights())
             index = learner.episodes
-            res, samples, eps = actor.episode(index)
+            res, samples, eps, steps = actor.episode(index)
+            record_episode(run, cfg, index, res, samples, steps, actor.version)
             for s in samples:
                 learner.insert(s)
             learner.end_episode()
@@ -176,6 +219,8 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
                 "version": learner.version,
                 "actor_cpu_s": res.cpu_s,
                 "learner_cpu_s": time.process_time() - c0,
+                "replay_sizes": {n: len(r) for n, r in learner.replays.items()},
+                "time_ns": time.time_ns(),
             }
             log.write(json.dumps(line) + "\n")
             log.flush()

@@ -21,12 +21,12 @@ OUT = HERE / "dextairity_pb2.py"
 
 
 def generate() -> str:
-    from foxglove_schemas_protobuf import RawImage_pb2
+    from foxglove_schemas_protobuf import CompressedImage_pb2, RawImage_pb2
     from google.protobuf import descriptor_pb2, timestamp_pb2
     from grpc_tools import protoc
 
     fds = descriptor_pb2.FileDescriptorSet()
-    for mod in (timestamp_pb2, RawImage_pb2):
+    for mod in (timestamp_pb2, CompressedImage_pb2, RawImage_pb2):
         fdp = descriptor_pb2.FileDescriptorProto()
         mod.DESCRIPTOR.CopyToProto(fdp)
         fds.file.append(fdp)
@@ -45,9 +45,11 @@ def generate() -> str:
         if rc != 0:
             raise RuntimeError(f"protoc failed on {PROTO} (exit {rc})")
         code = (Path(tmp) / "dextairity_pb2.py").read_text()
-    return code.replace(
-        "from foxglove import RawImage_pb2", "from foxglove_schemas_protobuf import RawImage_pb2"
-    )
+    for name in ("CompressedImage_pb2", "RawImage_pb2"):
+        code = code.replace(
+            f"from foxglove import {name}", f"from foxglove_schemas_protobuf import {name}"
+        )
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

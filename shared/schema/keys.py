@@ -5,13 +5,14 @@ Usage::
     transitions(run, source)      # dextairity/<run>/transitions/<source>   actor -> learner
     transitions(run, "*")         # what the learner subscribes to
     episodes(run, source)         # dextairity/<run>/episodes/<source>      actor -> learner
+    views(run, source)            # dextairity/<run>/views/<source>         actor -> learner
     acks(run, actor)              # dextairity/<run>/acks/<actor>           learner -> actor
     weights(run)                  # dextairity/<run>/weights                learner -> actors (put)
     weights_latest(run)           # dextairity/<run>/weights/latest         queryable
     metrics(run)                  # dextairity/<run>/metrics
     alive(run, role, source)      # dextairity/<run>/alive/<role>/<source>  liveliness tokens
 
-The last chunk of a transitions or episodes key is the sender: the learner refuses a message
+The last chunk of a transitions, views or episodes key is the sender: the learner refuses a message
 whose header names another source.
 """
 
@@ -36,6 +37,10 @@ def transitions(run: str, source: str) -> str:
 
 def episodes(run: str, source: str) -> str:
     return f"{ROOT}/{_chunk('run', run, False)}/episodes/{_chunk('source', source)}"
+
+
+def views(run: str, source: str) -> str:
+    return f"{ROOT}/{_chunk('run', run, False)}/views/{_chunk('source', source)}"
 
 
 def acks(run: str, actor: str) -> str:

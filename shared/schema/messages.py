@@ -178,6 +178,61 @@ def decode_transition(payload: bytes) -> tuple[pb.Header, Sample, dict[str, int]
     return m.header, Sample(m.net, fields), meta
 
 
+# ------------------------------------------------------------------------------ step views
+VIEW_KINDS = ("grasp", "blow", "fling", "pick")
+VIEW_POLICIES = ("learned", "explore", "heuristic")
+_VIEW_LENGTHS = {"pixel": (0, 2), "points": (0, 4), "blower": (0, 4), "blow_action": (0, 2)}
+
+
+def encode_view(
+    header: pb.Header,
+    *,
+    image_jpeg: bytes,
+    value_png: bytes | None = None,
+    candidates: Any = (),
+    **fields: Any,
+) -> bytes:
+    """A StepView; ``fields`` are its scalar and repeated fields (see dextairity.proto)."""
+    msg = pb.StepView(header=header, **fields)
+    msg.image.timestamp.FromNanoseconds(header.time_ns)
+    msg.image.frame_id, msg.image.format, msg.image.data = "top", "jpeg", image_jpeg
+    if value_png is not None:
+        msg.value_map.timestamp.FromNanoseconds(header.time_ns)
+        msg.value_map.frame_id, msg.value_map.format = "top", "png"
+        msg.value_map.data = value_png
+    msg.candidates.extend(float(x) for x in np.asarray(candidates, np.float32).ravel())
+    return msg.SerializeToString()
+
+
+def decode_view(payload: bytes) -> pb.StepView:
+    m = _parse(pb.StepView, payload, MAX_SMALL_BYTES, "step view")
+    if m.kind not in VIEW_KINDS:
+        raise ValueError(f"step view kind = {m.kind!r}: expected one of {list(VIEW_KINDS)}")
+    if m.policy not in VIEW_POLICIES:
+        raise ValueError(f"step view policy = {m.policy!r}: expected one of {list(VIEW_POLICIES)}")
+    if m.image.format != "jpeg" or not m.image.data:
+        raise ValueError(f"step view image.format = {m.image.format!r}: expected a 'jpeg' image")
+    if m.value_map.data and m.value_map.format != "png":
+        raise ValueError(f"step view value_map.format = {m.value_map.format!r}: expected 'png'")
+    if not -1 <= m.blow < 64:
+        raise ValueError(f"step view blow = {m.blow}: expected -1 (none) or a blow step >= 0")
+    for name, allowed in _VIEW_LENGTHS.items():
+        n = len(getattr(m, name))
+        if n not in allowed:
+            raise ValueError(f"step view {name} has {n} values: expected one of {list(allowed)}")
+    if len(m.candidates) != 2 * len(m.scores):
+        raise ValueError(
+            f"step view has {len(m.candidates)} candidate values for {len(m.scores)} scores: "
+            "expected 2 per score"
+        )
+    values = [*m.pixel, m.angle, *m.points, *m.blower, *m.blow_action, *m.candidates, *m.scores]
+    if not all(math.isfinite(x) for x in values):
+        raise ValueError("step view geometry has a non-finite value: expected finite numbers")
+    _check_unit("step view coverage_before", m.coverage_before, 0.0, 2.0)
+    _check_unit("step view coverage_after", m.coverage_after, 0.0, 2.0)
+    return m
+
+
 # ------------------------------------------------------------------------------ episodes
 def encode_episode_end(header: pb.Header, **kw: Any) -> bytes:
     return pb.EpisodeEnd(header=header, **kw).SerializeToString()
@@ -227,7 +282,7 @@ def decode_weights(payload: bytes) -> pb.Weights:
 
 
 def encode_metrics(header: pb.Header, **kw: Any) -> bytes:
-    maps = {k: kw.pop(k) for k in ("replay_sizes", "losses", "updates") if k in kw}
+    maps = {k: kw.pop(k) for k in ("replay_sizes", "losses", "updates", "eps") if k in kw}
     msg = pb.LearnerMetrics(header=header, **kw)
     for k, d in maps.items():
         getattr(msg, k).update(d)

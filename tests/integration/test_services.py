@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from shared.dist.launch import free_port
-from shared.dist.outbox import END, Outbox
+from shared.dist.outbox import TRANSITION, VIEW, Outbox
 from shared.record import read_episode
 from shared.schema.messages import (
     Headers,
@@ -110,8 +110,10 @@ def test_two_actors_and_a_learner(tmp_path: Path) -> None:
     for p in files:
         got = read_episode(p)
         recs = sent[p.parent.name, int(p.stem)]
-        want = [decode_transition(x) for kind, x in recs if kind != END]
+        want = [decode_transition(x) for kind, x in recs if kind == TRANSITION]
         assert len(got["transitions"]) == len(want) >= 1
+        views = [x for kind, x in recs if kind == VIEW]
+        assert [v.SerializeToString() for v in got["views"]] == views  # byte for byte
         for (_, s1, m1), (_, s2, m2) in zip(got["transitions"], want, strict=True):
             assert m1 == m2 and s1.net == s2.net
             np.testing.assert_array_equal(s1.fields["image"], s2.fields["image"])
@@ -246,6 +248,9 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
             "--max-steps",
             "1",
             "--quiet",
+            "--rerun",
+            "save",
+            str(tmp_path / "live.rrd"),
         ),
         capture_output=True,
         text=True,
@@ -253,9 +258,35 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     )
     assert res.returncode == 0, res.stderr[-3000:]
     assert f"writing {tmp_path}/L" in res.stderr and "exit codes [0, 0, 0]" in res.stderr
-    assert len(stored_files(tmp_path / "L")) == 3
+    files = stored_files(tmp_path / "L")
+    assert len(files) == 3
     assert (tmp_path / "L" / "checkpoint" / "state.json").exists()
     assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
+    # Every step's view travelled with the episode; the learner's metrics are on disk.
+    episodes = [read_episode(p) for p in files]
+    for ep in episodes:
+        assert len(ep["views"]) == ep["end"].views >= 1
+        assert [v.index for v in ep["views"]] == list(range(ep["end"].views))
+        assert ep["views"][0].kind == "grasp" and ep["views"][0].image.format == "jpeg"
+    assert sorted(int(ep["metadata"]["episode"]["stored"]) for ep in episodes) == [0, 1, 2]
+    from shared.record import read_metrics
+
+    metrics = read_metrics(tmp_path / "L" / "learner")
+    assert metrics and metrics[-1].episodes == 3
+    assert {a for m in metrics for a in m.actor_ids} == {"actor-0", "actor-1"}
+    # The learner streamed both actors' views, the stored episodes and its metrics live.
+    from shared.viz.rrd import read_rrd
+
+    rows = read_rrd(tmp_path / "live.rrd")
+    for actor in ("actor-0", "actor-1"):
+        mine = [ep for ep, p in zip(episodes, files, strict=True) if p.parent.name == actor]
+        got = [r for r in rows.get(f"/{actor}/top", []) if "EncodedImage:blob" in r]
+        # (views of an episode still running when the learner stopped may come on top)
+        assert len(got) >= sum(len(ep["views"]) for ep in mine)
+        assert {r["episode"] for r in got} >= {ep["end"].episode for ep in mine}
+    finals = [r for r in rows["/training/coverage/final"] if "stored" in r]
+    assert sorted(r["stored"] for r in finals) == [0, 1, 2]
+    assert any("Scalars:scalars" in r for r in rows["/learner/alive/actor-1"])
 
 
 def test_mcap_recover_command(tmp_path: Path) -> None:
