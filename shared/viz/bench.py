@@ -29,13 +29,18 @@ def run_view_bench(max_steps: int = 2) -> dict:
     torch.manual_seed(0)
     policy = LearnedPolicy("dextairity", make_nets("dextairity"), "both", {"grasp": 0, "blow": 0})
     run_episode("dextairity", "normal-rect", TEST_SEED0, max_steps=1, policy=policy)  # warm up
-    steps: list = []
-    c0 = time.process_time()
-    res = run_episode(
-        "dextairity", "normal-rect", TEST_SEED0 + 1, max_steps=max_steps, policy=policy,
-        on_step=steps.append,
-    )  # fmt: skip
-    episode_cpu = time.process_time() - c0
+    for seed in range(TEST_SEED0 + 1, TEST_SEED0 + 20):  # an untrained grasp may find none
+        steps: list = []
+        c0 = time.process_time()
+        res = run_episode(
+            "dextairity", "normal-rect", seed, max_steps=max_steps, policy=policy,
+            on_step=steps.append,
+        )  # fmt: skip
+        episode_cpu = time.process_time() - c0
+        if any(st.kind == "blow" for st in steps):
+            break
+    else:
+        raise RuntimeError("no episode with a grasp and blows in 19 seeds")
     hdr = Headers("bench", "actor-0")
     cost: dict[str, list[float]] = {"grasp": [], "blow": []}
     sizes: dict[str, list[int]] = {"grasp": [], "blow": []}
