@@ -187,3 +187,16 @@ def test_web_viewer_renders_in_headless_chromium(trained: Path) -> None:
     dark = float((img.max(axis=2) < 40).mean())
     assert colours > 500, f"{colours} colours: the viewer did not render (see {shot})"
     assert dark < 0.9, f"{dark:.0%} of the screenshot is background (see {shot})"
+
+
+def test_rerun_spawn_without_a_screen_says_what_to_use(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    res = subprocess.run(
+        cli("eval", "--method", "dextairity-fixed", "--episodes", "1", "--out", str(tmp_path),
+            "--rerun", "spawn"),
+        capture_output=True, text=True, timeout=120, cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert "--rerun spawn: no display" in res.stderr and "--rerun save FILE.rrd" in res.stderr
+    res = run("actor", "--rerun", "save", "live.mcap")
+    assert res.returncode == 2 and "expected a name ending in .rrd" in res.stderr
