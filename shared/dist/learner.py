@@ -182,13 +182,10 @@ class LearnerService:
         if why:
             return self._reject("step view", key, why)
         ep = (view.header.source_id, view.episode)
-        views = self._pending(ep)["views"] if ep not in self.stored else None
-        if views is None or view.index in views:
+        if ep in self.stored or view.index in self._pending(ep)["views"]:
             self.counts["duplicates"] += 1
-            if ep in self.stored:
-                self.pending.pop(ep, None)
             return None
-        views[view.index] = payload
+        self.pending[ep]["views"][view.index] = payload
         if self.live:
             self.live.view(ep[0], payload)
         self._try_store(ep)
