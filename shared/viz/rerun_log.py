@@ -335,6 +335,12 @@ class RunLogger:
         self._alive |= now
 
 
+def _plot(name: str, origin: str) -> rrb.TimeSeriesView:
+    """A plot that shows all of its data, whatever the time cursor (not a window around it)."""
+    whole = rr.TimeRange(start=rr.TimeRangeBoundary.infinite(), end=rr.TimeRangeBoundary.infinite())
+    return rrb.TimeSeriesView(name=name, origin=origin, axis_x=rrb.TimeAxis(view_range=whole))
+
+
 def blueprint(
     sources: list[str], timeline: str = "wall_time", training: bool = True, service: bool = True
 ) -> rrb.Blueprint:
@@ -352,8 +358,8 @@ def blueprint(
                 column_shares=[3, 3, 3, 2],
             ),
             rrb.Horizontal(
-                rrb.TimeSeriesView(name="coverage", origin=f"/{s}/coverage"),
-                rrb.TimeSeriesView(name="predicted vs obtained", origin=f"/{s}/chosen"),
+                _plot(name="coverage", origin=f"/{s}/coverage"),
+                _plot(name="predicted vs obtained", origin=f"/{s}/chosen"),
                 rrb.TextDocumentView(name="episode", origin=f"/{s}/info"),
                 column_shares=[2, 2, 1],
             ),
@@ -363,19 +369,19 @@ def blueprint(
         for s in sources
     ]
     views = [
-        rrb.TimeSeriesView(name="coverage over training", origin="/training/coverage"),
-        rrb.TimeSeriesView(name="losses", origin="/learner/loss"),
-        rrb.TimeSeriesView(name="eps", origin="/learner/eps"),
-        rrb.TimeSeriesView(name="replay sizes", origin="/learner/replay"),
+        _plot(name="coverage over training", origin="/training/coverage"),
+        _plot(name="losses", origin="/learner/loss"),
+        _plot(name="eps", origin="/learner/eps"),
+        _plot(name="replay sizes", origin="/learner/replay"),
     ]
     if service:
         views += [
-            rrb.TimeSeriesView(name="throughput and lag", origin="/learner/throughput"),
-            rrb.TimeSeriesView(name="weights version and actors", origin="/learner/version"),
-            rrb.TimeSeriesView(name="actors alive", origin="/learner/alive"),
+            _plot(name="throughput and lag", origin="/learner/throughput"),
+            _plot(name="weights version and actors", origin="/learner/version"),
+            _plot(name="actors alive", origin="/learner/alive"),
         ]
     else:
-        views.append(rrb.TimeSeriesView(name="weights version", origin="/learner/version"))
+        views.append(_plot(name="weights version", origin="/learner/version"))
     plots = rrb.Horizontal(*views)
     if not tabs:
         root = plots
