@@ -338,7 +338,16 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         wsum = wi + bu * bu * wa + bv * bv * wb + bw * bw * wd
         if wsum <= 0.0:
             continue
-        lam = -cval / wsum
+        # No vertex moves farther than the depth (or, below, the slip) being removed: the
+        # linearised projection moves vertex k by w_k |b_k| / wsum of it, which stays below 1
+        # whenever the particle itself can move (masses within 4x: every ordinary contact).
+        # Only a contact that the movable vertices can barely reach (a held particle against
+        # a triangle whose other vertices are held too, so the one free vertex has a near-zero
+        # or negative weight) would move that vertex by depth / b, metres for a 0.4 mm
+        # penetration, which the velocity update turns into tens of m/s; such a contact is
+        # resolved over several substeps instead.
+        weff = max(wsum, wi, wa * abs(bu), wb * abs(bv), wd * abs(bw))
+        lam = -cval / weff
         g0, g1, g2 = side * n0 * lam, side * n1 * lam, side * n2 * lam
         xp[i, 0] += wi * g0
         xp[i, 1] += wi * g1
@@ -371,7 +380,7 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         lt = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
         if lt <= 1e-15:
             continue
-        f = min(1.0, mu * (-cval) / lt) / wsum
+        f = min(1.0, mu * (-cval) / lt) / weff
         xp[i, 0] -= wi * f * m0
         xp[i, 1] -= wi * f * m1
         xp[i, 2] -= wi * f * m2

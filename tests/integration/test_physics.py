@@ -119,6 +119,26 @@ def test_two_pinned_corners_lift_the_cloth_and_release_drops_it() -> None:
     assert sim.positions(0)[:, 2].max() < 0.1  # on the table
 
 
+def test_a_grasp_through_touching_layers_stays_calm() -> None:
+    """Grippers that close on two touching layers hold particles against triangles whose other
+    vertices they hold too; such a contact must not fling the triangle's one free vertex (its
+    projection moved that vertex by depth / barycentric weight: 30-170 m/s here, and the
+    episodes' divergence in the jet started from it)."""
+    sim = ClothSim([rectangle(0.3, 0.3, resolution=20)])
+    scenes.fold_in_half(sim, 0, gap=0.9 * float(sim.thickness[0]), settle_frames=30)
+    x = sim.positions(0)
+    for g, i in enumerate(scenes.near_corners(sim, 0)):
+        assert sim.grasp(0, g, x[i], radius=0.03) > 3  # both layers
+    start = [sim.gripper_position(0, g) for g in range(2)]
+    speeds = []
+    targets = {g: (start[g][0], start[g][1], 0.15) for g in range(2)}
+    scenes.move_grippers(sim, 0, targets, 0.5, on_frame=lambda: speeds.append(sim.kinetic_speed(0)))
+    for _ in range(100):
+        sim.step()
+        speeds.append(sim.kinetic_speed(0))
+    assert max(speeds) < 3.0  # m/s; lifted at 0.5 m/s, it swings at ~1 m/s at most
+
+
 def _blow_half_folded(yaw: float) -> tuple[float, float]:
     sim = ClothSim([rectangle(0.9, 0.9, resolution=40)])
     scenes.fold_in_half(sim, 0)
