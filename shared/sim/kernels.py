@@ -333,7 +333,12 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
             pair_side[c, k] = 1.0 if dist >= 0.0 else -1.0
             continue
         sd = side * dist
-        cval = sd - thickness
+        # A particle found on the wrong side (sd < 0: it went through this substep) goes back
+        # at most one thickness per projection. Undone in full, a dense clump's pass-through
+        # (measured 20-40 mm deep) pushes it through the next layers in the same sweep: their
+        # pairs turn wrong-side in turn (5 -> 12,000 per frame in 35 frames, then overflow).
+        # Ordinary contacts (0 <= sd < thickness) are not affected.
+        cval = max(sd - thickness, -thickness)
         wi, wa, wb, wd = w[i], w[a], w[b], w[d]
         wsum = wi + bu * bu * wa + bv * bv * wb + bw * bw * wd
         if wsum <= 0.0:
