@@ -154,7 +154,8 @@ class RunLogger:
         )
         self._times.setdefault((source, v.episode), {})[v.step, v.blow] = v.header.time_ns
         log, root = self.rec.log, source
-        rgb, values = view_arrays(v)
+        # (the camera is logged as the JPEG it is; it is decoded only to lie under a heatmap)
+        rgb, values = view_arrays(v) if v.value_map.data else (None, None)
         log(f"{root}/top", rr.EncodedImage(contents=v.image.data, media_type="image/jpeg"))
         self._overlays(f"{root}/top", v)
         # A blow keeps its step's grasp map in view; a new grasp, fling or pick replaces it.
