@@ -63,14 +63,20 @@ class RerunTarget:
             rec.save(self.arg, default_blueprint=bp)
 
 
-def check_display() -> None:
-    """A native viewer needs a screen: refuse clearly where there is none."""
+def check_display(what: str = "--rerun spawn") -> None:
+    """A native viewer needs a screen: refuse ``what`` clearly where there is none."""
     if os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        instead = (
+            "use `--rerun save FILE.rrd` (open it elsewhere with `rerun FILE.rrd`), `--rerun "
+            "connect ADDR` to a viewer on another machine, or `dextairity view RUN --web` "
+            "afterwards"
+            if what.startswith("--rerun")
+            else "use --web (a web viewer on localhost; --screenshot PNG photographs it) or "
+            "--save FILE.rrd (open it elsewhere with `rerun FILE.rrd`)"
+        )
         raise ValueError(
-            "--rerun spawn: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no "
-            "native viewer can open; use `--rerun save FILE.rrd` (open it elsewhere with "
-            "`rerun FILE.rrd`), `--rerun connect ADDR` to a viewer on another machine, or "
-            "`dextairity view RUN --web` afterwards"
+            f"{what}: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no native "
+            f"viewer can open; {instead}"
         )
 
 

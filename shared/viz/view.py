@@ -169,7 +169,7 @@ def view_run(
             Path(target).parent.mkdir(parents=True, exist_ok=True)
             rec.save(target, default_blueprint=bp)
         else:
-            check_display()
+            check_display("view without --web or --save opens the native viewer")
             rec.spawn(default_blueprint=bp)
             rec.send_blueprint(bp)
         out |= build(rec, run_dir, episodes, progress)

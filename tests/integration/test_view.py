@@ -189,7 +189,7 @@ def test_web_viewer_renders_in_headless_chromium(trained: Path) -> None:
     assert dark < 0.9, f"{dark:.0%} of the screenshot is background (see {shot})"
 
 
-def test_rerun_spawn_without_a_screen_says_what_to_use(tmp_path: Path) -> None:
+def test_rerun_spawn_without_a_screen_says_what_to_use(trained: Path, tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     res = subprocess.run(
         cli("eval", "--method", "dextairity-fixed", "--episodes", "1", "--out", str(tmp_path),
@@ -198,5 +198,9 @@ def test_rerun_spawn_without_a_screen_says_what_to_use(tmp_path: Path) -> None:
     )  # fmt: skip
     assert res.returncode == 2
     assert "--rerun spawn: no display" in res.stderr and "--rerun save FILE.rrd" in res.stderr
+    res = subprocess.run(
+        cli("view", str(trained)), capture_output=True, text=True, timeout=120, cwd=ROOT, env=env
+    )
+    assert res.returncode == 2 and "no display here" in res.stderr and "use --web" in res.stderr
     res = run("actor", "--rerun", "save", "live.mcap")
     assert res.returncode == 2 and "expected a name ending in .rrd" in res.stderr
