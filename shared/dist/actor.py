@@ -234,17 +234,10 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
             end = encode_episode_end(
                 hdr.next(),
                 episode=e,
-                method=cfg.method,
-                task=cfg.task,
-                seed=seed,
-                coverage=res.coverage,
-                blow_coverage=[c for b in res.blows for c in b],
-                ended=res.ended,
                 transitions=step[0],
                 views=views[0],
-                cpu_s=res.cpu_s,
-                robot_s=res.robot_s,
                 complete=True,
+                **res.end_fields(),
             )
             with lock:
                 box.append(e, END, end, sync=True)

@@ -124,16 +124,9 @@ def _job(
         out["_end"] = encode_episode_end(
             hdr.next(),
             episode=episode,
-            method=method,
-            task=task,
-            seed=seed,
-            coverage=res.coverage,
-            blow_coverage=[c for b in res.blows for c in b],
-            ended=res.ended,
             views=len(steps),
-            cpu_s=res.cpu_s,
-            robot_s=res.robot_s,
             complete=True,
+            **res.end_fields(),
         )
     return out
 

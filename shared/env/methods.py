@@ -85,6 +85,20 @@ class EpisodeResult:
     def to_dict(self) -> dict[str, object]:
         return asdict(self) | {"final": self.final, "delta": self.delta}
 
+    def end_fields(self) -> dict[str, object]:
+        """The EpisodeEnd fields this result fills (shared.schema.messages.encode_episode_end);
+        the sender adds the episode number, its counts and ``complete``."""
+        return {
+            "method": self.method,
+            "task": self.task,
+            "seed": self.seed,
+            "coverage": self.coverage,
+            "blow_coverage": [c for b in self.blows for c in b],
+            "ended": self.ended,
+            "cpu_s": self.cpu_s,
+            "robot_s": self.robot_s,
+        }
+
 
 # ------------------------------------------------------------------------------- policies
 @dataclass(frozen=True)

@@ -137,17 +137,10 @@ def record_episode(run: Path, cfg: TrainConfig, index: int, res, samples, steps,
     end = encode_episode_end(
         hdr.next(),
         episode=index,
-        method=cfg.method,
-        task=cfg.task,
-        seed=res.seed,
-        coverage=res.coverage,
-        blow_coverage=[c for b in res.blows for c in b],
-        ended=res.ended,
         transitions=len(samples),
         views=len(steps),
-        cpu_s=res.cpu_s,
-        robot_s=res.robot_s,
         complete=True,
+        **res.end_fields(),
     )
     w.finish(decode_episode_end(end), stored=index)
 
