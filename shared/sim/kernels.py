@@ -170,12 +170,14 @@ def _rebuild_pairs(
 ):
     """Candidate (particle, triangle) pairs closer than ``radius``.
 
-    Particles are counting-sorted into a dense grid over the cloth's bounding box with z the
-    fastest index, so the particles of a column of cells are one contiguous run. Each triangle
-    marks its own vertices and their neighbours (``excl``: they touch it through the sheet) as
-    seen, then reads, for every (x, y) cell under its box inflated by ``radius``, the run of
-    cells the box spans in z, and keeps the particles there that are off its plane and beyond
-    each of its edges' lines by less than ``radius`` and within ``radius`` of it.
+    Particles are counting-sorted into a dense grid (cells of ``radius``) over the cloth's
+    bounding box with z the fastest index, their positions copied in that order, so the
+    particles of a column of cells are one contiguous run of memory. Each triangle marks its own
+    vertices and their neighbours (``excl``: they touch it through the sheet) as seen, then
+    reads, for every (x, y) cell under its box inflated by ``radius``, the run of cells the box
+    spans in z, and keeps the particles there that are off its plane and beyond each of its
+    edges' lines by less than ``radius`` (one branch for the four tests: most candidates fail
+    one of them, unpredictably which) and within ``radius`` of it.
     """
     p0, p1 = p_range[c, 0], p_range[c, 1]
     t0, t1 = t_range[c, 0], t_range[c, 1]
@@ -186,7 +188,7 @@ def _rebuild_pairs(
         lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
         lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
         lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
-    cell = 2.0 * radius
+    cell = radius
     # Bound the grid's size: a cloth spread over a huge box just gets coarser cells.
     while ((hi0 - lo0) / cell + 1) * ((hi1 - lo1) / cell + 1) * (
         (hi2 - lo2) / cell + 1
@@ -209,11 +211,18 @@ def _rebuild_pairs(
     for k in range(ncell):
         pstart[k + 1] += pstart[k]
     pfill = pstart[:-1].copy()
-    psorted = np.empty(np_, np.int64)
+    psorted = np.empty(np_, np.int64)  # particle at each sorted slot
+    rank = np.empty(np_, np.int64)  # sorted slot of each particle (local index)
     for i in range(np_):
-        psorted[pfill[pcell[i]]] = p0 + i
+        q = pfill[pcell[i]]
+        psorted[q] = p0 + i
+        rank[i] = q
         pfill[pcell[i]] += 1
-    seen = np.full(np_, -1, np.int64)
+    sx = np.empty((np_, 3))
+    for q in range(np_):
+        i = psorted[q]
+        sx[q, 0], sx[q, 1], sx[q, 2] = x[i, 0], x[i, 1], x[i, 2]
+    seen = np.full(np_, -1, np.int64)  # by sorted slot
     cap = pair_p.shape[1]
     n = 0
     overflow = 0
@@ -255,25 +264,22 @@ def _rebuild_pairs(
         v0, v1, v2 = v0 / lv, v1 / lv, v2 / lv
         z0, z1, z2 = z0 / lz, z1 / lz, z2 / lz
         for q in range(excl_off[t], excl_off[t + 1]):
-            seen[excl[q] - p0] = t
+            seen[rank[excl[q] - p0]] = t
         for k0 in range(c0lo, c0hi + 1):
             for k1 in range(c1lo, c1hi + 1):
                 kb = (k0 * g1 + k1) * g2
                 for q in range(pstart[kb + c2lo], pstart[kb + c2hi + 1]):
-                    i = psorted[q]
-                    if seen[i - p0] == t:
+                    if seen[q] == t:
                         continue
-                    xi0, xi1, xi2 = x[i, 0], x[i, 1], x[i, 2]
+                    xi0, xi1, xi2 = sx[q, 0], sx[q, 1], sx[q, 2]
                     r0, r1, r2 = xi0 - a0, xi1 - a1, xi2 - a2
                     s = n0 * r0 + n1 * r1 + n2 * r2
-                    if abs(s) > radius:
-                        continue
-                    # Farther than radius beyond an edge's line: not within radius of it.
-                    if u0 * r0 + u1 * r1 + u2 * r2 > radius:
-                        continue
-                    if v0 * (xi0 - b0) + v1 * (xi1 - b1) + v2 * (xi2 - b2) > radius:
-                        continue
-                    if z0 * r0 + z1 * r1 + z2 * r2 > radius:
+                    # Off the plane, or farther than radius beyond an edge's line: not within
+                    # radius of the triangle.
+                    ea = u0 * r0 + u1 * r1 + u2 * r2
+                    eb = v0 * (xi0 - b0) + v1 * (xi1 - b1) + v2 * (xi2 - b2)
+                    ec = z0 * r0 + z1 * r1 + z2 * r2
+                    if max(abs(s), ea, eb, ec) > radius:
                         continue
                     if (
                         _point_triangle_dist2(xi0, xi1, xi2, a0, a1, a2, b0, b1, b2, d0, d1, d2)
@@ -283,7 +289,7 @@ def _rebuild_pairs(
                     if n >= cap:
                         overflow += 1
                         continue
-                    pair_p[c, n] = i
+                    pair_p[c, n] = psorted[q]
                     pair_t[c, n] = t
                     pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
                     n += 1
@@ -793,15 +799,20 @@ def _step_cloth(
         if ip[IP_SELF_COLLISION]:
             if not rebuild[c]:
                 # The candidate list depends only on relative positions: rebuild once some
-                # particle has moved half the margin relative to the cloth's mean motion
-                # (then no two particles have moved a full margin relative to each other).
-                m0 = m1 = m2 = 0.0
+                # particle's motion since the build is half the margin away from the centre of
+                # the box of all those motions (then no two particles have moved a full margin
+                # relative to each other). The box's centre, not the mean motion: when one edge
+                # flutters and the rest is still, it halves the largest deviation.
+                lo0 = lo1 = lo2 = 1e30
+                hi0 = hi1 = hi2 = -1e30
                 for i in range(p0, p1):
-                    m0 += x[i, 0] - x_build[i, 0]
-                    m1 += x[i, 1] - x_build[i, 1]
-                    m2 += x[i, 2] - x_build[i, 2]
-                inv_n = 1.0 / (p1 - p0)
-                m0, m1, m2 = m0 * inv_n, m1 * inv_n, m2 * inv_n
+                    dx0 = x[i, 0] - x_build[i, 0]
+                    dx1 = x[i, 1] - x_build[i, 1]
+                    dx2 = x[i, 2] - x_build[i, 2]
+                    lo0, hi0 = min(lo0, dx0), max(hi0, dx0)
+                    lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
+                    lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
+                m0, m1, m2 = 0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1), 0.5 * (lo2 + hi2)
                 lim = (0.5 * margin) ** 2
                 for i in range(p0, p1):
                     dx0 = x[i, 0] - x_build[i, 0] - m0
