@@ -92,7 +92,7 @@ class SimConfig:
     collision_margin: float = 1.0
     """Verlet margin of the self-collision candidate list, in collision thicknesses: pairs
     within (1 + margin) thicknesses are tracked, and the list is rebuilt once particles have
-    moved half a margin relative to the cloth's mean motion."""
+    moved half a margin away from the centre of the box of all their motions."""
     table_offset: float = 0.003
     """Height of cloth particles resting on the table, in m (half a thick fabric)."""
     self_collision: bool = True
