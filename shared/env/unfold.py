@@ -12,6 +12,7 @@ Usage::
             obs = env.blow(px=0.0, rz=0.0)              # 1.5 s of air, a new observation
         obs = env.place()
     env.fling(pixel=(128, 120), angle=0.3)              # FlingBot+ (width=...: FlingBot)
+    env.check_grasp((128, 120), 0.3)                    # "" or why grasp / fling would refuse
     env.pick_place(pick=(100, 90), place=(60, 90))      # quasi-static, one arm
     print(env.coverage_log)                             # coverage after every primitive
 
@@ -185,17 +186,16 @@ class UnfoldEnv:
         line, stretch with the front camera up to ``max_width``, hold 10 cm above the table."""
         if self.holding:
             raise RuntimeError("grasp: the cloth is already held; place it first")
-        obs = self.observe()
-        g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
-        if not g.ok:
-            return GraspResult(False, g.reason)
-        why = self._grasp_points(g.points)
+        points, why = self.grasp_targets(pixel, angle)
+        if points is None:
+            return GraspResult(False, why)
+        why = self._grasp_points(points)
         if why:
             return GraspResult(False, why)
         # Straight up to the lift height, then onto the grippers' line, symmetric about x = 0.
-        up = {k: (*g.points[k][:2], LIFT_HEIGHT) for k in range(2)}
+        up = {k: (*points[k][:2], LIFT_HEIGHT) for k in range(2)}
         self._move(up, ARM_SPEED)
-        half = 0.5 * min(g.width, max_width)
+        half = 0.5 * min(float(np.linalg.norm(points[1][:2] - points[0][:2])), max_width)
         self._hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT)
         while half < 0.5 * max_width and top_edge_sag(self.cams, self.sim) > 0.015:
             half = min(half + 0.01, 0.5 * max_width)
@@ -204,14 +204,53 @@ class UnfoldEnv:
         self._hold_at(half, GRIPPER_LINE_Y, HOLD_HEIGHT)
         self.half_width = half
         self._log("grasp")
-        return GraspResult(True, points=g.points, width=2 * half)
+        return GraspResult(True, points=points, width=2 * half)
+
+    def grasp_targets(
+        self,
+        pixel: tuple[float, float],
+        angle: float,
+        width: float | None = None,
+        obs: Observation | None = None,
+    ) -> tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None, str]:
+        """The two world points ``grasp(pixel, angle)`` (``width`` None: edge-coincident) or
+        ``fling(pixel, angle, width)`` would close the grippers on, read from ``obs`` (default:
+        a fresh observation); (points, "") or (None, why there are none). Nothing moves."""
+        obs = self.observe() if obs is None else obs
+        if width is None:
+            g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
+            return (g.points, "") if g.ok else (None, g.reason)
+        check_finite("fling width", width)
+        if not 0.1 <= width <= 1.2:
+            raise ValueError(f"fling width = {width} m: expected within [0.1, 1.2]")
+        check_finite("pixel", pixel)
+        check_finite("angle", angle)
+        return width_grasp_points(self.cams, obs, pixel, angle, width)
+
+    def check_grasp(
+        self,
+        pixel: tuple[float, float],
+        angle: float,
+        width: float | None = None,
+        obs: Observation | None = None,
+    ) -> str:
+        """Why ``grasp(pixel, angle)`` / ``fling(pixel, angle, width)`` would be refused before
+        anything moves (no grasp points, or one the arms cannot reach: the checks those
+        primitives run); "" if the grippers would close. Nothing moves."""
+        points, why = self.grasp_targets(pixel, angle, width, obs)
+        return why if points is None else self._reach(points)
+
+    def _reach(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
+        """The cell's reach check of a dual-arm grasp (left arm: the smaller x); "" or why not."""
+        a, b = sorted(points, key=lambda p: float(p[0]))
+        return self.cell.check_grasp(a, b)
 
     def _grasp_points(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
         """Close both grippers on these points (left = smaller x); "" or why not."""
-        a, b = sorted(points, key=lambda p: float(p[0]))
-        why = self.cell.check_grasp(a, b)
+        why = self._reach(points)
         if why:
             return why
+        a, b = sorted(points, key=lambda p: float(p[0]))
         held = [self.sim.grasp(0, k, p, radius=GRASP_RADIUS) for k, p in enumerate((a, b))]
         if min(held) == 0:
             for k in range(2):
@@ -230,21 +269,9 @@ class UnfoldEnv:
         back over 0.2 m at 0.6 m/s while lowering to 4 cm, release."""
         if self.holding:
             raise RuntimeError("fling: the cloth is already held; place it first")
-        obs = self.observe()
-        if width is None:
-            g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
-            if not g.ok:
-                return GraspResult(False, g.reason)
-            points = g.points
-        else:
-            check_finite("fling width", width)
-            if not 0.1 <= width <= 1.2:
-                raise ValueError(f"fling width = {width} m: expected within [0.1, 1.2]")
-            check_finite("pixel", pixel)
-            check_finite("angle", angle)
-            points, why = width_grasp_points(self.cams, obs, pixel, angle, width)
-            if points is None:
-                return GraspResult(False, why)
+        points, why = self.grasp_targets(pixel, angle, width)
+        if points is None:
+            return GraspResult(False, why)
         why = self._grasp_points(points)
         if why:
             return GraspResult(False, why)
