@@ -5,16 +5,21 @@ does: widen until the top edge is straight).
 Usage::
 
     pts = heuristic_grasp_points(cams, sim, rng)      # two world points, or None
+    pts = heuristic_grasp_points(cams, sim, rng, accept=ok)   # the farthest pair ok() accepts
     sag = top_edge_sag(cams, sim)                     # m below the grippers
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
 
 from shared.sim.cloth import ClothSim
 from shared.sim.render import Cameras
+
+PointPair = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]
 
 
 def top_edge_sag(cams: Cameras, sim: ClothSim) -> float:
@@ -33,9 +38,17 @@ def top_edge_sag(cams: Cameras, sim: ClothSim) -> float:
 
 
 def heuristic_grasp_points(
-    cams: Cameras, sim: ClothSim, rng: np.random.Generator, pairs: int = 100
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None:
-    """The paper's heuristic: the farthest apart of ``pairs`` random pairs of cloth pixels."""
+    cams: Cameras,
+    sim: ClothSim,
+    rng: np.random.Generator,
+    pairs: int = 100,
+    accept: Callable[[PointPair], bool] | None = None,
+) -> PointPair | None:
+    """The paper's heuristic: the farthest apart of ``pairs`` random pairs of cloth pixels, as
+    two world points. With ``accept`` (a test of a pair, e.g. whether the robot can execute the
+    grasp it makes), the farthest apart of the pairs it accepts: they are tried farthest first
+    (ties in sampling order), so ``accept`` runs only until one passes. None when there is no
+    cloth or ``accept`` refuses every pair. The random draws do not depend on ``accept``."""
     view = cams.top(sim.positions(0), sim.triangles(0), sim.assets[0].color)
     vs, us = np.nonzero(view.mask)
     if len(us) < 2:
@@ -43,8 +56,8 @@ def heuristic_grasp_points(
     a = rng.integers(len(us), size=pairs)
     b = rng.integers(len(us), size=pairs)
     d = (us[a] - us[b]) ** 2 + (vs[a] - vs[b]) ** 2
-    k = int(np.argmax(d))
-    out = []
-    for i in (a[k], b[k]):
-        out.append(cams.top_pixel_to_point(int(us[i]), int(vs[i]), view.depth))
-    return out[0], out[1]
+    for k in np.argsort(-d, kind="stable"):  # the first is np.argmax(d): the paper's choice
+        p, q = (cams.top_pixel_to_point(int(us[i]), int(vs[i]), view.depth) for i in (a[k], b[k]))
+        if accept is None or accept((p, q)):
+            return p, q
+    return None

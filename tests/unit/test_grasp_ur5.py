@@ -9,6 +9,7 @@ import pybullet as pb
 import pytest
 
 from shared.env.grasp import edge_coincident_grasp
+from shared.env.sensing import heuristic_grasp_points
 from shared.env.ur5 import MAX_REACH, UR5Kinematics, dh_forward
 from shared.sim.render import Cameras
 
@@ -62,6 +63,59 @@ def test_grasp_rejections() -> None:
         edge_coincident_grasp(mask, depth, cams, (c[0], c[1]), angle=float("nan"))
     with pytest.raises(ValueError, match=r"pixel = \(300"):
         edge_coincident_grasp(mask, depth, cams, (300, 10), angle=0.0)
+
+
+class _FlatCloth:
+    """What heuristic_grasp_points reads of a ClothSim: one flat cloth, 0.5 x 0.35 m."""
+
+    def __init__(self) -> None:
+        gx, gy = np.meshgrid(np.linspace(-0.3, 0.2, 11), np.linspace(-0.1, 0.25, 8))
+        self.x = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, 0.02)], axis=1)
+        tri = []
+        for j in range(7):
+            for i in range(10):
+                k = j * 11 + i
+                tri += [(k, k + 1, k + 12), (k, k + 12, k + 11)]
+        self.tri = np.array(tri, np.int64)
+        self.assets = [type("Asset", (), {"color": (200, 60, 60)})()]
+
+    def positions(self, c: int):
+        return self.x
+
+    def triangles(self, c: int):
+        return self.tri
+
+
+def test_heuristic_pair_is_the_farthest_sampled_pair_accepted() -> None:
+    cams, sim = Cameras(), _FlatCloth()
+    tried: list = []
+    assert heuristic_grasp_points(cams, sim, np.random.default_rng(4), accept=tried.append) is None
+    assert len(tried) == 100
+    # The sampled pairs, drawn as the heuristic draws them: tried farthest first.
+    view = cams.top(sim.x, sim.tri, (200, 60, 60))
+    vs, us = np.nonzero(view.mask)
+    rng = np.random.default_rng(4)
+    a, b = rng.integers(len(us), size=100), rng.integers(len(us), size=100)
+    d2 = (us[a] - us[b]) ** 2 + (vs[a] - vs[b]) ** 2
+    assert sorted(d2.tolist(), reverse=True) == [
+        round(float(np.sum((p[:2] - q[:2]) ** 2)) / cams.top_pixel_size**2) for p, q in tried
+    ]
+    # Without a test it is the paper's pick, the farthest pair.
+    far = heuristic_grasp_points(cams, sim, np.random.default_rng(4))
+    k = int(np.argmax(d2))
+    assert np.array_equal(far[0], tried[0][0]) and np.array_equal(far[1], tried[0][1])
+    assert np.allclose(far[0][:2], cams.top_pixel_to_world([us[a[k]], vs[a[k]]]))
+
+    # With one, the farthest pair it accepts (here: both points left of x = 0).
+    def left(pts) -> bool:
+        return pts[0][0] < 0 and pts[1][0] < 0
+
+    got = heuristic_grasp_points(cams, sim, np.random.default_rng(4), accept=left)
+    ok = [p for p in tried if left(p)]
+    assert ok and not left(tried[0])
+    assert np.array_equal(got[0], ok[0][0]) and np.array_equal(got[1], ok[0][1])
+    width = [float(np.linalg.norm(p[:2] - q[:2])) for p, q in ok]
+    assert float(np.linalg.norm(got[0][:2] - got[1][:2])) == max(width)
 
 
 def test_urdf_forward_kinematics_equal_the_dh_table() -> None:
