@@ -192,32 +192,47 @@ def heuristic_pick_place(env: UnfoldEnv, rng: np.random.Generator):
 class HeuristicPolicy:
     """The paper's heuristics: the farthest of 100 random pairs of cloth pixels as the grasp
     (edge-coincident; for FlingBot as centre, angle and width), the fixed blow (middle, facing
-    forward), and the outward drag for pick-and-place."""
+    forward), and the outward drag for pick-and-place. The grasp is the farthest pair whose
+    grasp the cell can execute (both points reachable, see UnfoldEnv.check_grasp); None only
+    when none of the 100 is."""
 
     def __init__(self, method: str = "dextairity-fixed") -> None:
         self.method = method
 
-    def _pair(self, env: UnfoldEnv, rng: np.random.Generator):
-        return heuristic_grasp_points(env.cams, env.sim, rng)
+    def pair_action(self, env: UnfoldEnv, pts, fling: bool) -> tuple[Any, ...]:
+        """The grasp (pixel, angle) or fling (pixel, angle, width or None) of a point pair."""
+        pixel, angle = grasp_action(env.cams, pts)
+        if not fling:
+            return pixel, angle
+        if self.method != "flingbot":
+            return pixel, angle, None
+        # FlingBot's parameters: the centre between the points, the angle, the width.
+        width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
+        mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
+        return (float(mid[0]), float(mid[1])), angle, min(max(width, 0.1), 1.2)
+
+    def _decide(
+        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator, fling: bool
+    ) -> Decision | None:
+        """The action of the farthest sampled pair whose grasp the env would execute: the
+        points grasp / fling would close on (edge-coincident, or FlingBot's explicit width) are
+        on the cloth and both arms reach them (UnfoldEnv.check_grasp on ``obs``)."""
+
+        def executable(pts) -> bool:
+            act = self.pair_action(env, pts, fling)
+            return not env.check_grasp(act[0], act[1], act[2] if fling else None, obs=obs)
+
+        pts = heuristic_grasp_points(env.cams, env.sim, rng, accept=executable)
+        return None if pts is None else Decision(self.pair_action(env, pts, fling))
 
     def grasp(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
-        pts = self._pair(env, rng)
-        return None if pts is None else Decision(grasp_action(env.cams, pts))
+        return self._decide(env, obs, rng, fling=False)
 
     def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision:
         return Decision((0.0, 0.0))
 
     def fling(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
-        pts = self._pair(env, rng)
-        if pts is None:
-            return None
-        pixel, angle = grasp_action(env.cams, pts)
-        if self.method != "flingbot":
-            return Decision((pixel, angle, None))
-        # FlingBot's parameters: the centre between the points, the angle, the width.
-        width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
-        mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
-        return Decision(((float(mid[0]), float(mid[1])), angle, min(max(width, 0.1), 1.2)))
+        return self._decide(env, obs, rng, fling=True)
 
     def pick_place(
         self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
@@ -304,7 +319,8 @@ def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
                 emit("grasp", obs, d, blows[-1])
                 out.blows.append(blows)
         if res is None:
-            out.ended = "no cloth in view"
+            # The heuristic finds none when no sampled pair makes a grasp the arms can execute.
+            out.ended = "no cloth in view" if obs.mask.sum() < 2 else f"no executable {kind} found"
             break
         if not res.ok:
             show(Step(kind, i, -1, obs, d, obs.coverage))

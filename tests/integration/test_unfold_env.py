@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
+from shared.env.methods import EpisodeResult, HeuristicPolicy, _steps
 from shared.env.sensing import heuristic_grasp_points
 from shared.env.unfold import UnfoldEnv, grasp_action
 
@@ -89,3 +91,83 @@ def test_fling_and_pick_place_primitives() -> None:
     assert not off.ok and "not on the cloth" in off.reason
     with pytest.raises(ValueError, match=r"place pixel = \(300"):
         env.pick_place((us[k], vs[k]), (300, 5))
+
+
+def _cloth_in_the_back_left() -> UnfoldEnv:
+    """A flat normal-rect cloth moved into the back-left of the workspace (x in [-0.54, 0.04],
+    y in [0.06, 0.54] m): the right arm, at (0.75, 0), reaches its near part only, so the
+    grasp of the paper's farthest pair of rng(2) is out of its reach and the next is not."""
+    env = UnfoldEnv("normal-rect", seed=0, resolution=24)
+    env.sim.set_positions(0, env.sim.positions(0) + (-0.25, 0.3, 0.0))
+    return env
+
+
+@pytest.mark.parametrize("method", ["dextairity-fixed", "flingbot-plus", "flingbot"])
+def test_heuristic_grasp_is_the_farthest_sampled_pair_the_arms_reach(method: str) -> None:
+    env = _cloth_in_the_back_left()
+    obs = env.observe()
+    policy, fling = HeuristicPolicy(method), method != "dextairity-fixed"
+
+    def why(pts) -> str:  # what the primitive would say of this pair's grasp
+        act = policy.pair_action(env, pts, fling)
+        return env.check_grasp(act[0], act[1], act[2] if fling else None, obs=obs)
+
+    # Every sampled pair, in the order the heuristic tries them: farthest first.
+    tried: list = []
+    assert (
+        heuristic_grasp_points(env.cams, env.sim, np.random.default_rng(2), accept=tried.append)
+        is None
+    )
+    dist = [float(np.linalg.norm(p[:2] - q[:2])) for p, q in tried]
+    assert len(tried) == 100 and all(a >= b - 1e-12 for a, b in itertools.pairwise(dist))
+    reasons = [why(p) for p in tried]
+    assert "right grasp" in reasons[0] and "reach" in reasons[0]  # the paper's pick: unreachable
+    best = reasons.index("")
+    assert best > 0 and dist[best] == pytest.approx(
+        max(d for d, r in zip(dist, reasons, strict=True) if not r)
+    )
+
+    pick = policy.fling if fling else policy.grasp
+    d = pick(env, obs, np.random.default_rng(2))
+    assert d is not None and d.action == policy.pair_action(env, tried[best], fling)
+    assert pick(env, obs, np.random.default_rng(2)).action == d.action  # deterministic by seed
+    # The paper's farthest pair is refused by the primitive and nothing moves; the chosen one runs.
+    act = env.fling if fling else env.grasp
+    frame = int(env.sim.frame[0])
+    refused = act(*policy.pair_action(env, tried[0], fling))
+    assert not refused.ok and refused.reason == reasons[0]
+    assert env.sim.frame[0] == frame and not env.holding
+    res = act(*d.action)
+    assert res.ok, res.reason
+    assert env.sim.frame[0] > frame
+
+
+def test_heuristic_grasp_is_none_when_no_pair_is_reachable() -> None:
+    class NoReach:  # a cell whose arms reach nothing
+        def check_grasp(self, left, right) -> str:
+            return "left grasp: out of reach"
+
+        def close(self) -> None:
+            pass
+
+    env = _cloth_in_the_back_left()
+    env.cell = NoReach()
+    obs = env.observe()
+    for method in ("dextairity-fixed", "flingbot-plus", "flingbot"):
+        policy = HeuristicPolicy(method)
+        pick = policy.grasp if method == "dextairity-fixed" else policy.fling
+        assert pick(env, obs, np.random.default_rng(0)) is None
+    # The episode ends saying so (not "no cloth in view").
+    out = EpisodeResult("dextairity-fixed", "normal-rect", 0, [obs.coverage])
+    policy = HeuristicPolicy("dextairity-fixed")
+    _steps(
+        env,
+        "dextairity-fixed",
+        policy,
+        lambda *a: None,
+        lambda s: None,
+        np.random.default_rng(0),
+        out,
+        5,
+    )
+    assert out.ended == "no executable grasp found" and out.coverage == [obs.coverage]
