@@ -35,9 +35,8 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from shared.env.grasp import edge_coincident_grasp
 from shared.env.methods import Decision, HeuristicPolicy
-from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv, width_grasp_points
+from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv
 from shared.learn.nets import (
     FLING_WIDTHS,
     PICK_DISTANCE,
@@ -115,8 +114,7 @@ def decode_grasp(
     valid = np.broadcast_to(obs.mask, values.shape)
     for k, v, u in best_first(values, valid, MAX_DECODE_TRIES):
         angle = float(angles[k])
-        g = edge_coincident_grasp(obs.mask, obs.depth, env.cams, (u, v), angle)
-        if g.ok and not env.cell.check_grasp(*g.points):
+        if not env.check_grasp((u, v), angle, obs=obs):
             return Decision(((float(u), float(v)), angle), {"k": int(k), "u": int(u), "v": int(v)})
     return None
 
@@ -215,16 +213,10 @@ class LearnedPolicy(HeuristicPolicy):
         for k, s, v, u in cands:
             centre = ((u + 0.5) * scale, (v + 0.5) * scale)
             angle, width = float(angles[k]), FLING_WIDTHS[int(s)]
-            if self._fling_ok(env, obs, centre, angle, width):
+            if not env.check_grasp(centre, angle, width, obs=obs):
                 rec = {"k": int(k), "s": int(s), "u": int(u), "v": int(v)}
                 return Decision((centre, angle, width), rec, _map_info(values, rec, explore))
         return None
-
-    @staticmethod
-    def _fling_ok(env: UnfoldEnv, obs: Observation, centre, angle: float, width: float) -> bool:
-        """Both fling grasp points on the cloth and reachable."""
-        pts, _ = width_grasp_points(env.cams, obs, centre, angle, width)
-        return pts is not None and not env.cell.check_grasp(*sorted(pts, key=lambda p: p[0]))
 
     def pick_place(
         self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator

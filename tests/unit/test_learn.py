@@ -4,14 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
-from shared.env.cell import Cell
-from shared.env.unfold import Observation
+from shared.env.unfold import Observation, UnfoldEnv
 from shared.learn.learner import Learner, LearnerConfig, load_weights, predict
 from shared.learn.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
 from shared.learn.policy import decode_grasp, make_nets
@@ -71,8 +69,8 @@ def _rect_obs(cams: Cameras, x0: float, x1: float, y0: float, y1: float) -> Obse
 
 
 def test_decoding_skips_off_cloth_and_unreachable_candidates() -> None:
-    cams = Cameras()
-    env = SimpleNamespace(cams=cams, cell=Cell())
+    env = UnfoldEnv("normal-rect", 0)  # its cameras and cell; the observations are made here
+    cams = env.cams
     obs = _rect_obs(cams, -0.3, 0.3, -0.2, 0.1)
     angles = np.arange(8) * math.pi / 8
     values = np.zeros((8, 256, 256), np.float32)
