@@ -256,3 +256,54 @@ def test_fine_cloth_in_the_jet_stays_calm() -> None:
     assert max(fast) < 10.0
     assert sim.stats[0, K.ST_OVERFLOW] == 0
     assert np.ptp(sim.positions(0)[:, 0]) < 0.95  # still a cloth, not a cloud
+
+
+def _brute_force_pairs(sim: ClothSim, radius: float) -> set[tuple[int, int]]:
+    """Every (particle, triangle) of cloth 0 within ``radius``, but a triangle's own vertices and
+    their neighbours: the definition the broad phase must meet, by the exact distance alone."""
+    from shared.sim import kernels as K
+
+    x, tri = sim.x, sim.tri
+    off, excl = sim._excl_off, sim._excl
+    out = set()
+    for t in range(len(tri)):
+        a, b, d = tri[t]
+        lo = np.minimum(np.minimum(x[a], x[b]), x[d]) - radius
+        hi = np.maximum(np.maximum(x[a], x[b]), x[d]) + radius
+        near = np.nonzero(np.all((x >= lo) & (x <= hi), axis=1))[0]
+        skip = set(excl[off[t] : off[t + 1]].tolist())
+        for i in near:
+            if int(i) in skip:
+                continue
+            d2 = K._point_triangle_dist2(*x[i], *x[a], *x[b], *x[d])
+            if d2 <= radius * radius:
+                out.add((int(i), t))
+    return out
+
+
+def test_self_collision_candidates_are_exactly_the_pairs_within_reach() -> None:
+    """The broad phase (grid, plane and edge-line tests, exclusions) finds every pair within two
+    thicknesses of a crumpled, folded cloth and no other, each with the side it is on."""
+    from shared.sim import kernels as K
+
+    sim = ClothSim([rectangle(0.5, 0.5, resolution=20)], seeds=[3])
+    scenes.fold_in_half(sim, 0, settle_frames=0)
+    rng = np.random.default_rng(0)
+    sim.set_positions(0, sim.positions(0) + rng.normal(0.0, 0.004, sim.positions(0).shape))
+    sim.step(40)  # falls and crumples onto itself: contacts in many orientations
+    radius = float(sim.thickness[0]) * (1.0 + sim.config.collision_margin)
+    args = (0, sim.x, sim.tri, sim.t_range, sim.p_range, sim._excl_off, sim._excl, radius)
+    K._rebuild_pairs(*args, sim._pair_p, sim._pair_t, sim._pair_side, sim._n_pairs, sim.stats)
+    n = int(sim._n_pairs[0])
+    found = list(zip(sim._pair_p[0, :n].tolist(), sim._pair_t[0, :n].tolist(), strict=True))
+    assert len(found) == len(set(found))  # no pair twice
+    want = _brute_force_pairs(sim, radius)
+    assert len(want) > 200  # the fold is in contact: the comparison means something
+    assert set(found) == want
+    # The side is the one the particle is on.
+    for k, (i, t) in enumerate(found):
+        a, b, d = sim.tri[t]
+        nrm = np.cross(sim.x[b] - sim.x[a], sim.x[d] - sim.x[a])
+        s = float(np.dot(sim.x[i] - sim.x[a], nrm))
+        if abs(s) > 1e-12:
+            assert sim._pair_side[0, k] == (1.0 if s >= 0 else -1.0)
