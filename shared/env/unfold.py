@@ -240,17 +240,21 @@ class UnfoldEnv:
         points, why = self.grasp_targets(pixel, angle, width, obs)
         return why if points is None else self._reach(points)
 
+    @staticmethod
+    def _left_right(points):
+        """The grasp points as (left arm's, right arm's): the left arm takes the smaller x."""
+        return tuple(sorted(points, key=lambda p: float(p[0])))
+
     def _reach(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
-        """The cell's reach check of a dual-arm grasp (left arm: the smaller x); "" or why not."""
-        a, b = sorted(points, key=lambda p: float(p[0]))
-        return self.cell.check_grasp(a, b)
+        """The cell's reach check of a dual-arm grasp; "" or why not."""
+        return self.cell.check_grasp(*self._left_right(points))
 
     def _grasp_points(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
         """Close both grippers on these points (left = smaller x); "" or why not."""
         why = self._reach(points)
         if why:
             return why
-        a, b = sorted(points, key=lambda p: float(p[0]))
+        a, b = self._left_right(points)
         held = [self.sim.grasp(0, k, p, radius=GRASP_RADIUS) for k, p in enumerate((a, b))]
         if min(held) == 0:
             for k in range(2):
