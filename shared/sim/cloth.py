@@ -27,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.sim import kernels as K
-from shared.sim.config import AirConfig, SimConfig
+from shared.sim.config import CONTACT_MODELS, AirConfig, SimConfig
 from shared.sim.mesh import ClothMesh
 from shared.validation import check_finite, check_range, check_shape
 
@@ -100,15 +100,15 @@ class ClothSim:
         n = int(self.p_range[-1, 1])
 
         xs, ms, tris, ci, cj, crest, calpha, excl_off, excl = [], [], [], [], [], [], [], [0], []
+        pexcl_off, pexcl = [0], []
         self.k_range = np.zeros((nc, 2), np.int64)
         self.t_range = np.zeros((nc, 2), np.int64)
         k_total = t_total = 0
         for c, asset in enumerate(self.assets):
             mesh, off = asset.mesh, int(self.p_range[c, 0])
             alpha_s, alpha_h, alpha_b = cfg.compliances(mesh.spacing)
-            x0 = mesh.rest.copy()
-            x0[:, 2] += cfg.table_offset
-            xs.append(x0)
+            layout = self._flat_layout(mesh.rest, mesh.spacing)
+            xs.append(layout)
             ms.append(mesh.lumped_masses(asset.areal_density))
             tris.append(mesh.triangles.astype(np.int64) + off)
             for pairs, alpha in (
@@ -118,7 +118,13 @@ class ClothSim:
             ):
                 ci.append(pairs[:, 0].astype(np.int64) + off)
                 cj.append(pairs[:, 1].astype(np.int64) + off)
-                crest.append(mesh.rest_lengths(pairs))
+                rest = mesh.rest_lengths(pairs)
+                if cfg.contact == "particle":
+                    # A seam joins layers laid out a contact distance apart: its edges are as
+                    # long as that layout makes them (else they would start stretched).
+                    span = np.linalg.norm(layout[pairs[:, 0]] - layout[pairs[:, 1]], axis=1)
+                    rest = np.maximum(rest, span)
+                crest.append(rest)
                 calpha.append(np.full(len(pairs), alpha))
             nk = len(mesh.stretch) + len(mesh.shear) + len(mesh.bend)
             self.k_range[c] = (k_total, k_total + nk)
@@ -128,6 +134,9 @@ class ClothSim:
             o, idx = mesh.collision_exclusions()
             excl_off.extend((o[1:] + excl_off[-1]).tolist())
             excl.append(idx + off)
+            o, idx = mesh.particle_exclusions()
+            pexcl_off.extend((o[1:] + pexcl_off[-1]).tolist())
+            pexcl.append(idx + off)
 
         self.x = np.ascontiguousarray(np.concatenate(xs))
         self.v = np.zeros_like(self.x)
@@ -144,14 +153,20 @@ class ClothSim:
         self._crest, self._calpha = np.concatenate(crest), np.concatenate(calpha)
         self._excl_off = np.asarray(excl_off, np.int64)
         self._excl = np.concatenate(excl)
+        self._pexcl_off = np.asarray(pexcl_off, np.int64)
+        self._pexcl = np.concatenate(pexcl)
         self.pin_g = np.full(n, -1, np.int64)
         self._pin_off = np.zeros_like(self.x)
         self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
         self._grip_to = np.zeros((nc, MAX_GRIPPERS, 3))
         self.spacing = np.array([a.mesh.spacing for a in self.assets])
-        # Keep the collision distance below half the spacing: neighbouring triangles of one
-        # sheet must never count as touching.
-        self.thickness = np.minimum(cfg.thickness, 0.45 * self.spacing)
+        if cfg.contact == "triangle":
+            # Keep the collision distance below half the spacing: neighbouring triangles of one
+            # sheet must never count as touching.
+            self.thickness = np.minimum(cfg.thickness, 0.45 * self.spacing)
+        else:
+            # Particles must not slip through another layer's lattice.
+            self.thickness = np.maximum(cfg.thickness, cfg.particle_contact * self.spacing)
         cap = PAIRS_PER_PARTICLE * max(counts)
         self._pair_p = np.zeros((nc, cap), np.int64)
         self._pair_t = np.zeros((nc, cap), np.int64)
@@ -183,7 +198,7 @@ class ClothSim:
         self._fp[K.FP_SELF_FRICTION] = cfg.self_friction
         self._fp[K.FP_TABLE] = cfg.table_offset
         self._fp[K.FP_MAX_SPEED] = cfg.max_speed
-        self._fp[K.FP_MARGIN] = cfg.collision_margin
+        self._fp[K.FP_MARGIN] = cfg.margin
         self._fp[K.FP_AIR_THRUST] = air.thrust_n
         self._fp[K.FP_AIR_SPEED] = air.exit_speed
         self._fp[K.FP_AIR_SIGMA] = air.angular_sigma
@@ -197,9 +212,36 @@ class ClothSim:
         self._ip = np.zeros(K.NUM_IP, np.int64)
         self._ip[K.IP_SUBSTEPS] = cfg.substeps
         self._ip[K.IP_ITERATIONS] = cfg.iterations
-        self._ip[K.IP_SELF_COLLISION] = int(cfg.self_collision)
+        self._ip[K.IP_SELF_COLLISION] = CONTACT_MODELS[cfg.contact] if cfg.self_collision else 0
         self._ip[K.IP_AIR_EMIT] = air.particles_per_step
         self._ip[K.IP_AIR_BOUNCES] = air.max_bounces
+
+    def _flat_layout(
+        self, rest: npt.NDArray[np.float64], spacing: float
+    ) -> npt.NDArray[np.float64]:
+        """A mesh's rest layout on the table. With the particle contact the layers of a garment
+        (laid out a few mm apart) are spread to the contact distance, so that they do not start
+        inside each other's reach (they would spring apart at ~10 m/s)."""
+        x = rest.copy()
+        top = float(x[:, 2].max())
+        if self.config.contact == "particle" and top > 0.0:
+            gap = max(self.config.thickness, self.config.particle_contact * spacing)
+            x[:, 2] *= max(1.0, 1.05 * gap / top)
+        x[:, 2] += self.config.table_offset
+        return x
+
+    def stretch_rest_lengths(self, c: int) -> npt.NDArray[np.float64]:
+        """Rest lengths (m) of cloth c's stretch constraints, in ``mesh.stretch`` order: the
+        pattern's edge lengths (with the particle contact, a seam edge spans the layers' gap)."""
+        self._cloth(c)
+        k0 = int(self.k_range[c, 0])
+        return self._crest[k0 : k0 + len(self.assets[c].mesh.stretch)].copy()
+
+    def flat_layout(self, c: int) -> npt.NDArray[np.float64]:
+        """(N_c, 3) cloth c laid flat on the table as built (its layers apart by the contact
+        distance); crumples start from it."""
+        mesh = self.assets[c].mesh
+        return self._flat_layout(mesh.rest, mesh.spacing)
 
     # ---------------------------------------------------------------- state
     @property
@@ -412,6 +454,8 @@ class ClothSim:
                 self.p_range,
                 self._excl_off,
                 self._excl,
+                self._pexcl_off,
+                self._pexcl,
                 self.pin_g,
                 self._pin_off,
                 self._grip_from,

@@ -39,6 +39,10 @@ from dataclasses import dataclass
 from shared.validation import check_range
 
 ALPHA_REF = 1e-3
+CONTACT_MODELS = {"triangle": 1, "particle": 2}
+"""Self-collision models and their codes in the kernels' ``IP_SELF_COLLISION``."""
+MARGINS = {"triangle": 1.0, "particle": 1.5}
+"""Each contact model's default Verlet margin (``SimConfig.margin``)."""
 
 
 def flex_stiffness_to_compliance(s: float) -> float:
@@ -89,14 +93,26 @@ class SimConfig:
     thickness: float = 0.008
     """Self-collision distance between a particle and another layer's triangle, in m; capped at
     0.45 x the particle spacing so that neighbouring triangles of one sheet never collide."""
-    collision_margin: float = 1.0
-    """Verlet margin of the self-collision candidate list, in collision thicknesses: pairs
-    within (1 + margin) thicknesses are tracked, and the list is rebuilt once particles have
-    moved half a margin away from the centre of the box of all their motions."""
+    collision_margin: float | None = None
+    """Verlet margin of the self-collision candidate list, in collision distances: pairs
+    within (1 + margin) distances are tracked, and the list is rebuilt once particles have
+    moved half a margin away from the centre of the box of all their motions. None: the
+    contact model's own (``margin``)."""
     table_offset: float = 0.003
     """Height of cloth particles resting on the table, in m (half a thick fabric)."""
     self_collision: bool = True
-    """Particle-triangle self-collision (with continuous side tracking: no pass-through)."""
+    """Self-collision on (the model: ``contact``)."""
+    contact: str = "triangle"
+    """Self-collision model. ``"triangle"``: particles against the other layers' triangles at
+    ``thickness``, with the side each particle is on tracked (layers 8 mm apart, no
+    pass-through). ``"particle"``: FleX's model (the paper's simulator), particles against
+    particles at ``particle_contact`` spacings (layers one spacing apart: 23 mm at 40 x 40
+    over 0.9 m); ~3x faster in the jet, coarser. See docs/simulator.md, "Contact models"."""
+    particle_contact: float = 1.0
+    """Contact distance of the ``"particle"`` model in particle spacings (at least
+    ``thickness``). A particle meeting a sheet in the middle of a grid square is 0.71 spacing
+    from its corners, so below ~0.72 one layer could slip through another's lattice; at 0.75
+    the layers interlock (a fold held in the jet does not open), at 1.0 it opens."""
     max_speed: float = 20.0
     """Particle speed cap in m/s (a guard against pathological inputs, far above real motion)."""
 
@@ -114,9 +130,24 @@ class SimConfig:
         check_range("SimConfig.friction", self.friction, lo=0.0, hi=5.0)
         check_range("SimConfig.self_friction", self.self_friction, lo=0.0, hi=5.0)
         check_range("SimConfig.thickness", self.thickness, lo=0.0005, hi=0.05)
-        check_range("SimConfig.collision_margin", self.collision_margin, lo=0.1, hi=10.0)
+        if self.collision_margin is not None:
+            check_range("SimConfig.collision_margin", self.collision_margin, lo=0.1, hi=10.0)
         check_range("SimConfig.table_offset", self.table_offset, lo=0.0, hi=0.05)
         check_range("SimConfig.max_speed", self.max_speed, lo=0.1, hi=1000.0)
+        if self.contact not in CONTACT_MODELS:
+            raise ValueError(
+                f"SimConfig.contact = {self.contact!r}: expected one of {list(CONTACT_MODELS)}"
+            )
+        check_range("SimConfig.particle_contact", self.particle_contact, lo=0.72, hi=2.0)
+
+    @property
+    def margin(self) -> float:
+        """The Verlet margin in use: ``collision_margin``, or the contact model's default
+        (1 for triangles; 1.5 for particles, whose list is cheap to hold but costly to rebuild,
+        measured fastest in the blow scene)."""
+        if self.collision_margin is not None:
+            return self.collision_margin
+        return MARGINS[self.contact]
 
     def compliances(self, spacing: float) -> tuple[float, float, float]:
         """(stretch, shear, bend) XPBD compliances in m/N for a cloth of particle ``spacing``."""

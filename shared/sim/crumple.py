@@ -43,17 +43,9 @@ class CrumpleReport:
 
 
 def _lay_flat(sim: ClothSim, c: int, yaw: float) -> None:
-    mesh = sim.assets[c].mesh
     cs, sn = math.cos(yaw), math.sin(yaw)
-    p = mesh.rest
-    x = np.stack(
-        [
-            cs * p[:, 0] - sn * p[:, 1],
-            sn * p[:, 0] + cs * p[:, 1],
-            p[:, 2] + sim.config.table_offset,
-        ],
-        axis=1,
-    )
+    p = sim.flat_layout(c)
+    x = np.stack([cs * p[:, 0] - sn * p[:, 1], sn * p[:, 0] + cs * p[:, 1], p[:, 2]], axis=1)
     for g in range(3):
         sim.release(c, g)
     sim.set_positions(c, x)

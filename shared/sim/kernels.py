@@ -9,8 +9,9 @@ owns particles ``p_range[c, 0]:p_range[c, 1]``, constraints ``k_range[c]`` and t
 Per frame: blower motion and the air stream (one swept pass per frame against the cloth's
 triangles, giving per-vertex forces held for the frame), then ``substeps`` XPBD substeps:
 gripper interpolation, explicit forces (gravity, air, user forces, drag through still air),
-one Gauss-Seidel pass over the distance constraints, particle-triangle self-collision against
-a Verlet candidate list (rebuilt when particles have moved half the margin), table contact with
+one Gauss-Seidel pass over the distance constraints, self-collision against a Verlet candidate
+list (rebuilt when particles have moved half the margin): particle-triangle pairs with their
+sides (``IP_SELF_COLLISION`` 1) or particle-particle pairs (2, FleX's model), table contact with
 Coulomb friction, velocity update.
 """
 
@@ -406,6 +407,142 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         xp[d, 2] += wd * bw * f * m2
 
 
+@nb.njit(cache=True)
+def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats):
+    """Candidate particle pairs (i, j) closer than ``radius``, not within two sheet edges.
+
+    Particles are counting-sorted into a dense grid of cells of ``radius`` (z fastest) and
+    their positions copied in that order; each particle reads the 3 x 3 columns of cells
+    around its own, three cells tall, and keeps the later particles within ``radius``.
+    """
+    p0, p1 = p_range[c, 0], p_range[c, 1]
+    np_ = p1 - p0
+    lo0 = lo1 = lo2 = 1e30
+    hi0 = hi1 = hi2 = -1e30
+    for i in range(p0, p1):
+        lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
+        lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
+        lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
+    cell = radius
+    while ((hi0 - lo0) / cell + 1) * ((hi1 - lo1) / cell + 1) * (
+        (hi2 - lo2) / cell + 1
+    ) > 8 * np_ + 4096:
+        cell *= 1.5
+    inv = 1.0 / cell
+    g0 = int((hi0 - lo0) * inv) + 1
+    g1 = int((hi1 - lo1) * inv) + 1
+    g2 = int((hi2 - lo2) * inv) + 1
+    ncell = g0 * g1 * g2
+    pcell = np.empty(np_, np.int64)
+    pstart = np.zeros(ncell + 1, np.int64)
+    for i in range(np_):
+        k = (
+            min(int((x[p0 + i, 0] - lo0) * inv), g0 - 1) * g1
+            + min(int((x[p0 + i, 1] - lo1) * inv), g1 - 1)
+        ) * g2 + min(int((x[p0 + i, 2] - lo2) * inv), g2 - 1)
+        pcell[i] = k
+        pstart[k + 1] += 1
+    for k in range(ncell):
+        pstart[k + 1] += pstart[k]
+    pfill = pstart[:-1].copy()
+    psorted = np.empty(np_, np.int64)
+    for i in range(np_):
+        q = pfill[pcell[i]]
+        psorted[q] = p0 + i
+        pfill[pcell[i]] += 1
+    sx = np.empty((np_, 3))
+    for q in range(np_):
+        i = psorted[q]
+        sx[q, 0], sx[q, 1], sx[q, 2] = x[i, 0], x[i, 1], x[i, 2]
+    cap = pair_p.shape[1]
+    n = 0
+    overflow = 0
+    r2 = radius * radius
+    mark = np.full(np_, -1, np.int64)  # mark[j - p0] == i: j is within two sheet edges of i
+    for q in range(np_):
+        i = psorted[q]
+        k = pcell[i - p0]
+        k2 = k % g2
+        k1 = (k // g2) % g1
+        k0 = k // (g1 * g2)
+        x0, x1, x2 = sx[q, 0], sx[q, 1], sx[q, 2]
+        for e in range(pexcl_off[i], pexcl_off[i + 1]):
+            mark[pexcl[e] - p0] = i
+        # Each pair once: the later particle in sorted order. Sorted slots run through the
+        # columns in order, so only the columns from this one on (and, in this one, the slots
+        # after q) can hold later particles.
+        for a0 in range(k0, min(k0 + 2, g0)):
+            for a1 in range(max(k1 - 1, 0), min(k1 + 2, g1)):
+                if a0 == k0 and a1 < k1:
+                    continue
+                kb = (a0 * g1 + a1) * g2
+                lo = pstart[kb + max(k2 - 1, 0)]
+                if a0 == k0 and a1 == k1:
+                    lo = q + 1
+                for m in range(lo, pstart[kb + min(k2 + 1, g2 - 1) + 1]):
+                    d0, d1, d2 = sx[m, 0] - x0, sx[m, 1] - x1, sx[m, 2] - x2
+                    if d0 * d0 + d1 * d1 + d2 * d2 < r2:
+                        j = psorted[m]
+                        if mark[j - p0] == i:
+                            continue  # within two sheet edges of i
+                        if n >= cap:
+                            overflow += 1
+                            continue
+                        pair_p[c, n] = i
+                        pair_t[c, n] = j
+                        n += 1
+    n_pairs[c] = n
+    stats[c, ST_REBUILDS] += 1
+    stats[c, ST_PAIRS] = n
+    stats[c, ST_OVERFLOW] += overflow
+
+
+@nb.njit(cache=True)
+def _solve_pp(c, x, xp, w, dist, mu, pair_p, pair_t, n_pairs):
+    """Particle contact: pairs closer than ``dist`` pushed apart along their line (mass
+    weighted), with Coulomb friction on their relative tangential motion this substep."""
+    for k in range(n_pairs[c]):
+        i = pair_p[c, k]
+        j = pair_t[c, k]
+        d0, d1, d2 = xp[i, 0] - xp[j, 0], xp[i, 1] - xp[j, 1], xp[i, 2] - xp[j, 2]
+        l2 = d0 * d0 + d1 * d1 + d2 * d2
+        if l2 >= dist * dist or l2 < 1e-24:
+            continue
+        wi, wj = w[i], w[j]
+        ws = wi + wj
+        if ws <= 0.0:
+            continue
+        ln = math.sqrt(l2)
+        pen = dist - ln
+        n0, n1, n2 = d0 / ln, d1 / ln, d2 / ln
+        lam = pen / ws
+        xp[i, 0] += wi * lam * n0
+        xp[i, 1] += wi * lam * n1
+        xp[i, 2] += wi * lam * n2
+        xp[j, 0] -= wj * lam * n0
+        xp[j, 1] -= wj * lam * n1
+        xp[j, 2] -= wj * lam * n2
+        if mu <= 0.0:
+            continue
+        m0 = (xp[i, 0] - x[i, 0]) - (xp[j, 0] - x[j, 0])
+        m1 = (xp[i, 1] - x[i, 1]) - (xp[j, 1] - x[j, 1])
+        m2 = (xp[i, 2] - x[i, 2]) - (xp[j, 2] - x[j, 2])
+        mn = m0 * n0 + m1 * n1 + m2 * n2
+        m0 -= mn * n0
+        m1 -= mn * n1
+        m2 -= mn * n2
+        lt = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if lt <= 1e-15:
+            continue
+        f = min(1.0, mu * pen / lt) / ws
+        xp[i, 0] -= wi * f * m0
+        xp[i, 1] -= wi * f * m1
+        xp[i, 2] -= wi * f * m2
+        xp[j, 0] += wj * f * m0
+        xp[j, 1] += wj * f * m1
+        xp[j, 2] += wj * f * m2
+
+
 # --------------------------------------------------------------------------------------------
 # Air: particles that carry momentum, swept against the cloth's triangles and the table.
 # --------------------------------------------------------------------------------------------
@@ -692,6 +829,8 @@ def _step_cloth(
     p_range,
     excl_off,
     excl,
+    pexcl_off,
+    pexcl,
     pin_g,
     pin_off,
     grip_from,
@@ -821,6 +960,13 @@ def _step_cloth(
                     if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
                         rebuild[c] = True
                         break
+            if rebuild[c] and ip[IP_SELF_COLLISION] == 2:
+                _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats)
+                for i in range(p0, p1):
+                    x_build[i, 0] = x[i, 0]
+                    x_build[i, 1] = x[i, 1]
+                    x_build[i, 2] = x[i, 2]
+                rebuild[c] = False
             if rebuild[c]:
                 _rebuild_pairs(
                     c,
@@ -888,7 +1034,9 @@ def _step_cloth(
                 xp[j, 0] += wj * dl * d0
                 xp[j, 1] += wj * dl * d1
                 xp[j, 2] += wj * dl * d2
-            if ip[IP_SELF_COLLISION]:
+            if ip[IP_SELF_COLLISION] == 2:
+                _solve_pp(c, x, xp, w, thick, mu_self, pair_p, pair_t, n_pairs)
+            elif ip[IP_SELF_COLLISION]:
                 _solve_self_collision(
                     c, x, xp, w, tri, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
                 )
@@ -935,6 +1083,8 @@ def step_batch(
     p_range,
     excl_off,
     excl,
+    pexcl_off,
+    pexcl,
     pin_g,
     pin_off,
     grip_from,
@@ -982,6 +1132,8 @@ def step_batch(
                 p_range,
                 excl_off,
                 excl,
+                pexcl_off,
+                pexcl,
                 pin_g,
                 pin_off,
                 grip_from,

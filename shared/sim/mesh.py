@@ -130,6 +130,32 @@ class ClothMesh:
         np.cumsum(counts, out=offsets[1:])
         return offsets, both[:, 1].astype(np.int32)
 
+    def particle_exclusions(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """CSR (offsets (N+1,), sorted indices) of the particles that never collide with each
+        particle in the particle contact model: those at most two stretch/shear edges away
+        (they touch it through the sheet; at a seam, the front and back particles beside a
+        shared seam particle)."""
+        off, idx = self.neighbours()
+        off = off.astype(np.int64)
+        idx = idx.astype(np.int64)
+        n = self.num_particles
+        deg = np.diff(off)
+        src = np.repeat(np.arange(n), deg)  # one-hop edges (src, idx)
+        # Two hops: every edge (i, j) expanded by j's neighbours.
+        reps = deg[idx]
+        i2 = np.repeat(src, reps)
+        starts = np.repeat(off[idx], reps)
+        within = np.arange(len(i2)) - np.repeat(np.cumsum(reps) - reps, reps)
+        k2 = idx[starts + within]
+        a = np.concatenate([src, i2])
+        b = np.concatenate([idx, k2])
+        keep = a != b
+        key = np.unique(a[keep] * n + b[keep])
+        a, b = key // n, key % n
+        offsets = np.zeros(n + 1, np.int64)
+        np.cumsum(np.bincount(a, minlength=n), out=offsets[1:])
+        return offsets, b.astype(np.int64)
+
     def collision_exclusions(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
         """CSR (offsets (T+1,), indices) of the particles that never collide with each triangle:
         its vertices and their stretch and shear neighbours (they touch it through the sheet)."""

@@ -27,7 +27,7 @@ def edge_strain(sim: ClothSim, c: int = 0, tension_only: bool = False) -> np.nda
     mesh = sim.assets[c].mesh
     x = sim.positions(c)
     d = np.linalg.norm(x[mesh.stretch[:, 0]] - x[mesh.stretch[:, 1]], axis=1)
-    e = d / mesh.rest_lengths(mesh.stretch) - 1.0
+    e = d / sim.stretch_rest_lengths(c) - 1.0
     return np.maximum(e, 0.0) if tension_only else np.abs(e)
 
 
@@ -66,30 +66,36 @@ def test_flat_drop_settles_flat() -> None:
         assert sim.kinetic_speed(c) < 0.05
 
 
-def test_cloth_falling_onto_itself_does_not_interpenetrate() -> None:
+CONTACTS = ["triangle", "particle"]
+
+
+@pytest.mark.parametrize("contact", CONTACTS)
+def test_cloth_falling_onto_itself_does_not_interpenetrate(contact: str) -> None:
     a = rectangle(0.6, 0.6, resolution=30)
-    thick = ClothSim([a]).thickness[0]
+    thick = ClothSim([a], SimConfig(contact=contact)).thickness[0]
     counts = {}
     for collide in (True, False):
-        sim = ClothSim([a], SimConfig(self_collision=collide))
+        sim = ClothSim([a], SimConfig(self_collision=collide, contact=contact))
         crumple(sim, [5])
         counts[collide] = close_pairs(sim, 0, 0.5 * thick)
     assert counts[True] == 0
     assert counts[False] > 5  # the check would see it: without self-collision layers overlap
 
 
-def test_same_seed_same_positions_bit_for_bit() -> None:
+@pytest.mark.parametrize("contact", CONTACTS)
+def test_same_seed_same_positions_bit_for_bit(contact: str) -> None:
     a, b = rectangle(0.5, 0.4, resolution=24), tshirt(2, resolution=24)
-    alone = ClothSim([b], seeds=[7])
+    cfg = SimConfig(contact=contact)
+    alone = ClothSim([b], cfg, seeds=[7])
     crumple(alone, [7])
-    batch = ClothSim([a, b], seeds=[3, 7])
+    batch = ClothSim([a, b], cfg, seeds=[3, 7])
     crumple(batch, [3, 7])
-    again = ClothSim([a, b], seeds=[3, 7])
+    again = ClothSim([a, b], cfg, seeds=[3, 7])
     crumple(again, [3, 7])
     assert np.array_equal(batch.positions(0), again.positions(0))
     assert np.array_equal(batch.positions(1), again.positions(1))
     assert np.array_equal(alone.positions(0), batch.positions(1))  # the batch does not matter
-    other = ClothSim([b], seeds=[8])
+    other = ClothSim([b], cfg, seeds=[8])
     crumple(other, [8])
     assert not np.allclose(other.positions(0), alone.positions(0))
 
@@ -139,8 +145,8 @@ def test_a_grasp_through_touching_layers_stays_calm() -> None:
     assert max(speeds) < 3.0  # m/s; lifted at 0.5 m/s, it swings at ~1 m/s at most
 
 
-def _blow_half_folded(yaw: float) -> tuple[float, float]:
-    sim = ClothSim([rectangle(0.9, 0.9, resolution=40)])
+def _blow_half_folded(yaw: float, contact: str = "triangle") -> tuple[float, float]:
+    sim = ClothSim([rectangle(0.9, 0.9, resolution=40)], SimConfig(contact=contact))
     scenes.fold_in_half(sim, 0)
     scenes.hold_near_edge(sim, 0, height=0.10, width=0.82)
     before = coverage(sim)
@@ -155,15 +161,38 @@ def _blow_half_folded(yaw: float) -> tuple[float, float]:
     return before, coverage(sim)
 
 
-def test_blower_unfolds_a_half_folded_cloth() -> None:
-    before, after = _blow_half_folded(yaw=0.0)
+@pytest.mark.parametrize("contact", CONTACTS)
+def test_blower_unfolds_a_half_folded_cloth(contact: str) -> None:
+    before, after = _blow_half_folded(yaw=0.0, contact=contact)
     assert before < 0.55
     assert after > before + 0.12
 
 
-def test_blower_aimed_away_does_nothing() -> None:
-    before, after = _blow_half_folded(yaw=math.pi)
+@pytest.mark.parametrize("contact", CONTACTS)
+def test_blower_aimed_away_does_nothing(contact: str) -> None:
+    before, after = _blow_half_folded(yaw=math.pi, contact=contact)
     assert abs(after - before) < 0.03
+
+
+@pytest.mark.parametrize("contact", [*CONTACTS, "off"])
+def test_a_folded_cloth_pressed_hard_keeps_its_layers_apart(contact: str) -> None:
+    """The top layer of a folded cloth pushed down at 30 g for half a second stays on the bottom
+    layer, never through it to the table (and without self-collision it does go through)."""
+    cfg = SimConfig(
+        self_collision=contact != "off", contact="triangle" if contact == "off" else contact
+    )
+    sim = ClothSim([rectangle(0.5, 0.5, resolution=24)], cfg)
+    scenes.fold_in_half(sim, 0)
+    top = sim.assets[0].mesh.pattern[:, 1] > 0.05  # the folded-over half, off the crease
+    sim.f_ext[: len(top)][top, 2] = -30.0 * 9.81 * sim.mass[: len(top)][top]
+    sim.step(50)
+    z = sim.positions(0)[:, 2] - sim.config.table_offset
+    lowest = float(z[top].min())
+    if contact == "off":
+        assert lowest < 0.002  # through the bottom layer onto the table
+    else:
+        assert lowest > 0.5 * float(sim.thickness[0])
+        assert np.abs(sim.velocities(0)).max() < 1.0  # pressed flat and calm, not jittering
 
 
 def _jet_force(distance: float, tilt_deg: float = 0.0, speed: float = 5.0, frames: int = 60):
@@ -209,10 +238,11 @@ def test_fast_air_cannot_pass_through_the_cloth() -> None:
     assert force[1] == pytest.approx(1.0, rel=0.2)
 
 
+@pytest.mark.parametrize("contact", CONTACTS)
 @pytest.mark.parametrize("make", [tshirt, dress])
-def test_garment_layers_stay_sewn_after_a_crumple(make) -> None:
+def test_garment_layers_stay_sewn_after_a_crumple(make, contact: str) -> None:
     asset = make(4, resolution=32)
-    sim = ClothSim([asset])
+    sim = ClothSim([asset], SimConfig(contact=contact))
     crumple(sim, [4])
     mesh = asset.mesh
     strain = edge_strain(sim, tension_only=True)
@@ -236,6 +266,21 @@ def test_garment_layers_stay_sewn_after_a_crumple(make) -> None:
     garment = np.linalg.norm(np.ptp(mesh.pattern, axis=0))
     assert np.median(sep) < 0.5 * garment
     assert close_pairs(sim, 0, 0.5 * sim.thickness[0]) == 0
+
+
+@pytest.mark.parametrize("contact", CONTACTS)
+@pytest.mark.parametrize("make", [tshirt, dress])
+def test_a_flat_garment_lies_still(make, contact: str) -> None:
+    """A garment as built lies flat and still: its layers start apart by the contact distance
+    (with the particle model they used to start 8 mm apart, inside each other's reach, and
+    sprang up at 8-11 m/s, half a metre high)."""
+    sim = ClothSim([make(4, resolution=32)], SimConfig(contact=contact))
+    top = []
+    for _ in range(30):
+        sim.step()
+        top.append(float(np.linalg.norm(sim.velocities(0), axis=1).max()))
+    assert max(top) < 1.0  # m/s
+    assert sim.positions(0)[:, 2].max() < 2.0 * float(sim.thickness[0]) + 0.01
 
 
 def test_fine_cloth_in_the_jet_stays_calm() -> None:
@@ -286,12 +331,12 @@ def test_self_collision_candidates_are_exactly_the_pairs_within_reach() -> None:
     thicknesses of a crumpled, folded cloth and no other, each with the side it is on."""
     from shared.sim import kernels as K
 
-    sim = ClothSim([rectangle(0.5, 0.5, resolution=20)], seeds=[3])
+    sim = ClothSim([rectangle(0.5, 0.5, resolution=20)], SimConfig(contact="triangle"), seeds=[3])
     scenes.fold_in_half(sim, 0, settle_frames=0)
     rng = np.random.default_rng(0)
     sim.set_positions(0, sim.positions(0) + rng.normal(0.0, 0.004, sim.positions(0).shape))
     sim.step(40)  # falls and crumples onto itself: contacts in many orientations
-    radius = float(sim.thickness[0]) * (1.0 + sim.config.collision_margin)
+    radius = float(sim.thickness[0]) * (1.0 + sim.config.margin)
     args = (0, sim.x, sim.tri, sim.t_range, sim.p_range, sim._excl_off, sim._excl, radius)
     K._rebuild_pairs(*args, sim._pair_p, sim._pair_t, sim._pair_side, sim._n_pairs, sim.stats)
     n = int(sim._n_pairs[0])
@@ -307,3 +352,37 @@ def test_self_collision_candidates_are_exactly_the_pairs_within_reach() -> None:
         s = float(np.dot(sim.x[i] - sim.x[a], nrm))
         if abs(s) > 1e-12:
             assert sim._pair_side[0, k] == (1.0 if s >= 0 else -1.0)
+
+
+def test_particle_contact_candidates_are_exactly_the_pairs_within_reach() -> None:
+    """The particle model's broad phase finds every particle pair within (1 + margin) contact
+    distances on a crumpled fold but those within two sheet edges, once each, and no other."""
+    from shared.sim import kernels as K
+
+    sim = ClothSim([rectangle(0.5, 0.5, resolution=20)], SimConfig(contact="particle"), seeds=[3])
+    scenes.fold_in_half(sim, 0, settle_frames=0)
+    rng = np.random.default_rng(0)
+    sim.set_positions(0, sim.positions(0) + rng.normal(0.0, 0.004, sim.positions(0).shape))
+    sim.step(40)
+    radius = float(sim.thickness[0]) * (1.0 + sim.config.margin)
+    K._rebuild_pp(
+        0, sim.x, sim.p_range, sim._pexcl_off, sim._pexcl, radius,
+        sim._pair_p, sim._pair_t, sim._n_pairs, sim.stats,
+    )  # fmt: skip
+    n = int(sim._n_pairs[0])
+    found = [tuple(sorted(p)) for p in zip(sim._pair_p[0, :n], sim._pair_t[0, :n], strict=True)]
+    assert len(found) == len(set(found))  # no pair twice
+    x = sim.positions(0)
+    mesh = sim.assets[0].mesh
+    adj = [set() for _ in range(len(x))]
+    for i, j in np.concatenate([mesh.stretch, mesh.shear]):
+        adj[i].add(int(j))
+        adj[j].add(int(i))
+    d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    want = set()
+    for i, j in zip(*np.nonzero(np.triu(d < radius, 1)), strict=True):
+        two_hops = adj[i] | {k for r in adj[i] for k in adj[r]}
+        if int(j) not in two_hops:
+            want.add((int(i), int(j)))
+    assert len(want) > 200
+    assert set(map(lambda p: (int(p[0]), int(p[1])), found)) == want

@@ -24,6 +24,12 @@ def sim() -> ClothSim:
         (lambda: SimConfig(substeps=0), "SimConfig.substeps", "0"),
         (lambda: SimConfig(dt=float("nan")), "SimConfig.dt", "nan"),
         (lambda: SimConfig(bending_rigidity=-1.0), "SimConfig.bending_rigidity", "-1.0"),
+        (lambda: SimConfig(contact="sphere"), "SimConfig.contact", "'sphere'"),
+        (
+            lambda: SimConfig(contact="particle", particle_contact=0.5),
+            "SimConfig.particle_contact",
+            "0.5",
+        ),
         (lambda: AirConfig(thrust_n=-2.0), "AirConfig.thrust_n", "-2.0"),
         (lambda: AirConfig(exit_speed=float("inf")), "AirConfig.exit_speed", "inf"),
         (lambda: RenderConfig(resolution=8), "RenderConfig.resolution", "8"),
