@@ -34,6 +34,7 @@ def _demo(args: argparse.Namespace) -> int:
         resolution=args.resolution,
         thrust_n=args.thrust,
         gif=not args.no_gif,
+        contact=args.contact,
     )
     result = run_demo(cfg, progress=not args.quiet)
     print(json.dumps(result.summary(), indent=2))
@@ -55,6 +56,7 @@ def _eval(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint,
         max_steps=args.max_steps,
         rerun=_rerun(args),
+        contact=args.contact,
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
@@ -84,6 +86,7 @@ def _train(args: argparse.Namespace) -> int:
         init=args.init,
         init_blow=args.init_blow,
         learner=_learner_config(args),
+        contact=args.contact,
     )
     summary = train_in_process(cfg, progress=not args.quiet)
     print(json.dumps(summary, indent=2))
@@ -149,6 +152,7 @@ def _actor(args: argparse.Namespace) -> int:
         blocks=args.blocks,
         keep_sent=args.keep_sent,
         rerun=_rerun(args),
+        contact=args.contact,
     )
     stats = run_actor(cfg, log=lambda s: print(s, flush=True))
     print(json.dumps(stats), flush=True)
@@ -206,6 +210,7 @@ def _launch(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         resume=args.resume,
         rerun=_rerun(args),
+        contact=args.contact,
     )
     return launch(cfg, progress=not args.quiet)
 
@@ -256,18 +261,19 @@ def _mcap(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_episode() -> dict[str, object]:
+def _bench_episode(contact: str = "triangle") -> dict[str, object]:
     import cProfile
     import pstats
     import time
 
     from shared.env.methods import TEST_SEED0, run_episode
 
-    run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0, max_steps=1)  # compile, warm
+    # Compile and warm up.
+    run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0, max_steps=1, contact=contact)
     prof = cProfile.Profile()
     c0 = time.process_time()
     prof.enable()
-    ep = run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0 + 1)
+    ep = run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0 + 1, contact=contact)
     prof.disable()
     cpu = time.process_time() - c0
     stats = pstats.Stats(prof)
@@ -282,6 +288,7 @@ def _bench_episode() -> dict[str, object]:
     return {
         "method": "dextairity-fixed",
         "task": "xlarge-rect",
+        "contact": contact,
         "interaction_steps": len(ep.coverage) - 1,
         "cpu_s_per_episode": cpu,
         "split_cpu_s": split,
@@ -316,25 +323,40 @@ def _bench(args: argparse.Namespace) -> int:
         import numba
 
         numba.set_num_threads(1)
-        r = _bench_episode()
+        # Both contact models side by side in one run; the first (the default) is the
+        # headline and its fields stay at the top level.
+        runs = [_bench_episode(c) for c in args.contact or ["triangle", "particle"]]
+        r = dict(runs[0])
+        for other in runs[1:]:
+            r[other["contact"]] = other
+            other["cpu_ratio_vs_" + runs[0]["contact"]] = (
+                runs[0]["cpu_s_per_episode"] / other["cpu_s_per_episode"]
+            )
         if args.json:
             print(json.dumps(r, indent=2))
         else:
-            s = r["split_cpu_s"]
-            print(
-                f"one {r['interaction_steps']}-step dextairity-fixed episode on xlarge-rect, one "
-                f"core: {r['cpu_s_per_episode']:.1f} CPU-s (physics {s['physics']:.1f}, "
-                f"rendering {s['rendering']:.1f}, kinematics {s['kinematics']:.1f}, other "
-                f"{r['other_cpu_s']:.1f}); robot time {r['robot_s_per_episode']:.1f} s; goal "
-                f"<= 15 CPU-s: {'met' if r['met'] else 'NOT met'}"
-            )
+            for e in runs:
+                s = e["split_cpu_s"]
+                print(
+                    f"one {e['interaction_steps']}-step dextairity-fixed episode on xlarge-rect, "
+                    f"{e['contact']} contact, one core: {e['cpu_s_per_episode']:.1f} CPU-s "
+                    f"(physics {s['physics']:.1f}, rendering {s['rendering']:.1f}, kinematics "
+                    f"{s['kinematics']:.1f}, other {e['other_cpu_s']:.1f}); robot time "
+                    f"{e['robot_s_per_episode']:.1f} s; final coverage {e['coverage'][-1]:.2f}; "
+                    f"goal <= 15 CPU-s: {'met' if e['met'] else 'NOT met'}"
+                )
         return 0
     if args.target == "sim":
         from shared.sim.bench import BenchConfig, format_report, run_sim_bench
 
         res = tuple(args.resolution) if args.resolution else BenchConfig.resolutions
         report = run_sim_bench(
-            BenchConfig(resolutions=res, quick=args.quick, pybullet=not args.no_pybullet),
+            BenchConfig(
+                resolutions=res,
+                quick=args.quick,
+                pybullet=not args.no_pybullet,
+                contacts=tuple(args.contact or BenchConfig.contacts),
+            ),
             progress=not args.json,
         )
         print(json.dumps(report, indent=2) if args.json else format_report(report))
@@ -366,6 +388,18 @@ def _rerun_arg(p: argparse.ArgumentParser) -> None:
         metavar="MODE",
         help="stream to Rerun while running: spawn (a native viewer), connect [ADDR] (default "
         "rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd",
+    )
+
+
+def _contact_arg(p: argparse.ArgumentParser) -> None:
+    from shared.sim.config import CONTACT_MODELS
+
+    p.add_argument(
+        "--contact",
+        default="triangle",
+        choices=list(CONTACT_MODELS),
+        help="the simulator's self-collision model: triangle (default: layers 8 mm apart) or "
+        "particle (FleX's, about 3x faster, layers one particle spacing apart)",
     )
 
 
@@ -413,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--no-gif", action="store_true", help="write PNG frames only")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    _contact_arg(demo)
     demo.set_defaults(func=_demo)
 
     from shared.env.methods import METHODS
@@ -437,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a training run (or its checkpoint/): the method it trained acts with its networks",
     )
     ev.add_argument("--max-steps", type=int, default=5, help="interaction steps (default 5)")
+    _contact_arg(ev)
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _rerun_arg(ev)
     ev.set_defaults(func=_eval)
@@ -469,6 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init-blow", default=None, help="take the blow network from here")
     _net_args(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    _contact_arg(tr)
     tr.set_defaults(func=_train)
 
     ln = sub.add_parser(
@@ -508,6 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--envs", type=int, default=1, help="environments: K actor processes ID-0 .. ID-(K-1)"
     )
     _rerun_arg(ac)
+    _contact_arg(ac)
     ac.set_defaults(func=_actor)
 
     la = sub.add_parser(
@@ -527,6 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
     la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
     la.add_argument("--quiet", action="store_true", help="no progress bar")
+    _contact_arg(la)
     _rerun_arg(la)
     la.set_defaults(func=_launch)
 
@@ -602,6 +641,15 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         action="append",
         help="cloth resolution to measure (repeatable; default 40 and 64)",
+    )
+    from shared.sim.config import CONTACT_MODELS
+
+    bench.add_argument(
+        "--contact",
+        action="append",
+        choices=list(CONTACT_MODELS),
+        help="sim, episode: self-collision model to measure (repeatable; default both, side by "
+        "side, the first the headline)",
     )
     bench.set_defaults(func=_bench)
     return parser

@@ -43,6 +43,7 @@ from shared.schema.messages import (
     encode_transition,
 )
 from shared.sim.catalog import ASSET_KINDS
+from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import LiveRerun, RerunTarget
 from shared.viz.views import encode_step
@@ -77,6 +78,8 @@ class ActorConfig:
     """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
     rerun: RerunTarget | None = None
     """Stream this actor's views to Rerun (see shared.viz.live)."""
+    contact: str = "triangle"
+    """The simulator's self-collision model (SimConfig.contact)."""
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
@@ -86,6 +89,7 @@ class ActorConfig:
             raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
         check_range("seed", self.seed, lo=0, hi=TEST_SEED0 - 1)
         check_range("resolution", self.resolution, lo=16, hi=200)
+        SimConfig(contact=self.contact)  # validates the name
 
 
 @dataclass
@@ -229,7 +233,15 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
             if seed >= TEST_SEED0:
                 raise ValueError(f"actor seed {seed} reached the held-out test seeds")
             res = run_episode(
-                cfg.method, cfg.task, seed, cfg.resolution, cfg.max_steps, policy, emit, show
+                cfg.method,
+                cfg.task,
+                seed,
+                cfg.resolution,
+                cfg.max_steps,
+                policy,
+                emit,
+                show,
+                contact=cfg.contact,
             )
             end = encode_episode_end(
                 hdr.next(),

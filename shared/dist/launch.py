@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from shared.learn.policy import check_stage
 from shared.schema.messages import check_id
+from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
 
@@ -52,9 +53,12 @@ class LaunchConfig:
     resume: bool = False
     extra_learner_args: tuple[str, ...] = ()
     rerun: RerunTarget | None = None
+    contact: str = "triangle"
+    """The simulator's self-collision model (SimConfig.contact)."""
 
     def __post_init__(self) -> None:
         check_range("actors", self.actors, lo=1, hi=256)
+        SimConfig(contact=self.contact)  # validates the name
         check_id("run", self.run)
         check_stage(self.method, self.stage)
         if self.episodes is not None:
@@ -140,6 +144,7 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
             "actor", *common, "--connect", endpoint, "--task", cfg.task, "--method", cfg.method,
             "--stage", cfg.stage, "--id", f"actor-{k}", "--seed", str(k * ACTOR_SEED_STRIDE),
             "--resolution", str(cfg.resolution), "--max-steps", str(cfg.max_steps),
+            "--contact", cfg.contact,
         )
         f = (logs / f"actor-{k}.log").open("a")
         actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))

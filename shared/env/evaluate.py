@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from shared.env.methods import MAX_STEPS, TEST_SEED0, check_method, run_episode
 from shared.sim.catalog import ASSET_KINDS
+from shared.sim.config import SimConfig
 from shared.validation import check_range
 
 
@@ -47,6 +48,8 @@ class EvalConfig:
     """Interaction steps per episode (the paper: 5)."""
     rerun: object | None = None
     """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
+    contact: str = "triangle"
+    """The simulator's self-collision model (SimConfig.contact)."""
 
     def learned_method(self) -> str | None:
         """The method the checkpoint trained (None without one)."""
@@ -73,6 +76,7 @@ class EvalConfig:
         check_range("workers", self.workers, lo=1, hi=256)
         check_range("resolution", self.resolution, lo=16, hi=200)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        SimConfig(contact=self.contact)  # validates the name
 
 
 def _init_worker() -> None:
@@ -94,6 +98,7 @@ def _job(
     checkpoint: str | None = None,
     episode: int | None = None,
     max_steps: int = MAX_STEPS,
+    contact: str = "triangle",
 ) -> dict[str, object]:
     """One episode; with ``episode`` (its number in the run), also its step views and end as
     message payloads (keys ``_views``, ``_end``) for a viewer."""
@@ -113,6 +118,7 @@ def _job(
         max_steps,
         policy=policy,
         on_step=steps.append if episode is not None else None,
+        contact=contact,
     )
     out = res.to_dict()
     if episode is not None:
@@ -177,7 +183,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict[str, object]], path: Path) -> None:
+def plot(rows: list[dict[str, object]], path: Path, contact: str = "triangle") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -190,7 +196,9 @@ def plot(rows: list[dict[str, object]], path: Path) -> None:
     ax.set_xlabel("interaction step")
     ax.set_ylabel("coverage (%)")
     ax.set_ylim(0, 105)
-    ax.set_title(f"{rows[0]['task']}: coverage vs steps ({rows[0]['episodes']} episodes)")
+    ax.set_title(
+        f"{rows[0]['task']}: coverage vs steps ({rows[0]['episodes']} episodes, {contact} contact)"
+    )
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -211,6 +219,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
             cfg.checkpoint if m == learned else None,
             k if cfg.rerun else None,
             cfg.max_steps,
+            cfg.contact,
         )
         for m in cfg.methods
         for k in range(cfg.episodes)
@@ -249,5 +258,5 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     (out / "results.json").write_text(
         json.dumps({"config": asdict(cfg), "results": rows}, indent=2)
     )
-    plot(rows, out / "coverage.png")
+    plot(rows, out / "coverage.png", cfg.contact)
     return rows

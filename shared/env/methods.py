@@ -39,6 +39,7 @@ from shared.env.unfold import (
     grasp_action,
 )
 from shared.sim.cloth import SimulationDiverged
+from shared.sim.config import SimConfig
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
 TEST_SEED0 = 1_000_000
@@ -256,16 +257,18 @@ def run_episode(
     policy: Policy | None = None,
     on_transition: Transition | None = None,
     on_step: StepViewer | None = None,
+    contact: str = "triangle",
 ) -> EpisodeResult:
     """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
     policy unless ``policy`` is given; ``on_transition`` sees every labelled action and
-    ``on_step`` every primitive (for viewers), both once its step is over."""
+    ``on_step`` every primitive (for viewers), both once its step is over. ``contact``: the
+    simulator's self-collision model (SimConfig.contact)."""
     check_method(method, learned=policy is not None)
     policy = policy or HeuristicPolicy(method)
     emit = on_transition or (lambda *a: None)
     show = on_step or (lambda s: None)
     c0 = time.process_time()
-    env = UnfoldEnv(task, seed=seed, resolution=resolution)
+    env = UnfoldEnv(task, seed=seed, resolution=resolution, sim_config=SimConfig(contact=contact))
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)
     out.coverage.append(env.reset().coverage)

@@ -39,6 +39,7 @@ from shared.schema.messages import (
     encode_transition,
 )
 from shared.sim.catalog import ASSET_KINDS
+from shared.sim.config import SimConfig
 from shared.validation import check_range
 
 
@@ -61,6 +62,8 @@ class TrainConfig:
     init_blow: str | None = None
     """A checkpoint to take the blow network from (overrides ``init`` for it)."""
     learner: LearnerConfig | None = None
+    contact: str = "triangle"
+    """The simulator's self-collision model (SimConfig.contact)."""
 
     def __post_init__(self) -> None:
         if self.task not in ASSET_KINDS:
@@ -73,6 +76,7 @@ class TrainConfig:
                 f"the held-out test seeds ({TEST_SEED0})"
             )
         check_range("resolution", self.resolution, lo=16, hi=200)
+        SimConfig(contact=self.contact)  # validates the name
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
 
@@ -117,6 +121,7 @@ class InProcessActor:
             policy=policy,
             on_transition=lambda *t: samples.extend(policy.samples(*t)),
             on_step=steps.append,
+            contact=cfg.contact,
         )
         return res, samples, {n: eps[n] for n in policy.active}, steps
 

@@ -13,7 +13,9 @@ and the batch rate (cloth-seconds simulated per wall second) for a batch of 4 on
 cores. Side by side, the same drop-and-settle scene (flat cloth released 10 cm above the
 table) in our simulator and in PyBullet's soft body at equal resolution, and the ratio (goal:
 >= 10x). And the kernels' compile time: first compile into an empty cache, and a second process
-starting from that cache.
+starting from that cache. The blow scene runs once per self-collision model
+(``BenchConfig.contacts``: the default triangle model, keyed ``40x40``, and the particle model,
+keyed ``40x40-particle`` with its ``speedup_vs_triangle``); the goal is checked for each.
 """
 
 from __future__ import annotations
@@ -56,12 +58,15 @@ class BenchConfig:
     """Measure the kernels' compile time in fresh processes."""
     quick: bool = False
     """Shorter runs and no compile timing: noisier numbers, for smoke tests."""
+    contacts: tuple[str, ...] = ("triangle", "particle")
+    """Self-collision models timed in the blow scene, side by side (the first is the one the
+    drop-and-settle comparison and the goal use: the default)."""
 
 
-def _blow_scene(res: int, n: int = 1) -> ClothSim:
+def _blow_scene(res: int, n: int = 1, contact: str = "triangle") -> ClothSim:
     sim = ClothSim(
         [rectangle(0.9, 0.9, resolution=res) for _ in range(n)],
-        SimConfig(),
+        SimConfig(contact=contact),
         AirConfig(),
         seeds=list(range(n)),
     )
@@ -112,12 +117,41 @@ def _compile_times() -> dict[str, float]:
     return out
 
 
+def _blow_entry(res: int, contact: str, frames: int, n_batch: int, threads: int, bar) -> dict:
+    numba.set_num_threads(1)
+    sim = _blow_scene(res, contact=contact)
+    sim.stats[:] = 0
+    cpu, _ = _time_frames(sim, frames)
+    entry: dict[str, object] = {
+        "contact": contact,
+        "particles": int(sim.positions(0).shape[0]),
+        "collision_distance_m": float(sim.thickness[0]),
+        "ms_per_step": 1e3 * cpu / frames,
+        "cpu_s_per_sim_s": cpu / (frames * sim.config.dt),
+        "collision_rebuilds_per_step": float(sim.stats[0, 0]) / frames,
+        "collision_pairs": int(sim.stats[0, 1]),
+        "air_particles": int(sim.stats[0, 3]),
+    }
+    bar.update(1)
+    batch = _blow_scene(res, n_batch, contact)
+    rates = {}
+    for n_threads in sorted({1, min(2, threads)}):
+        numba.set_num_threads(n_threads)
+        _, wall = _time_frames(batch, frames)
+        rates[n_threads] = n_batch * frames * batch.config.dt / wall
+    entry["batch_cloth_sim_s_per_wall_s_1_core"] = rates[1]
+    entry[f"batch_cloth_sim_s_per_wall_s_{max(rates)}_cores"] = rates[max(rates)]
+    entry["batch_parallel_speedup"] = rates[max(rates)] / rates[1]
+    bar.update(1)
+    return entry
+
+
 def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict[str, object]:
     """Run the benchmark; returns the report (see the module docstring)."""
     cfg = cfg or BenchConfig()
     frames = 50 if cfg.quick else cfg.blow_frames
     threads = numba.get_num_threads()
-    jobs = len(cfg.resolutions) * (4 if cfg.pybullet else 3) + (
+    jobs = len(cfg.resolutions) * (2 * len(cfg.contacts) + (2 if cfg.pybullet else 1)) + (
         0 if cfg.quick or not cfg.compile_times else 1
     )
     bar = tqdm(total=jobs, desc="bench sim", unit="job", disable=not progress, leave=False)
@@ -125,30 +159,9 @@ def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict
     try:
         for res in cfg.resolutions:
             name = f"{res}x{res}"
-            numba.set_num_threads(1)
-            sim = _blow_scene(res)
-            sim.stats[:] = 0
-            cpu, _ = _time_frames(sim, frames)
-            entry: dict[str, float] = {
-                "particles": int(sim.positions(0).shape[0]),
-                "ms_per_step": 1e3 * cpu / frames,
-                "cpu_s_per_sim_s": cpu / (frames * sim.config.dt),
-                "collision_rebuilds_per_step": float(sim.stats[0, 0]) / frames,
-                "collision_pairs": int(sim.stats[0, 1]),
-                "air_particles": int(sim.stats[0, 3]),
-            }
-            bar.update(1)
-            batch = _blow_scene(res, cfg.batch)
-            rates = {}
-            for n_threads in sorted({1, min(2, threads)}):
-                numba.set_num_threads(n_threads)
-                _, wall = _time_frames(batch, frames)
-                rates[n_threads] = cfg.batch * frames * batch.config.dt / wall
-            entry["batch_cloth_sim_s_per_wall_s_1_core"] = rates[1]
-            entry[f"batch_cloth_sim_s_per_wall_s_{max(rates)}_cores"] = rates[max(rates)]
-            entry["batch_parallel_speedup"] = rates[max(rates)] / rates[1]
-            report["configs"][name] = entry  # type: ignore[index]
-            bar.update(1)
+            for contact in cfg.contacts:
+                key = name if contact == cfg.contacts[0] else f"{name}-{contact}"
+                report["configs"][key] = _blow_entry(res, contact, frames, cfg.batch, threads, bar)  # type: ignore[index]
             numba.set_num_threads(1)
             # Long enough to land: PyBullet's contact costs ~20x its free fall.
             drop_s = min(cfg.drop_seconds, 0.2) if cfg.quick else cfg.drop_seconds
@@ -177,7 +190,8 @@ def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict
     drops = report["drop_settle"]
     if cfg.pybullet and drops:
         report["speedup_vs_pybullet"] = min(r["speedup_vs_pybullet"] for r in drops.values())  # type: ignore[union-attr]
-    first = report["configs"].get("40x40")  # type: ignore[union-attr]
+    configs = report["configs"]
+    first = configs.get("40x40")  # type: ignore[union-attr]
     report["goals"] = {
         "cpu_s_per_sim_s_40x40": GOAL_CPU_S_PER_SIM_S,
         "met_cpu_s_per_sim_s_40x40": bool(
@@ -186,6 +200,17 @@ def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict
         "speedup_vs_pybullet": GOAL_SPEEDUP,
         "met_speedup": bool(report.get("speedup_vs_pybullet", 0.0) >= GOAL_SPEEDUP),
     }
+    for contact in cfg.contacts[1:]:
+        other = configs.get(f"40x40-{contact}")  # type: ignore[union-attr]
+        report["goals"][f"met_cpu_s_per_sim_s_40x40_{contact}"] = bool(  # type: ignore[index]
+            other and other["cpu_s_per_sim_s"] <= GOAL_CPU_S_PER_SIM_S
+        )
+        for res in cfg.resolutions:
+            base, alt = configs.get(f"{res}x{res}"), configs.get(f"{res}x{res}-{contact}")  # type: ignore[union-attr]
+            if base and alt:
+                alt["speedup_vs_" + cfg.contacts[0]] = (
+                    base["cpu_s_per_sim_s"] / alt["cpu_s_per_sim_s"]
+                )
     return report
 
 
@@ -193,15 +218,18 @@ def format_report(report: dict[str, object]) -> str:
     """A table for people (the JSON has the same numbers)."""
     lines = ["blow scene (self-collision + air), one thread:"]
     lines.append(
-        f"  {'cloth':>7} {'particles':>9} {'ms/step':>8} {'CPU-s/sim-s':>11} {'rebuilds/step':>13} "
-        f"{'batch 1 core':>12} {'batch cores':>11}"
+        f"  {'cloth':>7} {'contact':>8} {'layers mm':>9} {'ms/step':>8} {'CPU-s/sim-s':>11} "
+        f"{'rebuilds/step':>13} {'batch 1 core':>12} {'batch cores':>11}"
     )
     for name, e in report["configs"].items():  # type: ignore[union-attr]
         multi = [k for k in e if k.startswith("batch_cloth") and not k.endswith("1_core")]
+        ratio = [v for k, v in e.items() if k.startswith("speedup_vs_")]
         lines.append(
-            f"  {name:>7} {e['particles']:>9} {e['ms_per_step']:>8.2f} "
-            f"{e['cpu_s_per_sim_s']:>11.3f} {e['collision_rebuilds_per_step']:>13.2f} "
+            f"  {name.split('-')[0]:>7} {e['contact']:>8} {1e3 * e['collision_distance_m']:>9.1f} "
+            f"{e['ms_per_step']:>8.2f} {e['cpu_s_per_sim_s']:>11.3f} "
+            f"{e['collision_rebuilds_per_step']:>13.2f} "
             f"{e['batch_cloth_sim_s_per_wall_s_1_core']:>12.2f} {e[multi[0]]:>11.2f}"
+            + (f"  {ratio[0]:.1f}x faster" if ratio else "")
         )
     lines.append("  (batch: cloth-seconds simulated per wall second, batch of 4)")
     lines.append("drop and settle, CPU-s per simulated second:")
@@ -218,9 +246,14 @@ def format_report(report: dict[str, object]) -> str:
             f"compile: first {c['first_compile_s']:.1f} s, cached start {c['cached_start_s']:.1f} s"
         )
     g = report["goals"]
+    others = "".join(
+        f", {k.rsplit('_', 1)[1]} contact {'met' if v else 'NOT met'}"
+        for k, v in g.items()  # type: ignore[union-attr]
+        if k.startswith("met_cpu_s_per_sim_s_40x40_")
+    )
     lines.append(
         f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: "
-        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'}; "
+        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'} (triangle contact{others}); "
         f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {'met' if g['met_speedup'] else 'NOT met'}"
     )
     return "\n".join(lines)

@@ -54,6 +54,8 @@ class DemoConfig:
     """Also write demo.gif."""
     frame_every: int = 5
     """Physics frames between written images (5 = 20 images per simulated second)."""
+    contact: str = "triangle"
+    """The simulator's self-collision model (SimConfig.contact)."""
 
     def __post_init__(self) -> None:
         if self.asset not in ASSET_KINDS:
@@ -62,6 +64,7 @@ class DemoConfig:
         check_range("frame_every", self.frame_every, lo=1, hi=1000)
         if self.thrust_n is not None:
             check_range("thrust_n", self.thrust_n, lo=0.0, hi=1000.0)
+        SimConfig(contact=self.contact)  # validates the name
 
 
 @dataclass
@@ -139,7 +142,7 @@ def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
     out.mkdir(parents=True, exist_ok=True)
     asset = named_asset(cfg.asset, cfg.seed, cfg.resolution)
     air = AirConfig() if cfg.thrust_n is None else AirConfig(thrust_n=cfg.thrust_n)
-    sim = ClothSim([asset], SimConfig(), air, seeds=[cfg.seed])
+    sim = ClothSim([asset], SimConfig(contact=cfg.contact), air, seeds=[cfg.seed])
     film = _Film(sim, out, cfg.frame_every, cfg.gif)
     meter = CoverageMeter()
     result = DemoResult(config=cfg, out=str(out))

@@ -77,6 +77,13 @@ def test_bench_sim_json() -> None:
     assert drop["pybullet_cpu_s_per_sim_s"] > 0
     assert report["speedup_vs_pybullet"] == pytest.approx(drop["speedup_vs_pybullet"])
     assert report["speedup_vs_pybullet"] > 1.0  # ours is faster than PyBullet at equal size
+    fast = report["configs"]["24x24-particle"]  # the other contact model, side by side
+    assert fast["contact"] == "particle" and entry["contact"] == "triangle"
+    assert fast["collision_distance_m"] > entry["collision_distance_m"]
+    assert fast["speedup_vs_triangle"] == pytest.approx(
+        entry["cpu_s_per_sim_s"] / fast["cpu_s_per_sim_s"]
+    )
+    assert "met_cpu_s_per_sim_s_40x40_particle" in report["goals"]
 
 
 def test_eval_writes_table_json_and_plot(tmp_path: Path) -> None:
@@ -130,3 +137,25 @@ def test_eval_refuses_a_method_without_its_network(tmp_path: Path) -> None:
     assert "needs the trained grasp and blow networks" in res.stderr
     res = run("eval", "--method", "dextairity-fixed", "--episodes", "0", "--out", str(tmp_path))
     assert res.returncode == 2 and "episodes" in res.stderr
+
+
+def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
+    """--contact particle runs the episodes with the particle model: the same held-out cloth
+    crumples differently (its layers lie a particle spacing apart), and results.json says so."""
+    starts = {}
+    for contact in ("triangle", "particle"):
+        out = tmp_path / contact
+        res = run(
+            "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
+            "--workers", "1", "--resolution", "16", "--max-steps", "1", "--contact", contact,
+            "--out", str(out), "--quiet",
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        data = json.loads((out / "results.json").read_text())
+        assert data["config"]["contact"] == contact
+        starts[contact] = data["results"][0]["per_episode"][0]["coverage"][0]
+    assert starts["triangle"] != starts["particle"]
+    bad = run(
+        "eval", "--method", "dextairity-fixed", "--contact", "spheres", "--out", str(tmp_path)
+    )
+    assert bad.returncode == 2 and "spheres" in bad.stderr
