@@ -160,6 +160,10 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
     pub_v = reliable_publisher(session, keys.views(cfg.run, cfg.actor_id))
     pubs = {TRANSITION: pub_t, VIEW: pub_v, END: pub_e}
     live = LiveRerun(cfg.rerun, cfg.run, [cfg.actor_id], log=log) if cfg.rerun else None
+    log(
+        f"{cfg.actor_id}: {cfg.method}/{cfg.stage} on {cfg.task} (resolution {cfg.resolution}, "
+        f"{cfg.contact} contact), cloth seeds from {cfg.seed}"
+    )
     try:
         for reply in session.get(keys.weights_latest(cfg.run), timeout=1.0):
             if reply.ok is not None:

@@ -247,6 +247,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
             "16",
             "--max-steps",
             "1",
+            "--contact",
+            "particle",
             "--quiet",
             "--rerun",
             "save",
@@ -262,6 +264,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert len(files) == 3
     assert (tmp_path / "L" / "checkpoint" / "state.json").exists()
     assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
+    for k in range(2):  # the actors simulate with the model launch was given
+        assert "particle contact" in (tmp_path / "L" / "logs" / f"actor-{k}.log").read_text()
     # Every step's view travelled with the episode; the learner's metrics are on disk.
     episodes = [read_episode(p) for p in files]
     for ep in episodes:
