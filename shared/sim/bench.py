@@ -253,7 +253,8 @@ def format_report(report: dict[str, object]) -> str:
     )
     lines.append(
         f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: "
-        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'} (triangle contact{others}); "
+        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'} "
+        f"({report['configs'].get('40x40', {}).get('contact', '')} contact{others}); "
         f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {'met' if g['met_speedup'] else 'NOT met'}"
     )
     return "\n".join(lines)
