@@ -246,16 +246,26 @@ def format_report(report: dict[str, object]) -> str:
             f"compile: first {c['first_compile_s']:.1f} s, cached start {c['cached_start_s']:.1f} s"
         )
     g = report["goals"]
-    others = "".join(
-        f", {k.rsplit('_', 1)[1]} contact {'met' if v else 'NOT met'}"
-        for k, v in g.items()  # type: ignore[union-attr]
-        if k.startswith("met_cpu_s_per_sim_s_40x40_")
-    )
+    configs = report["configs"]
+    if "40x40" in configs:  # type: ignore[operator]
+        others = "".join(
+            f", {k.rsplit('_', 1)[1]} contact {'met' if v else 'NOT met'}"
+            for k, v in g.items()  # type: ignore[union-attr]
+            if k.startswith("met_cpu_s_per_sim_s_40x40_")
+        )
+        speed = (
+            f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'} "
+            f"({configs['40x40']['contact']} contact{others})"  # type: ignore[index]
+        )
+    else:
+        speed = "not measured (no 40x40 run)"
+    if "speedup_vs_pybullet" in report:
+        versus = "met" if g["met_speedup"] else "NOT met"
+    else:
+        versus = "not measured (--no-pybullet)"
     lines.append(
-        f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: "
-        f"{'met' if g['met_cpu_s_per_sim_s_40x40'] else 'NOT met'} "
-        f"({report['configs'].get('40x40', {}).get('contact', '')} contact{others}); "
-        f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {'met' if g['met_speedup'] else 'NOT met'}"
+        f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: {speed}; "
+        f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {versus}"
     )
     return "\n".join(lines)
 
