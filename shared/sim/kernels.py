@@ -166,22 +166,16 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 # nor to its neighbours), with the side of t that i is on.
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _rebuild_pairs(
-    c, x, tri, t_range, p_range, excl_off, excl, radius, pair_p, pair_t, pair_side, n_pairs, stats
-):
-    """Candidate (particle, triangle) pairs closer than ``radius``.
+def _particle_grid(x, p0, p1, cell):
+    """Particles p0:p1 counting-sorted into a dense grid of cells of ``cell`` (coarser for a
+    cloth spread over a huge box) over their bounding box, z the fastest index.
 
-    Particles are counting-sorted into a dense grid (cells of ``radius``) over the cloth's
-    bounding box with z the fastest index, their positions copied in that order, so the
-    particles of a column of cells are one contiguous run of memory. Each triangle marks its own
-    vertices and their neighbours (``excl``: they touch it through the sheet) as seen, then
-    reads, for every (x, y) cell under its box inflated by ``radius``, the run of cells the box
-    spans in z, and keeps the particles there that are off its plane and beyond each of its
-    edges' lines by less than ``radius`` (one branch for the four tests: most candidates fail
-    one of them, unpredictably which) and within ``radius`` of it.
+    Returns (lo0, lo1, lo2, inv, g0, g1, g2, pcell, pstart, psorted, rank, sx): the box's low
+    corner, 1 / the cell side, the grid's size, each particle's cell (local index), the
+    particles of cell k at sorted slots pstart[k]:pstart[k + 1], the particle at each slot,
+    each particle's slot (local index) and the positions in slot order (so the particles of a
+    column of cells are one contiguous run of memory).
     """
-    p0, p1 = p_range[c, 0], p_range[c, 1]
-    t0, t1 = t_range[c, 0], t_range[c, 1]
     np_ = p1 - p0
     lo0 = lo1 = lo2 = 1e30
     hi0 = hi1 = hi2 = -1e30
@@ -189,7 +183,6 @@ def _rebuild_pairs(
         lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
         lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
         lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
-    cell = radius
     # Bound the grid's size: a cloth spread over a huge box just gets coarser cells.
     while ((hi0 - lo0) / cell + 1) * ((hi1 - lo1) / cell + 1) * (
         (hi2 - lo2) / cell + 1
@@ -212,8 +205,8 @@ def _rebuild_pairs(
     for k in range(ncell):
         pstart[k + 1] += pstart[k]
     pfill = pstart[:-1].copy()
-    psorted = np.empty(np_, np.int64)  # particle at each sorted slot
-    rank = np.empty(np_, np.int64)  # sorted slot of each particle (local index)
+    psorted = np.empty(np_, np.int64)
+    rank = np.empty(np_, np.int64)
     for i in range(np_):
         q = pfill[pcell[i]]
         psorted[q] = p0 + i
@@ -223,6 +216,30 @@ def _rebuild_pairs(
     for q in range(np_):
         i = psorted[q]
         sx[q, 0], sx[q, 1], sx[q, 2] = x[i, 0], x[i, 1], x[i, 2]
+    return lo0, lo1, lo2, inv, g0, g1, g2, pcell, pstart, psorted, rank, sx
+
+
+@nb.njit(cache=True)
+def _rebuild_pairs(
+    c, x, tri, t_range, p_range, excl_off, excl, radius, pair_p, pair_t, pair_side, n_pairs, stats
+):
+    """Candidate (particle, triangle) pairs closer than ``radius``.
+
+    Particles are counting-sorted into a dense grid (cells of ``radius``) over the cloth's
+    bounding box with z the fastest index, their positions copied in that order, so the
+    particles of a column of cells are one contiguous run of memory. Each triangle marks its own
+    vertices and their neighbours (``excl``: they touch it through the sheet) as seen, then
+    reads, for every (x, y) cell under its box inflated by ``radius``, the run of cells the box
+    spans in z, and keeps the particles there that are off its plane and beyond each of its
+    edges' lines by less than ``radius`` (one branch for the four tests: most candidates fail
+    one of them, unpredictably which) and within ``radius`` of it.
+    """
+    p0, p1 = p_range[c, 0], p_range[c, 1]
+    t0, t1 = t_range[c, 0], t_range[c, 1]
+    np_ = p1 - p0
+    lo0, lo1, lo2, inv, g0, g1, g2, _pcell, pstart, psorted, rank, sx = _particle_grid(
+        x, p0, p1, radius
+    )
     seen = np.full(np_, -1, np.int64)  # by sorted slot
     cap = pair_p.shape[1]
     n = 0
@@ -417,43 +434,7 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
     """
     p0, p1 = p_range[c, 0], p_range[c, 1]
     np_ = p1 - p0
-    lo0 = lo1 = lo2 = 1e30
-    hi0 = hi1 = hi2 = -1e30
-    for i in range(p0, p1):
-        lo0, hi0 = min(lo0, x[i, 0]), max(hi0, x[i, 0])
-        lo1, hi1 = min(lo1, x[i, 1]), max(hi1, x[i, 1])
-        lo2, hi2 = min(lo2, x[i, 2]), max(hi2, x[i, 2])
-    cell = radius
-    while ((hi0 - lo0) / cell + 1) * ((hi1 - lo1) / cell + 1) * (
-        (hi2 - lo2) / cell + 1
-    ) > 8 * np_ + 4096:
-        cell *= 1.5
-    inv = 1.0 / cell
-    g0 = int((hi0 - lo0) * inv) + 1
-    g1 = int((hi1 - lo1) * inv) + 1
-    g2 = int((hi2 - lo2) * inv) + 1
-    ncell = g0 * g1 * g2
-    pcell = np.empty(np_, np.int64)
-    pstart = np.zeros(ncell + 1, np.int64)
-    for i in range(np_):
-        k = (
-            min(int((x[p0 + i, 0] - lo0) * inv), g0 - 1) * g1
-            + min(int((x[p0 + i, 1] - lo1) * inv), g1 - 1)
-        ) * g2 + min(int((x[p0 + i, 2] - lo2) * inv), g2 - 1)
-        pcell[i] = k
-        pstart[k + 1] += 1
-    for k in range(ncell):
-        pstart[k + 1] += pstart[k]
-    pfill = pstart[:-1].copy()
-    psorted = np.empty(np_, np.int64)
-    for i in range(np_):
-        q = pfill[pcell[i]]
-        psorted[q] = p0 + i
-        pfill[pcell[i]] += 1
-    sx = np.empty((np_, 3))
-    for q in range(np_):
-        i = psorted[q]
-        sx[q, 0], sx[q, 1], sx[q, 2] = x[i, 0], x[i, 1], x[i, 2]
+    _, _, _, _, g0, g1, g2, pcell, pstart, psorted, _, sx = _particle_grid(x, p0, p1, radius)
     cap = pair_p.shape[1]
     n = 0
     overflow = 0
