@@ -941,29 +941,27 @@ def _step_cloth(
                     if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
                         rebuild[c] = True
                         break
-            if rebuild[c] and ip[IP_SELF_COLLISION] == 2:
-                _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats)
-                for i in range(p0, p1):
-                    x_build[i, 0] = x[i, 0]
-                    x_build[i, 1] = x[i, 1]
-                    x_build[i, 2] = x[i, 2]
-                rebuild[c] = False
             if rebuild[c]:
-                _rebuild_pairs(
-                    c,
-                    x,
-                    tri,
-                    t_range,
-                    p_range,
-                    excl_off,
-                    excl,
-                    radius,
-                    pair_p,
-                    pair_t,
-                    pair_side,
-                    n_pairs,
-                    stats,
-                )
+                if ip[IP_SELF_COLLISION] == 2:
+                    _rebuild_pp(
+                        c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats
+                    )
+                else:
+                    _rebuild_pairs(
+                        c,
+                        x,
+                        tri,
+                        t_range,
+                        p_range,
+                        excl_off,
+                        excl,
+                        radius,
+                        pair_p,
+                        pair_t,
+                        pair_side,
+                        n_pairs,
+                        stats,
+                    )
                 for i in range(p0, p1):
                     x_build[i, 0] = x[i, 0]
                     x_build[i, 1] = x[i, 1]
