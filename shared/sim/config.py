@@ -92,7 +92,8 @@ class SimConfig:
     """Cloth-cloth friction coefficient between touching layers."""
     thickness: float = 0.008
     """Self-collision distance between a particle and another layer's triangle, in m; capped at
-    0.45 x the particle spacing so that neighbouring triangles of one sheet never collide."""
+    0.45 x the particle spacing so that neighbouring triangles of one sheet never collide. (The
+    particle model's contact distance is ``particle_contact`` spacings, at least this.)"""
     collision_margin: float | None = None
     """Verlet margin of the self-collision candidate list, in collision distances: pairs
     within (1 + margin) distances are tracked, and the list is rebuilt once particles have
