@@ -106,6 +106,7 @@ class ClothSim:
         k_total = t_total = 0
         for c, asset in enumerate(self.assets):
             mesh, off = asset.mesh, int(self.p_range[c, 0])
+            nt, np_c = len(mesh.triangles), mesh.num_particles
             alpha_s, alpha_h, alpha_b = cfg.compliances(mesh.spacing)
             layout = self._flat_layout(mesh.rest, mesh.spacing)
             xs.append(layout)
@@ -131,10 +132,17 @@ class ClothSim:
             k_total += nk
             self.t_range[c] = (t_total, t_total + len(mesh.triangles))
             t_total += len(mesh.triangles)
-            o, idx = mesh.collision_exclusions()
+            # Exclusions only for the contact model in use (the other's lists stay empty).
+            none = np.zeros(0, np.int64)
+            tri_model = cfg.contact == "triangle"
+            o, idx = (
+                mesh.collision_exclusions() if tri_model else (np.zeros(nt + 1, np.int64), none)
+            )
             excl_off.extend((o[1:] + excl_off[-1]).tolist())
             excl.append(idx + off)
-            o, idx = mesh.particle_exclusions()
+            o, idx = (
+                (np.zeros(np_c + 1, np.int64), none) if tri_model else mesh.particle_exclusions()
+            )
             pexcl_off.extend((o[1:] + pexcl_off[-1]).tolist())
             pexcl.append(idx + off)
 
