@@ -165,6 +165,16 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 # Self-collision candidates: particle i near triangle t of the same cloth (not incident to i
 # nor to its neighbours), with the side of t that i is on.
 # --------------------------------------------------------------------------------------------
+@nb.njit(cache=True, inline="always")
+def _count_rebuild(c, n, overflow, n_pairs, stats):
+    """A rebuilt candidate list of n pairs (``overflow`` more did not fit): its length and the
+    statistics."""
+    n_pairs[c] = n
+    stats[c, ST_REBUILDS] += 1
+    stats[c, ST_PAIRS] = n
+    stats[c, ST_OVERFLOW] += overflow
+
+
 @nb.njit(cache=True)
 def _particle_grid(x, p0, p1, cell):
     """Particles p0:p1 counting-sorted into a dense grid of cells of ``cell`` (coarser for a
@@ -311,10 +321,18 @@ def _rebuild_pairs(
                     pair_t[c, n] = t
                     pair_side[c, n] = 1.0 if s >= 0.0 else -1.0
                     n += 1
-    n_pairs[c] = n
-    stats[c, ST_REBUILDS] += 1
-    stats[c, ST_PAIRS] = n
-    stats[c, ST_OVERFLOW] += overflow
+    _count_rebuild(c, n, overflow, n_pairs, stats)
+
+
+@nb.njit(cache=True, inline="always")
+def _tangential(m0, m1, m2, n0, n1, n2):
+    """The part of the relative motion m across the unit normal n, and its length (for the
+    contacts' Coulomb friction)."""
+    mn = m0 * n0 + m1 * n1 + m2 * n2
+    m0 -= mn * n0
+    m1 -= mn * n1
+    m2 -= mn * n2
+    return m0, m1, m2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
 
 
 @nb.njit(cache=True)
@@ -402,11 +420,7 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         m2 = (xp[i, 2] - x[i, 2]) - (
             bu * (xp[a, 2] - x[a, 2]) + bv * (xp[b, 2] - x[b, 2]) + bw * (xp[d, 2] - x[d, 2])
         )
-        mn = m0 * n0 + m1 * n1 + m2 * n2
-        m0 -= mn * n0
-        m1 -= mn * n1
-        m2 -= mn * n2
-        lt = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        m0, m1, m2, lt = _tangential(m0, m1, m2, n0, n1, n2)
         if lt <= 1e-15:
             continue
         f = min(1.0, mu * (-cval) / lt) / weff
@@ -472,10 +486,7 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
                         pair_p[c, n] = i
                         pair_t[c, n] = j
                         n += 1
-    n_pairs[c] = n
-    stats[c, ST_REBUILDS] += 1
-    stats[c, ST_PAIRS] = n
-    stats[c, ST_OVERFLOW] += overflow
+    _count_rebuild(c, n, overflow, n_pairs, stats)
 
 
 @nb.njit(cache=True)
@@ -508,11 +519,7 @@ def _solve_pp(c, x, xp, w, dist, mu, pair_p, pair_t, n_pairs):
         m0 = (xp[i, 0] - x[i, 0]) - (xp[j, 0] - x[j, 0])
         m1 = (xp[i, 1] - x[i, 1]) - (xp[j, 1] - x[j, 1])
         m2 = (xp[i, 2] - x[i, 2]) - (xp[j, 2] - x[j, 2])
-        mn = m0 * n0 + m1 * n1 + m2 * n2
-        m0 -= mn * n0
-        m1 -= mn * n1
-        m2 -= mn * n2
-        lt = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        m0, m1, m2, lt = _tangential(m0, m1, m2, n0, n1, n2)
         if lt <= 1e-15:
             continue
         f = min(1.0, mu * pen / lt) / ws
