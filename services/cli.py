@@ -57,6 +57,7 @@ def _eval(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         rerun=_rerun(args),
         contact=args.contact,
+        grasp_checkpoint=args.grasp_checkpoint,
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
@@ -470,6 +471,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint",
         default=None,
         help="a training run (or its checkpoint/): the method it trained acts with its networks",
+    )
+    ev.add_argument(
+        "--grasp-checkpoint",
+        default=None,
+        metavar="RUN",
+        help="a run with a learned grasp network (dextairity at stage grasp or both, or "
+        "flingbot-plus): dextairity-fixed and flingbot-plus grasp with it instead of the "
+        "heuristic and keep their fixed blow or fling (the paper's Table I rows)",
     )
     ev.add_argument("--max-steps", type=int, default=5, help="interaction steps (default 5)")
     _contact_arg(ev)

@@ -11,7 +11,10 @@ Writes ``out/results.json`` (one entry per method: ``method``, ``task``, ``final
 errors), the mean coverage after every interaction step and every blow step, and every
 episode), ``out/coverage.png`` (coverage vs steps per method) and prints a table. Episodes use
 the held-out test seeds ``seed, seed + 1, ...`` (default: methods.TEST_SEED0); every method
-sees the same cloths.
+sees the same cloths. Each row names its ``policy``: ``heuristic``, ``learned`` (``checkpoint``:
+the method it trained acts with its networks) or ``learned grasp`` (``grasp_checkpoint``:
+dextairity-fixed and flingbot-plus grasp with a trained grasp network, as in the paper's
+Table I, and keep their fixed blow or fling).
 """
 
 from __future__ import annotations
@@ -50,6 +53,10 @@ class EvalConfig:
     """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
     contact: str = "triangle"
     """The simulator's self-collision model (SimConfig.contact)."""
+    grasp_checkpoint: str | None = None
+    """A run with a learned edge-coincident grasp network (dextairity at stage grasp or both,
+    or flingbot-plus): dextairity-fixed and flingbot-plus grasp with it, greedily, instead of
+    the heuristic grasp, and keep their own blow or fling (the paper's Table I rows)."""
 
     def learned_method(self) -> str | None:
         """The method the checkpoint trained (None without one)."""
@@ -77,6 +84,28 @@ class EvalConfig:
         check_range("resolution", self.resolution, lo=16, hi=200)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         SimConfig(contact=self.contact)  # validates the name
+        if self.grasp_checkpoint is not None:
+            from shared.learn.learner import GRASP_METHODS, grasp_source
+
+            grasp_source(self.grasp_checkpoint)  # it holds a learned grasp
+            takers = [m for m in self.methods if m in GRASP_METHODS and m != learned]
+            if not takers:
+                raise ValueError(
+                    f"grasp_checkpoint is set but none of the methods {list(self.methods)} "
+                    f"takes a learned grasp: expected one of {list(GRASP_METHODS)} (not the "
+                    "checkpoint's own method)"
+                )
+
+    def policy_of(self, method: str) -> str:
+        """Who decides for ``method``: 'heuristic', 'learned' (the checkpoint's networks) or
+        'learned grasp' (grasp_checkpoint's grasp network, the method's own follow-up)."""
+        from shared.learn.learner import GRASP_METHODS
+
+        if method == self.learned_method():
+            return "learned"
+        if self.grasp_checkpoint is not None and method in GRASP_METHODS:
+            return "learned grasp"
+        return "heuristic"
 
 
 def _init_worker() -> None:
@@ -99,16 +128,23 @@ def _job(
     episode: int | None = None,
     max_steps: int = MAX_STEPS,
     contact: str = "triangle",
+    grasp_checkpoint: str | None = None,
 ) -> dict[str, object]:
     """One episode; with ``episode`` (its number in the run), also its step views and end as
-    message payloads (keys ``_views``, ``_end``) for a viewer."""
+    message payloads (keys ``_views``, ``_end``) for a viewer. ``checkpoint``: the method acts
+    with its networks; ``grasp_checkpoint``: it grasps with that run's grasp network."""
     policy = None
-    if checkpoint is not None:
-        from shared.learn.learner import load_policy
+    if checkpoint is not None or grasp_checkpoint is not None:
+        from shared.learn.learner import load_grasp_policy, load_policy
 
-        if (checkpoint, method) not in _POLICIES:  # once per worker process
-            _POLICIES[checkpoint, method] = load_policy(checkpoint, method)
-        policy = _POLICIES[checkpoint, method]
+        key = (checkpoint or f"grasp:{grasp_checkpoint}", method)
+        if key not in _POLICIES:  # once per worker process
+            _POLICIES[key] = (
+                load_policy(checkpoint, method)
+                if checkpoint is not None
+                else load_grasp_policy(grasp_checkpoint, method)
+            )
+        policy = _POLICIES[key]
     steps: list = []
     res = run_episode(
         method,
@@ -149,13 +185,16 @@ def _padded(cov: list[float], n: int) -> list[float]:
     return (cov + [cov[-1]] * n)[: n + 1]
 
 
-def summarise(method: str, task: str, episodes: list[dict[str, object]]) -> dict[str, object]:
+def summarise(
+    method: str, task: str, episodes: list[dict[str, object]], policy: str = "heuristic"
+) -> dict[str, object]:
     eps = sorted(episodes, key=lambda e: e["seed"])
     steps = np.array([_padded(e["coverage"], MAX_STEPS) for e in eps])
     blows = [b for e in eps for b in e["blows"]]
     return {
         "method": method,
         "task": task,
+        "policy": policy,
         "episodes": len(eps),
         "final_coverage": _stat([e["final"] for e in eps]),
         "delta_coverage": _stat([e["delta"] for e in eps]),
@@ -170,12 +209,14 @@ def summarise(method: str, task: str, episodes: list[dict[str, object]]) -> dict
 
 def format_table(rows: list[dict[str, object]]) -> str:
     lines = [
-        f"{'method':<18} {'task':<12} {'n':>4} {'final coverage':>22} {'delta coverage':>22}",
+        f"{'method':<18} {'policy':<14} {'task':<12} {'n':>4} {'final coverage':>22} "
+        f"{'delta coverage':>22}",
     ]
     for r in rows:
         f, d = r["final_coverage"], r["delta_coverage"]
         lines.append(
-            f"{r['method']:<18} {r['task']:<12} {r['episodes']:>4} "
+            f"{r['method']:<18} {r.get('policy', 'heuristic'):<14} {r['task']:<12} "
+            f"{r['episodes']:>4} "
             f"{100 * f['mean']:>7.1f} [{100 * f['ci95'][0]:5.1f}, {100 * f['ci95'][1]:5.1f}] "
             f"{100 * d['mean']:>7.1f} [{100 * d['ci95'][0]:5.1f}, {100 * d['ci95'][1]:5.1f}]"
         )
@@ -192,7 +233,9 @@ def plot(rows: list[dict[str, object]], path: Path, contact: str = "triangle") -
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for r in rows:
         y = 100 * np.asarray(r["coverage_per_step"])
-        ax.plot(range(len(y)), y, marker="o", label=r["method"])
+        policy = r.get("policy", "heuristic")
+        label = r["method"] if policy == "heuristic" else f"{r['method']} ({policy})"
+        ax.plot(range(len(y)), y, marker="o", label=label)
     ax.set_xlabel("interaction step")
     ax.set_ylabel("coverage (%)")
     ax.set_ylim(0, 105)
@@ -220,6 +263,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
             k if cfg.rerun else None,
             cfg.max_steps,
             cfg.contact,
+            cfg.grasp_checkpoint if cfg.policy_of(m) == "learned grasp" else None,
         )
         for m in cfg.methods
         for k in range(cfg.episodes)
@@ -254,7 +298,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     bar.close()
     if live:
         live.close(30.0)
-    rows = [summarise(m, cfg.task, done[m]) for m in cfg.methods]
+    rows = [summarise(m, cfg.task, done[m], cfg.policy_of(m)) for m in cfg.methods]
     (out / "results.json").write_text(
         json.dumps({"config": asdict(cfg), "results": rows}, indent=2)
     )

@@ -366,3 +366,46 @@ def load_policy(path: str | os.PathLike[str], method: str):
     nets = make_nets(method, cfg["width"], cfg["blocks"])
     Learner.load_nets(nets, path)
     return LearnedPolicy(method, nets, cfg["stage"])
+
+
+GRASP_METHODS = ("dextairity-fixed", "flingbot-plus")
+"""The methods whose grasp is edge-coincident (pixel, angle) and can come from a learned grasp
+network while they keep their own follow-up (the fixed blow, the fling)."""
+
+
+def grasp_source(path: str | os.PathLike[str]) -> str:
+    """The method of a checkpoint with a learned edge-coincident grasp network (a dextairity
+    run at stage grasp or both, or a flingbot-plus run); a ValueError naming what it holds
+    otherwise."""
+    _, state = Learner.read_state(path)
+    cfg = state["config"]
+    method, stage = cfg["method"], cfg["stage"]
+    if method not in ("dextairity", "flingbot-plus") or "grasp" not in learned_nets(method, stage):
+        raise ValueError(
+            f"grasp checkpoint {str(path)!r} trained method {method!r} at stage {stage!r}, "
+            "which learns no edge-coincident grasp: expected a dextairity run at stage "
+            "'grasp' or 'both', or a flingbot-plus run"
+        )
+    return method
+
+
+def load_grasp_policy(path: str | os.PathLike[str], method: str):
+    """The greedy policy of ``method`` (one of GRASP_METHODS) that grasps with a checkpoint's
+    learned grasp network (see grasp_source) and keeps the method's own follow-up: the fixed
+    blow for dextairity-fixed, the fling for flingbot-plus. The paper's Table I rows use such
+    grasps ("FlingBot+ uses our grasping policy")."""
+    from shared.learn.policy import LearnedPolicy
+
+    if method not in GRASP_METHODS:
+        raise ValueError(
+            f"method = {method!r} has no edge-coincident grasp to learn: expected one of "
+            f"{list(GRASP_METHODS)}"
+        )
+    source = grasp_source(path)
+    cfg = Learner.read_state(path)[1]["config"]
+    nets = make_nets(source, cfg["width"], cfg["blocks"])
+    Learner.load_nets(nets, path, only=("grasp",))
+    grasp = {"grasp": nets["grasp"]}
+    if method == "flingbot-plus":
+        return LearnedPolicy("flingbot-plus", grasp)
+    return LearnedPolicy("dextairity", grasp, stage="grasp")  # the fixed blow is the heuristic's

@@ -6,13 +6,16 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import safetensors.torch
 import torch
 
 from shared.learn.learner import Learner, LearnerConfig
+from shared.learn.policy import image_tensor
 from shared.learn.train import TrainConfig, train_in_process
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -152,3 +155,56 @@ def test_every_baseline_trains_its_network(tmp_path: Path, method: str, net: str
     assert steps >= 1 and len(learner.replays[net]) == steps == line["samples"]
     assert summary["updates"] == {net: 2}
     assert 0.0 <= learner.replays[net].state()["target"].min() <= 1.2
+
+
+def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
+    """--grasp-checkpoint: dextairity-fixed and flingbot-plus grasp with a grasp-stage run's
+    network (greedy, the value map's best executable action) and keep their blow or fling."""
+    from shared.env.methods import TEST_SEED0, run_episode
+    from shared.env.unfold import UnfoldEnv
+    from shared.learn.learner import load_grasp_policy
+
+    cfg = replace(_cfg(tmp_path / "g", 1, stage="grasp"), max_steps=2)
+    train_in_process(cfg, progress=False)
+    run_dir = str(tmp_path / "g")
+    for method in ("dextairity-fixed", "flingbot-plus"):
+        policy = load_grasp_policy(run_dir, method)
+        env = UnfoldEnv("normal-rect", seed=TEST_SEED0, resolution=16)
+        env.reset()
+        obs = env.observe()
+        rng = np.random.default_rng(0)
+        decide = policy.fling if method == "flingbot-plus" else policy.grasp
+        d = decide(env, obs, rng)
+        # Greedy: the action is the best executable entry of the network's value map.
+        assert d.info["policy"] == "learned"
+        net = policy.nets["grasp"]
+        with torch.no_grad():
+            values = net(image_tensor(obs.rgb, net.config.image))[0].numpy()
+        k, v, u = d.record["k"], d.record["v"], d.record["u"]
+        assert d.info["predicted"] == pytest.approx(float(values[k, v, u]))
+        angles = net.angles().numpy()
+        better = np.argwhere((values > values[k, v, u]) & obs.mask[None])
+        for kb, vb, ub in better:  # every better entry is one the cell would not execute
+            assert env.check_grasp((int(ub), int(vb)), float(angles[kb]), obs=obs)
+        assert policy.blow(env, obs, rng).action == (0.0, 0.0)  # the fixed blow is kept
+        res = run_episode(method, "normal-rect", TEST_SEED0, 16, 1, policy=policy)
+        assert len(res.coverage) == 2 and not res.ended
+        assert (len(res.blows) == 1) == (method == "dextairity-fixed")
+    out = tmp_path / "eval"
+    res = run(
+        "eval", "--method", "dextairity-fixed", "--method", "flingbot-plus", "--method",
+        "pick-place", "--grasp-checkpoint", run_dir, "--task", "normal-rect", "--episodes", "1",
+        "--workers", "1", "--resolution", "16", "--max-steps", "1", "--out", str(out), "--quiet",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["results"]}
+    assert rows["dextairity-fixed"]["policy"] == rows["flingbot-plus"]["policy"] == "learned grasp"
+    assert rows["pick-place"]["policy"] == "heuristic"
+    assert "learned grasp" in res.stdout
+    # A run that learned no grasp (the blow stage) is refused, naming what it trained.
+    blow_dir = tmp_path / "b"
+    train_in_process(_cfg(blow_dir, 1, stage="blow"), progress=False)
+    res = run("eval", "--method", "flingbot-plus", "--grasp-checkpoint", str(blow_dir))
+    assert res.returncode == 2 and "at stage 'blow'" in res.stderr
+    res = run("eval", "--method", "pick-place", "--grasp-checkpoint", run_dir)
+    assert res.returncode == 2 and "takes a learned grasp" in res.stderr
