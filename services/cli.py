@@ -212,6 +212,11 @@ def _launch(args: argparse.Namespace) -> int:
         resume=args.resume,
         rerun=_rerun(args),
         contact=args.contact,
+        extra_learner_args=(
+            ()
+            if args.updates_per_episode is None
+            else ("--updates-per-episode", str(args.updates_per_episode))
+        ),
     )
     return launch(cfg, progress=not args.quiet)
 
@@ -573,6 +578,13 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--resolution", type=int, default=40, help="cloth resolution (default 40)")
     la.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
     la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
+    la.add_argument(
+        "--updates-per-episode",
+        type=float,
+        default=None,
+        help="the learner's updates per network per stored episode (default 2: the paper's 64 "
+        "per 32; more trains a short run harder on the same data)",
+    )
     la.add_argument("--quiet", action="store_true", help="no progress bar")
     _contact_arg(la)
     _rerun_arg(la)

@@ -249,6 +249,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
             "1",
             "--contact",
             "particle",
+            "--updates-per-episode",
+            "3",
             "--quiet",
             "--rerun",
             "save",
@@ -262,7 +264,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert f"writing {tmp_path}/L" in res.stderr and "exit codes [0, 0, 0]" in res.stderr
     files = stored_files(tmp_path / "L")
     assert len(files) == 3
-    assert (tmp_path / "L" / "checkpoint" / "state.json").exists()
+    state = json.loads((tmp_path / "L" / "checkpoint" / "state.json").read_text())
+    assert state["config"]["updates_per_episode"] == 3.0  # launch passed it to the learner
     assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
     for k in range(2):  # the actors simulate with the model launch was given
         assert "particle contact" in (tmp_path / "L" / "logs" / f"actor-{k}.log").read_text()
