@@ -51,8 +51,11 @@ STAGES = ("grasp", "blow", "both")
 LEARNED_METHODS = ("dextairity", "flingbot-plus", "flingbot", "pick-place")
 BLOW_CANDIDATES = 64
 """The paper's M: candidate blow actions scored per decision."""
-MAX_DECODE_TRIES = 64
-"""Best-first candidates tried before a decision gives up (all unreachable)."""
+MAX_DECODE_TRIES = 1024
+"""Best-first candidates tried before a decision gives up (all unreachable). A trained grasp
+net's best values cluster: on a spread large-rect cloth the first executable candidate was
+rank 125 (its betters: one arm out of reach), so 64 tries ended 8 of 50 evaluation episodes
+early. A check costs ~0.4 ms, so the worst case is ~0.4 s per decision."""
 
 
 def check_stage(method: str, stage: str) -> None:
