@@ -373,8 +373,8 @@ GRASP_METHODS = ("dextairity-fixed", "flingbot-plus")
 network while they keep their own follow-up (the fixed blow, the fling)."""
 
 
-def grasp_source(path: str | os.PathLike[str]) -> str:
-    """The method of a checkpoint with a learned edge-coincident grasp network (a dextairity
+def grasp_source(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The config of a checkpoint with a learned edge-coincident grasp network (a dextairity
     run at stage grasp or both, or a flingbot-plus run); a ValueError naming what it holds
     otherwise."""
     _, state = Learner.read_state(path)
@@ -386,7 +386,7 @@ def grasp_source(path: str | os.PathLike[str]) -> str:
             "which learns no edge-coincident grasp: expected a dextairity run at stage "
             "'grasp' or 'both', or a flingbot-plus run"
         )
-    return method
+    return cfg
 
 
 def load_grasp_policy(path: str | os.PathLike[str], method: str):
@@ -401,9 +401,8 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str):
             f"method = {method!r} has no edge-coincident grasp to learn: expected one of "
             f"{list(GRASP_METHODS)}"
         )
-    source = grasp_source(path)
-    cfg = Learner.read_state(path)[1]["config"]
-    nets = make_nets(source, cfg["width"], cfg["blocks"])
+    cfg = grasp_source(path)
+    nets = make_nets(cfg["method"], cfg["width"], cfg["blocks"])
     Learner.load_nets(nets, path, only=("grasp",))
     grasp = {"grasp": nets["grasp"]}
     if method == "flingbot-plus":
