@@ -11,6 +11,7 @@ Usage::
     dextairity bench learner
     dextairity launch --actors 2 --run first --episodes 8 --rerun save runs/first/live.rrd
     dextairity view first --web                       # or --save first.rrd, or a native viewer
+    dextairity export runs/grasp2 --out weights/grasp-normal-rect
 
 Each subcommand parses its arguments here and hands a validated config to a library function;
 errors in the input come back as one line naming the field and the value, with exit code 2.
@@ -95,6 +96,20 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from shared.learn.learner import Learner, export_weights
+
+    out = export_weights(args.run, args.out)
+    _, state = Learner.read_state(out)
+    cfg = state["config"]
+    size = (out / "nets.safetensors").stat().st_size
+    print(
+        f"wrote {out}/nets.safetensors ({size / 1e6:.1f} MB) and state.json: {cfg['method']} "
+        f"at stage {cfg['stage']!r}, {state['episodes']} episodes, updates {state['updates']}"
+    )
+    return 0
+
+
 def _learner_config(args: argparse.Namespace):
     from shared.learn.learner import LearnerConfig
 
@@ -123,6 +138,7 @@ def _learner(args: argparse.Namespace) -> int:
         mode=args.mode,
         learner=_learner_config(args),
         rerun=_rerun(args),
+        init=args.init,
     )
     run_learner(cfg, log=lambda s: print(s, flush=True))
     return 0
@@ -212,10 +228,13 @@ def _launch(args: argparse.Namespace) -> int:
         resume=args.resume,
         rerun=_rerun(args),
         contact=args.contact,
+        init=args.init,
         extra_learner_args=(
-            ()
-            if args.updates_per_episode is None
-            else ("--updates-per-episode", str(args.updates_per_episode))
+            *(
+                ()
+                if args.updates_per_episode is None
+                else ("--updates-per-episode", str(args.updates_per_episode))
+            ),
         ),
     )
     return launch(cfg, progress=not args.quiet)
@@ -534,6 +553,11 @@ def build_parser() -> argparse.ArgumentParser:
     ln.add_argument("--resume", action="store_true", help="continue from the run's checkpoint")
     ln.add_argument("--episodes", type=int, default=None, help="stop after this many stored")
     ln.add_argument("--checkpoint-every", type=int, default=8, help="episodes (default 8)")
+    ln.add_argument(
+        "--init",
+        default=None,
+        help="a new run starts from this checkpoint's (or export's) networks",
+    )
     _net_args(ln)
     _rerun_arg(ln)
     ln.set_defaults(func=_learner)
@@ -579,6 +603,12 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--max-steps", type=int, default=5, help="interaction steps per episode")
     la.add_argument("--resume", action="store_true", help="continue the run's checkpoint")
     la.add_argument(
+        "--init",
+        default=None,
+        help="start the new run from this checkpoint's networks (a run, or a `dextairity "
+        "export` folder such as weights/grasp-normal-rect); a fresh replay and schedule",
+    )
+    la.add_argument(
         "--updates-per-episode",
         type=float,
         default=None,
@@ -589,6 +619,16 @@ def build_parser() -> argparse.ArgumentParser:
     _contact_arg(la)
     _rerun_arg(la)
     la.set_defaults(func=_launch)
+
+    ex = sub.add_parser(
+        "export",
+        help="copy a run's networks into a small folder to ship, evaluate or start from",
+        description="Write a checkpoint's networks and config (no optimiser, no replay) to a "
+        "folder that eval --checkpoint / --grasp-checkpoint and launch / train --init read.",
+    )
+    ex.add_argument("run", help="a run folder (runs/RUN) or a checkpoint folder")
+    ex.add_argument("--out", required=True, help="the folder to write (must hold no checkpoint)")
+    ex.set_defaults(func=_export)
 
     vw = sub.add_parser(
         "view",

@@ -55,6 +55,8 @@ class LaunchConfig:
     rerun: RerunTarget | None = None
     contact: str = "triangle"
     """The simulator's self-collision model (SimConfig.contact)."""
+    init: str | None = None
+    """A checkpoint (or export) whose networks the new run starts from."""
 
     def __post_init__(self) -> None:
         check_range("actors", self.actors, lo=1, hi=256)
@@ -63,6 +65,15 @@ class LaunchConfig:
         check_stage(self.method, self.stage)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
+        if self.init is not None:
+            if self.resume:
+                raise ValueError(
+                    f"init = {self.init!r} with --resume: a resumed run keeps its own "
+                    "networks; pass one of them"
+                )
+            from shared.learn.learner import Learner
+
+            Learner.read_state(self.init)  # names a missing or corrupted checkpoint now
 
 
 def free_port() -> int:
@@ -95,6 +106,7 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
         "learner", *common, "--listen", endpoint, "--method", cfg.method, "--stage", cfg.stage,
         *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
         *(["--resume"] if cfg.resume else []),
+        *(["--init", cfg.init] if cfg.init else []),
         *rerun,
         *cfg.extra_learner_args,
     )

@@ -73,9 +73,16 @@ class LearnerServiceConfig:
     mode: str = "peer"
     learner: LearnerConfig = LearnerConfig()
     rerun: RerunTarget | None = None
+    init: str | None = None
+    """A checkpoint (or ``dextairity export`` folder) whose networks a new run starts from."""
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
+        if self.init is not None and self.resume:
+            raise ValueError(
+                f"init = {self.init!r} with resume: a resumed run keeps its own networks; "
+                "pass one of them"
+            )
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
@@ -95,6 +102,8 @@ class LearnerService:
                     "or choose another --run"
                 )
             self.learner = Learner(cfg.learner)
+            if cfg.init is not None:
+                self._init_from(cfg.init)
         self.stored: set[tuple[str, int]] = {
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
@@ -110,6 +119,19 @@ class LearnerService:
         self._weights_payload = b""
         self._published = -1
         self.t0 = time.time()
+
+    def _init_from(self, path: str) -> None:
+        """Start the new run's networks from another run's (same method and network size)."""
+        _, state = Learner.read_state(path)
+        method = state["config"]["method"]
+        if method != self.cfg.learner.method:
+            raise ValueError(
+                f"init = {path!r} holds networks of method {method!r}: expected "
+                f"{self.cfg.learner.method!r}"
+            )
+        Learner.load_nets(self.learner.nets, path)
+        self.learner.extra["init"] = {"from": str(path), "episodes": int(state["episodes"])}
+        self.log(f"learner: networks from {path} ({state['episodes']} episodes of training)")
 
     # ---------------------------------------------------------------- storing
     def _rebuild_from_disk(self) -> None:
@@ -258,7 +280,7 @@ class LearnerService:
         )
 
     def checkpoint(self) -> None:
-        self.learner.extra = {"stored": sorted([s, e] for s, e in self.stored)}
+        self.learner.extra["stored"] = sorted([s, e] for s, e in self.stored)
         self.learner.save(self.ckpt)
 
     # ---------------------------------------------------------------- weights & metrics

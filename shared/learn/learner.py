@@ -273,12 +273,16 @@ class Learner:
     def load_nets(
         nets: dict[str, torch.nn.Module], path: str | os.PathLike[str], only: tuple[str, ...] = ()
     ) -> dict[str, Any]:
-        """Load network weights from a checkpoint into ``nets`` (all, or ``only`` these);
-        returns the checkpoint's state (config, counters)."""
+        """Load network weights from a checkpoint into ``nets`` (all it holds: every network,
+        or an export's learned ones; or ``only`` these); returns the checkpoint's state."""
         ck, state = Learner.read_state(path)
+        held = state.get("nets", list(nets))
+        for n in only:
+            if n not in held:
+                raise ValueError(f"checkpoint {ck} holds no {n!r} network (it holds {held})")
         tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
         for n, net in nets.items():
-            if not only or n in only:
+            if (n in only) if only else (n in held):
                 _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
         return state
 
@@ -286,6 +290,11 @@ class Learner:
     def load(cls, path: str | os.PathLike[str], expect: LearnerConfig | None = None) -> Learner:
         """Resume from a checkpoint. With ``expect``, its method and stage must match."""
         ck, state = cls.read_state(path)
+        if state.get("weights_only"):
+            raise ValueError(
+                f"checkpoint {ck} holds networks only (written by `dextairity export`): it "
+                f"cannot be resumed; start a run from its networks with --init {ck}"
+            )
         known = {f.name for f in fields(LearnerConfig)}
         cfg = LearnerConfig(**{k: v for k, v in state["config"].items() if k in known})
         if expect is not None:
@@ -326,6 +335,36 @@ class Learner:
         return self
 
 
+def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Path:
+    """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
+    checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
+    to and a SHA-256; no optimiser, no replay; only the networks the run learned): about a MB
+    per network that evaluation (``--checkpoint``,
+    ``--grasp-checkpoint``) and a new run (``--init``) read like a checkpoint, and that can be
+    shipped. ``dst`` must not hold a checkpoint already."""
+    ck, state = Learner.read_state(src)
+    out = Path(dst)
+    if (out / "state.json").exists():
+        raise ValueError(f"export: {str(out)!r} already holds a checkpoint; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = state["config"]
+    learned = sorted(learned_nets(cfg["method"], cfg["stage"]))
+    tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+    keep_t = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
+    safetensors.torch.save_file(keep_t, str(out / "nets.safetensors"))
+    keep = ("config", "episodes", "updates", "version", "last_loss")
+    meta = {
+        "format": FORMAT,
+        "weights_only": True,
+        "nets": learned,
+        **{k: state[k] for k in keep},
+        "source": str(ck),
+        "sha256": {"nets.safetensors": _sha256(out / "nets.safetensors")},
+    }
+    (out / "state.json").write_text(json.dumps(meta, indent=1))
+    return out
+
+
 def _prefixed(d: dict[str, Any], name: str) -> dict[str, Any]:
     """The entries of ``d`` under ``name.``, without the prefix."""
     return {k[len(name) + 1 :]: v for k, v in d.items() if k.startswith(name + ".")}
@@ -364,7 +403,7 @@ def load_policy(path: str | os.PathLike[str], method: str):
             f"expected {method!r}"
         )
     nets = make_nets(method, cfg["width"], cfg["blocks"])
-    Learner.load_nets(nets, path)
+    Learner.load_nets(nets, path, only=tuple(learned_nets(method, cfg["stage"])))
     return LearnedPolicy(method, nets, cfg["stage"])
 
 

@@ -232,9 +232,16 @@ def test_killed_actor_and_learner_lose_nothing_acknowledged(tmp_path: Path) -> N
 
 
 def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> None:
+    from shared.learn.learner import Learner, LearnerConfig, export_weights
+
+    # A grasp-stage export (launch's default network size) to start the run's networks from.
+    src = Learner(LearnerConfig(stage="grasp", seed=5))
+    init = export_weights(src.save(tmp_path / "src" / "checkpoint"), tmp_path / "init")
     res = subprocess.run(
         cli(
             "launch",
+            "--init",
+            str(init),
             "--actors",
             "2",
             "--episodes",
@@ -266,6 +273,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert len(files) == 3
     state = json.loads((tmp_path / "L" / "checkpoint" / "state.json").read_text())
     assert state["config"]["updates_per_episode"] == 3.0  # launch passed it to the learner
+    assert state["extra"]["init"] == {"from": str(init), "episodes": 0}  # and --init
+    assert f"networks from {init}" in (tmp_path / "L" / "logs" / "learner.log").read_text()
     assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
     for k in range(2):  # the actors simulate with the model launch was given
         assert "particle contact" in (tmp_path / "L" / "logs" / f"actor-{k}.log").read_text()

@@ -208,3 +208,65 @@ def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
     assert res.returncode == 2 and "at stage 'blow'" in res.stderr
     res = run("eval", "--method", "pick-place", "--grasp-checkpoint", run_dir)
     assert res.returncode == 2 and "takes a learned grasp" in res.stderr
+
+
+def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
+    tmp_path: Path,
+) -> None:
+    """`dextairity export`: the networks a run learned, its config and counters, no optimiser
+    or replay; eval reads it as it reads the run (the same episodes), a new run starts from it
+    (--init), and resuming it is refused with what to do instead."""
+    from shared.dist.learner import LearnerService, LearnerServiceConfig
+    from shared.env.methods import TEST_SEED0, run_episode
+    from shared.learn.learner import load_grasp_policy
+
+    run_dir = tmp_path / "g"
+    train_in_process(_cfg(run_dir, 2, stage="grasp"), progress=False)
+    out = tmp_path / "w"
+    res = run("export", str(run_dir), "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    assert "stage 'grasp', 2 episodes" in res.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["nets.safetensors", "state.json"]
+    full = safetensors.torch.load_file(str(run_dir / "checkpoint/nets.safetensors"))
+    mine = safetensors.torch.load_file(str(out / "nets.safetensors"))
+    assert {k.split(".")[0] for k in full} == {"grasp", "blow"}
+    assert mine.keys() == {k for k in full if k.startswith("grasp.")}  # the blow never learned
+    for k in mine:
+        assert torch.equal(mine[k], full[k]), k
+    state = json.loads((out / "state.json").read_text())
+    ran = json.loads((run_dir / "checkpoint/state.json").read_text())
+    assert state["weights_only"] and state["nets"] == ["grasp"]
+    assert (state["config"], state["episodes"], state["updates"]) == (
+        ran["config"], ran["episodes"], ran["updates"]
+    )  # fmt: skip
+    # Evaluation: the same greedy grasps and the same episode from the export as from the run.
+    for method in ("dextairity-fixed", "flingbot-plus"):
+        a = run_episode(
+            method, "normal-rect", TEST_SEED0, 16, 1, policy=load_grasp_policy(run_dir, method)
+        )
+        b = run_episode(
+            method, "normal-rect", TEST_SEED0, 16, 1, policy=load_grasp_policy(out, method)
+        )
+        assert (a.coverage, a.blows, a.robot_s) == (b.coverage, b.blows, b.robot_s)
+    # Not resumable: it says so and names --init.
+    with pytest.raises(ValueError, match=r"holds networks only .* --init"):
+        Learner.load(out)
+    res = run("export", str(run_dir), "--out", str(out))
+    assert res.returncode == 2 and "already holds a checkpoint" in res.stderr
+    # A new learner service starts from it: the weights it publishes are the export's.
+    cfg = LearnerServiceConfig(
+        run="n", runs_root=str(tmp_path), init=str(out), learner=_cfg(run_dir, 1).learner_config()
+    )
+    svc = LearnerService(cfg, log=lambda s: None)
+    version, blobs = svc.learner.weights()
+    published = safetensors.torch.load(blobs["grasp"])
+    assert version == 0 and all(torch.equal(published[k[6:]], v) for k, v in mine.items())
+    assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2}
+    with pytest.raises(ValueError, match=r"init = .* with resume"):
+        LearnerServiceConfig(run="n", init=str(out), resume=True)
+    other = replace(cfg, learner=LearnerConfig(method="flingbot-plus", width=8, blocks=0))
+    with pytest.raises(ValueError, match="holds networks of method 'dextairity'"):
+        LearnerService(other, log=lambda s: None)
+    # train --init reads it too.
+    init_run = replace(_cfg(tmp_path / "i", 1, stage="both"), init=str(out))
+    train_in_process(init_run, progress=False)
