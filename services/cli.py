@@ -139,6 +139,7 @@ def _learner(args: argparse.Namespace) -> int:
         learner=_learner_config(args),
         rerun=_rerun(args),
         init=args.init,
+        explore_from=args.explore_from,
     )
     run_learner(cfg, log=lambda s: print(s, flush=True))
     return 0
@@ -214,6 +215,10 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
 
 def _launch(args: argparse.Namespace) -> int:
     from shared.dist.launch import LaunchConfig, launch
+    from shared.dist.learner import LearnerServiceConfig
+
+    # The learner's own checks, before anything starts.
+    LearnerServiceConfig(run=args.run, resume=args.resume, explore_from=args.explore_from)
 
     cfg = LaunchConfig(
         actors=args.actors,
@@ -235,6 +240,7 @@ def _launch(args: argparse.Namespace) -> int:
                 if args.updates_per_episode is None
                 else ("--updates-per-episode", str(args.updates_per_episode))
             ),
+            *(("--explore-from", str(args.explore_from)) if args.explore_from else ()),
         ),
     )
     return launch(cfg, progress=not args.quiet)
@@ -558,6 +564,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="a new run starts from this checkpoint's (or export's) networks",
     )
+    ln.add_argument(
+        "--explore-from",
+        type=int,
+        default=0,
+        metavar="N",
+        help="explore as if N episodes had been learned already (default 0)",
+    )
     _net_args(ln)
     _rerun_arg(ln)
     ln.set_defaults(func=_learner)
@@ -606,7 +619,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--init",
         default=None,
         help="start the new run from this checkpoint's networks (a run, or a `dextairity "
-        "export` folder such as weights/grasp-normal-rect); a fresh replay and schedule",
+        "export` folder such as weights/grasp-normal-rect); a fresh replay",
+    )
+    la.add_argument(
+        "--explore-from",
+        type=int,
+        default=0,
+        metavar="N",
+        help="explore as if N episodes had been learned already (continuing an --init run's "
+        "schedule; default 0)",
     )
     la.add_argument(
         "--updates-per-episode",

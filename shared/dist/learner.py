@@ -75,9 +75,19 @@ class LearnerServiceConfig:
     rerun: RerunTarget | None = None
     init: str | None = None
     """A checkpoint (or ``dextairity export`` folder) whose networks a new run starts from."""
+    explore_from: int = 0
+    """Exploration as if this many episodes had been learned before this run's first (a run
+    that continues another's networks with --init continues its schedule too); a resumed run
+    keeps the one it started with."""
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
+        check_range("explore_from", self.explore_from, lo=0)
+        if self.explore_from and self.resume:
+            raise ValueError(
+                f"explore_from = {self.explore_from} with resume: a resumed run keeps the "
+                "schedule it started with"
+            )
         if self.init is not None and self.resume:
             raise ValueError(
                 f"init = {self.init!r} with resume: a resumed run keeps its own networks; "
@@ -104,6 +114,8 @@ class LearnerService:
             self.learner = Learner(cfg.learner)
             if cfg.init is not None:
                 self._init_from(cfg.init)
+            if cfg.explore_from:
+                self.learner.extra["explore_from"] = cfg.explore_from  # kept when resumed
         self.stored: set[tuple[str, int]] = {
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
@@ -284,11 +296,16 @@ class LearnerService:
         self.learner.save(self.ckpt)
 
     # ---------------------------------------------------------------- weights & metrics
+    @property
+    def schedule_episodes(self) -> int:
+        """Where the actors are on the exploration schedule (stored + explore_from)."""
+        return self.learner.episodes + int(self.learner.extra.get("explore_from", 0))
+
     def _publish_weights(self) -> None:
         version, blobs = self.learner.weights()
         c = self.cfg.learner
         payload = encode_weights(
-            self.hdr.next(), version, blobs, c.method, c.stage, self.learner.episodes
+            self.hdr.next(), version, blobs, c.method, c.stage, self.schedule_episodes
         )
         with self._weights_lock:
             self._weights_payload = payload
@@ -316,7 +333,7 @@ class LearnerService:
             "actor_ids": sorted(self.actors),
             "eps": {
                 n: v
-                for n, v in exploration(self.learner.episodes).items()
+                for n, v in exploration(self.schedule_episodes).items()
                 if n in self.learner.replays
             },
         }

@@ -242,6 +242,8 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
             "launch",
             "--init",
             str(init),
+            "--explore-from",
+            "1600",
             "--actors",
             "2",
             "--episodes",
@@ -275,6 +277,10 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert state["config"]["updates_per_episode"] == 3.0  # launch passed it to the learner
     assert state["extra"]["init"] == {"from": str(init), "episodes": 0}  # and --init
     assert f"networks from {init}" in (tmp_path / "L" / "logs" / "learner.log").read_text()
+    # --explore-from: the schedule goes on from 1,600 episodes (grasp 1 - 50/100, blow floor).
+    assert state["extra"]["explore_from"] == 1600
+    eps = progress(tmp_path / "L" / "logs" / "learner.log")["eps"]
+    assert eps["grasp"] == pytest.approx(1 - (1600 + 3) / 32 / 100) and eps["blow"] == 0.1
     assert (tmp_path / "L" / "logs" / "actor-1.log").exists()
     for k in range(2):  # the actors simulate with the model launch was given
         assert "particle contact" in (tmp_path / "L" / "logs" / f"actor-{k}.log").read_text()

@@ -262,6 +262,11 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     published = safetensors.torch.load(blobs["grasp"])
     assert version == 0 and all(torch.equal(published[k[6:]], v) for k, v in mine.items())
     assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2}
+    assert svc.schedule_episodes == 0
+    ahead = LearnerService(replace(cfg, explore_from=700), log=lambda s: None)
+    assert ahead.schedule_episodes == 700 and ahead.learner.extra["explore_from"] == 700
+    with pytest.raises(ValueError, match="explore_from = 700 with resume"):
+        LearnerServiceConfig(run="n", explore_from=700, resume=True)
     with pytest.raises(ValueError, match=r"init = .* with resume"):
         LearnerServiceConfig(run="n", init=str(out), resume=True)
     other = replace(cfg, learner=LearnerConfig(method="flingbot-plus", width=8, blocks=0))
