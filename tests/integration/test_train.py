@@ -275,3 +275,25 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     # train --init reads it too.
     init_run = replace(_cfg(tmp_path / "i", 1, stage="both"), init=str(out))
     train_in_process(init_run, progress=False)
+
+
+def test_the_shipped_grasp_network_is_a_trained_grasp_stage_export() -> None:
+    """weights/grasp-normal-rect: a dextairity grasp-stage export that loads for both methods
+    that take a learned grasp, and whose values are coverages (an untrained net's are ~0)."""
+    from shared.env.methods import TEST_SEED0
+    from shared.env.unfold import UnfoldEnv
+    from shared.learn.learner import GRASP_METHODS, load_grasp_policy
+
+    path = Path(__file__).resolve().parents[2] / "weights" / "grasp-normal-rect"
+    _, state = Learner.read_state(path)  # checks the SHA-256
+    assert state["weights_only"] and state["nets"] == ["grasp"]
+    assert (state["config"]["method"], state["config"]["stage"]) == ("dextairity", "grasp")
+    assert state["episodes"] >= 500 and state["updates"]["grasp"] >= 2 * state["episodes"]
+    env = UnfoldEnv("large-rect", seed=TEST_SEED0, resolution=16)
+    obs = env.reset()
+    for method in GRASP_METHODS:
+        policy = load_grasp_policy(path, method)
+        decide = policy.fling if method == "flingbot-plus" else policy.grasp
+        d = decide(env, obs, np.random.default_rng(0))
+        assert d.info["policy"] == "learned" and 0.3 <= d.info["predicted"] <= 1.1
+        assert env.check_grasp(*d.action[:2], obs=obs) == ""  # an executable grasp
