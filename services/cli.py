@@ -215,10 +215,6 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
 
 def _launch(args: argparse.Namespace) -> int:
     from shared.dist.launch import LaunchConfig, launch
-    from shared.dist.learner import LearnerServiceConfig
-
-    # The learner's own checks, before anything starts.
-    LearnerServiceConfig(run=args.run, resume=args.resume, explore_from=args.explore_from)
 
     cfg = LaunchConfig(
         actors=args.actors,
@@ -234,13 +230,11 @@ def _launch(args: argparse.Namespace) -> int:
         rerun=_rerun(args),
         contact=args.contact,
         init=args.init,
+        explore_from=args.explore_from,
         extra_learner_args=(
-            *(
-                ()
-                if args.updates_per_episode is None
-                else ("--updates-per-episode", str(args.updates_per_episode))
-            ),
-            *(("--explore-from", str(args.explore_from)) if args.explore_from else ()),
+            ()
+            if args.updates_per_episode is None
+            else ("--updates-per-episode", str(args.updates_per_episode))
         ),
     )
     return launch(cfg, progress=not args.quiet)

@@ -57,6 +57,8 @@ class LaunchConfig:
     """The simulator's self-collision model (SimConfig.contact)."""
     init: str | None = None
     """A checkpoint (or export) whose networks the new run starts from."""
+    explore_from: int = 0
+    """The new run explores as if this many episodes had been learned already."""
 
     def __post_init__(self) -> None:
         check_range("actors", self.actors, lo=1, hi=256)
@@ -65,12 +67,13 @@ class LaunchConfig:
         check_stage(self.method, self.stage)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
+        from shared.dist.learner import LearnerServiceConfig
+
+        # The learner's own checks of these, before anything starts.
+        LearnerServiceConfig(
+            run=self.run, resume=self.resume, init=self.init, explore_from=self.explore_from
+        )
         if self.init is not None:
-            if self.resume:
-                raise ValueError(
-                    f"init = {self.init!r} with --resume: a resumed run keeps its own "
-                    "networks; pass one of them"
-                )
             from shared.learn.learner import Learner
 
             Learner.read_state(self.init)  # names a missing or corrupted checkpoint now
@@ -107,6 +110,7 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
         *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
         *(["--resume"] if cfg.resume else []),
         *(["--init", cfg.init] if cfg.init else []),
+        *(["--explore-from", str(cfg.explore_from)] if cfg.explore_from else []),
         *rerun,
         *cfg.extra_learner_args,
     )
