@@ -73,10 +73,6 @@ class LaunchConfig:
         LearnerServiceConfig(
             run=self.run, resume=self.resume, init=self.init, explore_from=self.explore_from
         )
-        if self.init is not None:
-            from shared.learn.learner import Learner
-
-            Learner.read_state(self.init)  # names a missing or corrupted checkpoint now
 
 
 def free_port() -> int:

@@ -93,6 +93,8 @@ class LearnerServiceConfig:
                 f"init = {self.init!r} with resume: a resumed run keeps its own networks; "
                 "pass one of them"
             )
+        if self.init is not None:
+            Learner.read_state(self.init)  # names a missing or corrupted checkpoint now
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)

@@ -280,9 +280,10 @@ class Learner:
         for n in only:
             if n not in held:
                 raise ValueError(f"checkpoint {ck} holds no {n!r} network (it holds {held})")
+        wanted = only or held
         tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
         for n, net in nets.items():
-            if (n in only) if only else (n in held):
+            if n in wanted:
                 _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
         return state
 
@@ -339,9 +340,9 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
     to and a SHA-256; no optimiser, no replay; only the networks the run learned): about a MB
-    per network that evaluation (``--checkpoint``,
-    ``--grasp-checkpoint``) and a new run (``--init``) read like a checkpoint, and that can be
-    shipped. ``dst`` must not hold a checkpoint already."""
+    per network, which evaluation (``--checkpoint``, ``--grasp-checkpoint``) and a new run
+    (``--init``) read like a checkpoint, and which can be shipped. ``dst`` must not hold a
+    checkpoint already."""
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
@@ -350,8 +351,8 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     cfg = state["config"]
     learned = sorted(learned_nets(cfg["method"], cfg["stage"]))
     tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
-    keep_t = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
-    safetensors.torch.save_file(keep_t, str(out / "nets.safetensors"))
+    mine = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
+    safetensors.torch.save_file(mine, str(out / "nets.safetensors"))
     keep = ("config", "episodes", "updates", "version", "last_loss")
     meta = {
         "format": FORMAT,
