@@ -164,6 +164,7 @@ class ClothSim:
         self._pexcl_off = np.asarray(pexcl_off, np.int64)
         self._pexcl = np.concatenate(pexcl)
         self.pin_g = np.full(n, -1, np.int64)
+        self._nbr_cache: dict[int, tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]]] = {}
         self._pin_off = np.zeros_like(self.x)
         self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
         self._grip_to = np.zeros((nc, MAX_GRIPPERS, 3))
@@ -337,11 +338,14 @@ class ClothSim:
         return int(g)
 
     def grasp(self, c: int, g: int, point: npt.ArrayLike, radius: float = 0.03) -> int:
-        """Close gripper g of cloth c at ``point``: pin every particle within ``radius``.
+        """Close gripper g of cloth c at ``point`` and hold the fabric within ``radius``.
 
-        When none lies within the radius but the nearest is within 2 x radius, that one is
-        pinned (a gripper closing on fabric catches the nearest fold). Returns how many
-        particles are held (0: the grasp missed and the gripper holds nothing).
+        What it holds depends on ``SimConfig.grip``: ``"point"``, of each layer within the
+        radius the particle nearest ``point`` (a particle is on another layer than a held one
+        when the sheet does not join them within about the radius); ``"patch"``, every
+        particle within the radius. When none lies within the radius but the nearest is
+        within 2 x radius, that one is held (a gripper closing on fabric catches the nearest
+        fold). Returns how many particles are held (0: the grasp missed, nothing is held).
         """
         sl = self._cloth(c)
         g = self._gripper(g)
@@ -355,6 +359,8 @@ class ClothSim:
         if held.size == 0 and d.min() <= 2 * radius:
             held = np.array([int(np.argmin(d))])
         free = held[self.pin_g[sl][held] < 0]  # a particle belongs to one gripper at a time
+        if self.config.grip == "point" and free.size > 1:
+            free = self._one_per_layer(c, free[np.argsort(d[free], kind="stable")], radius)
         idx = free + sl.start
         self.pin_g[idx] = g
         self._pin_off[idx] = self.x[idx] - p
@@ -362,6 +368,34 @@ class ClothSim:
         self._grip_from[c, g] = p
         self._grip_to[c, g] = p
         return int(free.size)
+
+    def _one_per_layer(
+        self, c: int, nearest_first: npt.NDArray[np.int64], radius: float
+    ) -> npt.NDArray[np.int64]:
+        """Of cloth c's particles (local indices, nearest first), the first of each layer: a
+        particle is on the layer of a kept one when the sheet joins them within
+        max(2, round(radius / spacing) + 1) stretch/shear edges."""
+        off, nbr = self._neighbours(c)
+        hops = max(2, round(radius / float(self.spacing[c])) + 1)
+        keep: list[int] = []
+        covered: set[int] = set()
+        for i in nearest_first.tolist():
+            if i in covered:
+                continue
+            keep.append(i)
+            front = [i]
+            covered.add(i)
+            for _ in range(hops):
+                nxt = [int(j) for q in front for j in nbr[off[q] : off[q + 1]] if j not in covered]
+                covered.update(nxt)
+                front = nxt
+        return np.array(keep, np.int64)
+
+    def _neighbours(self, c: int) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]]:
+        """Cloth c's stretch/shear neighbour lists (CSR, local indices), built once."""
+        if c not in self._nbr_cache:
+            self._nbr_cache[c] = self.assets[c].mesh.neighbours()
+        return self._nbr_cache[c]
 
     def move_gripper(self, c: int, g: int, target: npt.ArrayLike) -> None:
         """Where gripper g of cloth c is at the end of the next frame (linear in between)."""

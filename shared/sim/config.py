@@ -40,6 +40,7 @@ from shared.validation import check_range
 
 ALPHA_REF = 1e-3
 CONTACT_MODELS = {"triangle": 1, "particle": 2}
+GRIP_MODELS = ("patch", "point")
 """Self-collision models and their codes in the kernels' ``IP_SELF_COLLISION``."""
 MARGINS = {"triangle": 1.0, "particle": 1.5}
 """Each contact model's default Verlet margin (``SimConfig.margin``)."""
@@ -114,6 +115,14 @@ class SimConfig:
     ``thickness``). A particle meeting a sheet in the middle of a grid square is 0.71 spacing
     from its corners, so below ~0.72 one layer could slip through another's lattice; at 0.75
     the layers interlock (a fold held in the jet does not open), at 1.0 it opens."""
+    grip: str = "patch"
+    """What a closing gripper holds (``ClothSim.grasp``). ``"patch"``: every particle within
+    the grasp radius, held rigidly (at the default resolution a plate of ~9 particles per
+    layer, 4-6 cm across, that keeps the cloth's orientation at the grip: a corner lifted by
+    it stays level). ``"point"``: of each layer of fabric within the radius, the one particle
+    nearest the fingers (the original FleX gripper pins the nearest particle), about which
+    the cloth pivots and twists as fabric does just past a clamp. docs/environment.md, "The
+    gripper", compares them."""
     max_speed: float = 20.0
     """Particle speed cap in m/s (a guard against pathological inputs, far above real motion)."""
 
@@ -139,6 +148,8 @@ class SimConfig:
             raise ValueError(
                 f"SimConfig.contact = {self.contact!r}: expected one of {list(CONTACT_MODELS)}"
             )
+        if self.grip not in GRIP_MODELS:
+            raise ValueError(f"SimConfig.grip = {self.grip!r}: expected one of {list(GRIP_MODELS)}")
         check_range("SimConfig.particle_contact", self.particle_contact, lo=0.72, hi=2.0)
 
     @property

@@ -125,12 +125,59 @@ def test_two_pinned_corners_lift_the_cloth_and_release_drops_it() -> None:
     assert sim.positions(0)[:, 2].max() < 0.1  # on the table
 
 
+def test_the_point_grip_holds_one_particle_of_each_layer_between_its_fingers() -> None:
+    """SimConfig.grip: "point" holds, of each layer within the radius, the particle nearest the
+    fingers; "patch" every particle within it."""
+    counts = {}
+    for grip in ("point", "patch"):
+        sim = ClothSim([rectangle(0.3, 0.3, resolution=20)], SimConfig(grip=grip))
+        x = sim.positions(0)
+        centre = int(np.argmin(np.linalg.norm(x[:, :2], axis=1)))
+        flat = sim.grasp(0, 0, x[centre], radius=0.03)
+        sim.release(0, 0)
+        scenes.fold_in_half(sim, 0, settle_frames=30)
+        x = sim.positions(0)
+        corner = scenes.near_corners(sim, 0)[0]
+        folded = sim.grasp(0, 0, x[corner] + (0, 0, 0.005), radius=0.03)
+        held = np.nonzero(sim.pin_g == 0)[0]
+        counts[grip] = (flat, folded, held)
+    flat, folded, held = counts["point"]
+    assert flat == 1 and folded == 2
+    pattern = sim.assets[0].mesh.pattern
+    assert abs(pattern[held[0], 1] - pattern[held[1], 1]) > 0.25  # near edge and far edge
+    assert counts["patch"][0] >= 9 and counts["patch"][1] > 4  # several per layer
+
+
+@pytest.mark.parametrize("grip", ["point", "patch"])
+def test_a_cloth_hung_from_a_point_grip_pivots_about_it(grip: str) -> None:
+    """Lifted by one corner, the cloth hangs with that corner's edges pointing down when the
+    grip is a point; a patch grip holds the corner's plate level, as it was grasped."""
+    sim = ClothSim([rectangle(0.4, 0.4, resolution=20)], SimConfig(grip=grip))
+    x = sim.positions(0)
+    corner = int(scenes.near_corners(sim, 0)[0])
+    sim.grasp(0, 0, x[corner], radius=0.03)
+    top = x[corner] + (0.0, 0.0, 0.8)
+    scenes.move_grippers(sim, 0, {0: tuple(top)}, speed=0.5)
+    sim.step(150)
+    x = sim.positions(0)
+    assert x[:, 2].min() > 0.1  # all of it in the air
+    off, nbr = sim.assets[0].mesh.neighbours()
+    drop = (
+        top[2] - x[nbr[off[corner] : off[corner + 1]], 2]
+    )  # how far below the grip its neighbours hang
+    spacing = float(sim.spacing[0])
+    if grip == "point":
+        assert drop.min() > 0.5 * spacing
+    else:
+        assert np.abs(drop).max() < 0.2 * spacing
+
+
 def test_a_grasp_through_touching_layers_stays_calm() -> None:
     """Grippers that close on two touching layers hold particles against triangles whose other
     vertices they hold too; such a contact must not fling the triangle's one free vertex (its
     projection moved that vertex by depth / barycentric weight: 30-170 m/s here, and the
     episodes' divergence in the jet started from it)."""
-    sim = ClothSim([rectangle(0.3, 0.3, resolution=20)])
+    sim = ClothSim([rectangle(0.3, 0.3, resolution=20)], SimConfig(grip="patch"))
     scenes.fold_in_half(sim, 0, gap=0.9 * float(sim.thickness[0]), settle_frames=30)
     x = sim.positions(0)
     for g, i in enumerate(scenes.near_corners(sim, 0)):

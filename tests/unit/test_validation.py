@@ -25,6 +25,7 @@ def sim() -> ClothSim:
         (lambda: SimConfig(dt=float("nan")), "SimConfig.dt", "nan"),
         (lambda: SimConfig(bending_rigidity=-1.0), "SimConfig.bending_rigidity", "-1.0"),
         (lambda: SimConfig(contact="sphere"), "SimConfig.contact", "'sphere'"),
+        (lambda: SimConfig(grip="fist"), "SimConfig.grip", "'fist'"),
         (
             lambda: SimConfig(contact="particle", particle_contact=0.5),
             "SimConfig.particle_contact",
