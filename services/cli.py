@@ -59,6 +59,8 @@ def _eval(args: argparse.Namespace) -> int:
         rerun=_rerun(args),
         contact=args.contact,
         grasp_checkpoint=args.grasp_checkpoint,
+        stop=args.stop,
+        grip=args.grip,
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
@@ -505,6 +507,22 @@ def build_parser() -> argparse.ArgumentParser:
         "heuristic and keep their fixed blow or fling (the paper's Table I rows)",
     )
     ev.add_argument("--max-steps", type=int, default=5, help="interaction steps (default 5)")
+    ev.add_argument(
+        "--stop",
+        action="store_true",
+        help="learned policies may end an episode when their network predicts the coverage "
+        "after the next step below the current one (as the paper's policy stops); "
+        "heuristics never stop",
+    )
+    from shared.sim.config import GRIP_MODELS
+
+    ev.add_argument(
+        "--grip",
+        default="patch",
+        choices=list(GRIP_MODELS),
+        help="what a gripper holds: every particle within 3 cm, rigidly (default), or one "
+        "particle of each layer, about which the cloth pivots (the original FleX gripper)",
+    )
     _contact_arg(ev)
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     _rerun_arg(ev)

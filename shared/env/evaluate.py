@@ -53,10 +53,16 @@ class EvalConfig:
     """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
     contact: str = "triangle"
     """The simulator's self-collision model (SimConfig.contact)."""
+    grip: str = "patch"
+    """What a gripper holds (SimConfig.grip): every particle within its radius, or a point."""
     grasp_checkpoint: str | None = None
     """A run with a learned edge-coincident grasp network (dextairity at stage grasp or both,
     or flingbot-plus): dextairity-fixed and flingbot-plus grasp with it, greedily, instead of
     the heuristic grasp, and keep their own blow or fling (the paper's Table I rows)."""
+    stop: bool = False
+    """Learned policies may end an episode when their network predicts the coverage after the
+    next step below the current one (the paper's policy stops by choosing a pivot off the
+    cloth); heuristic ones never stop."""
 
     def learned_method(self) -> str | None:
         """The method the checkpoint trained (None without one)."""
@@ -83,7 +89,7 @@ class EvalConfig:
         check_range("workers", self.workers, lo=1, hi=256)
         check_range("resolution", self.resolution, lo=16, hi=200)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
-        SimConfig(contact=self.contact)  # validates the name
+        SimConfig(contact=self.contact, grip=self.grip)  # validates the names
         if self.grasp_checkpoint is not None:
             from shared.learn.learner import GRASP_METHODS, grasp_source
 
@@ -129,6 +135,8 @@ def _job(
     max_steps: int = MAX_STEPS,
     contact: str = "triangle",
     grasp_checkpoint: str | None = None,
+    stop: bool = False,
+    grip: str = "patch",
 ) -> dict[str, object]:
     """One episode; with ``episode`` (its number in the run), also its step views and end as
     message payloads (keys ``_views``, ``_end``) for a viewer. ``checkpoint``: the method acts
@@ -137,12 +145,12 @@ def _job(
     if checkpoint is not None or grasp_checkpoint is not None:
         from shared.learn.learner import load_grasp_policy, load_policy
 
-        key = (checkpoint or f"grasp:{grasp_checkpoint}", method)
+        key = (checkpoint or f"grasp:{grasp_checkpoint}", method, stop)
         if key not in _POLICIES:  # once per worker process
             _POLICIES[key] = (
-                load_policy(checkpoint, method)
+                load_policy(checkpoint, method, stop)
                 if checkpoint is not None
-                else load_grasp_policy(grasp_checkpoint, method)
+                else load_grasp_policy(grasp_checkpoint, method, stop)
             )
         policy = _POLICIES[key]
     steps: list = []
@@ -155,6 +163,7 @@ def _job(
         policy=policy,
         on_step=steps.append if episode is not None else None,
         contact=contact,
+        grip=grip,
     )
     out = res.to_dict()
     if episode is not None:
@@ -202,7 +211,8 @@ def summarise(
         "coverage_per_blow_step": np.mean(blows, axis=0).tolist() if blows else [],
         "cpu_s_per_episode": float(np.mean([e["cpu_s"] for e in eps])),
         "robot_s_per_episode": float(np.mean([e["robot_s"] for e in eps])),
-        "ended_early": sum(1 for e in eps if e["ended"]),
+        "ended_early": sum(1 for e in eps if e["ended"] and not e.get("stopped")),
+        "stopped": sum(1 for e in eps if e.get("stopped")),
         "per_episode": eps,
     }
 
@@ -224,7 +234,15 @@ def format_table(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict[str, object]], path: Path, contact: str = "triangle") -> None:
+def plot(
+    rows: list[dict[str, object]],
+    path: Path,
+    contact: str = "triangle",
+    grip: str = "patch",
+    stop: bool = False,
+) -> None:
+    """The paper's Fig. 7: mean coverage after each interaction step, a line per row; the
+    title names the simulator settings (and --stop) where they are not the defaults'."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,9 +257,10 @@ def plot(rows: list[dict[str, object]], path: Path, contact: str = "triangle") -
     ax.set_xlabel("interaction step")
     ax.set_ylabel("coverage (%)")
     ax.set_ylim(0, 105)
-    ax.set_title(
-        f"{rows[0]['task']}: coverage vs steps ({rows[0]['episodes']} episodes, {contact} contact)"
-    )
+    setting = [f"{rows[0]['episodes']} episodes", f"{contact} contact"]
+    setting += [f"{grip} grip"] if grip != "patch" else []
+    setting += ["policies may stop"] if stop else []
+    ax.set_title(f"{rows[0]['task']}: coverage vs steps\n({', '.join(setting)})", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -264,6 +283,8 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
             cfg.max_steps,
             cfg.contact,
             cfg.grasp_checkpoint if cfg.policy_of(m) == "learned grasp" else None,
+            cfg.stop,
+            cfg.grip,
         )
         for m in cfg.methods
         for k in range(cfg.episodes)
@@ -302,5 +323,5 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     (out / "results.json").write_text(
         json.dumps({"config": asdict(cfg), "results": rows}, indent=2)
     )
-    plot(rows, out / "coverage.png", cfg.contact)
+    plot(rows, out / "coverage.png", cfg.contact, cfg.grip, cfg.stop)
     return rows

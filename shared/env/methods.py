@@ -72,6 +72,8 @@ class EpisodeResult:
     """Per interaction step, the coverage after each blow step (blowing methods)."""
     ended: str = ""
     """Why the episode ended before MAX_STEPS ("" if it did not)."""
+    stopped: bool = False
+    """It ended because the policy chose to stop (``ended`` says why), not for want of a grasp."""
     cpu_s: float = 0.0
     robot_s: float = 0.0
 
@@ -130,7 +132,7 @@ class Step:
     obs: Observation
     decision: Decision
     coverage: float
-    """After the action: a grasp's after its blows (its label), the others' after settling."""
+    """After the action and what follows it (a grasp: its blows and the place; its label)."""
     points: npt.NDArray[np.float64] | None = None
     """(2, 2) pixels: the two grasp points, or pick-and-place's from and to."""
     blower: npt.NDArray[np.float64] | None = None
@@ -258,17 +260,21 @@ def run_episode(
     on_transition: Transition | None = None,
     on_step: StepViewer | None = None,
     contact: str = "triangle",
+    grip: str = "patch",
 ) -> EpisodeResult:
     """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
     policy unless ``policy`` is given; ``on_transition`` sees every labelled action and
     ``on_step`` every primitive (for viewers), both once its step is over. ``contact``: the
-    simulator's self-collision model (SimConfig.contact)."""
+    simulator's self-collision model (SimConfig.contact); ``grip``: what a gripper holds
+    (SimConfig.grip)."""
     check_method(method, learned=policy is not None)
     policy = policy or HeuristicPolicy(method)
     emit = on_transition or (lambda *a: None)
     show = on_step or (lambda s: None)
     c0 = time.process_time()
-    env = UnfoldEnv(task, seed=seed, resolution=resolution, sim_config=SimConfig(contact=contact))
+    env = UnfoldEnv(
+        task, seed=seed, resolution=resolution, sim_config=SimConfig(contact=contact, grip=grip)
+    )
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)
     out.coverage.append(env.reset().coverage)
@@ -289,19 +295,34 @@ def _pixels(env: UnfoldEnv, points) -> npt.NDArray[np.float64] | None:
     return env.cams.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
 
 
+def stop_reason(policy: Policy, d: Decision | None, coverage: float) -> str:
+    """Why a policy that may stop (``policy.stop``) ends the episode instead of executing
+    ``d``: its network predicts the coverage after the step (its training label) below the
+    ``coverage`` the cloth has now. "" to go on. The paper's policy ends an episode the same
+    way, by choosing a pivot off the cloth (which leaves the coverage as it is)."""
+    if not getattr(policy, "stop", False) or d is None or not d.info:
+        return ""
+    predicted = d.info.get("predicted")
+    if d.info.get("policy") != "learned" or predicted is None or predicted >= coverage:
+        return ""
+    return f"stopped: predicted coverage {predicted:.3f} below the current {coverage:.3f}"
+
+
 def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
     """The interaction steps of run_episode (one grasp and what follows it each)."""
     for i in range(max_steps):
-        obs = env.observe()
+        obs, why = env.observe(), ""
         if method == "pick-place":
             d, kind = policy.pick_place(env, obs, rng), "pick"
             res = env.pick_place(*d.action) if d else None
         elif method in ("flingbot", "flingbot-plus"):
             d, kind = policy.fling(env, obs, rng), "fling"
-            res = env.fling(*d.action) if d else None
+            why = stop_reason(policy, d, obs.coverage)
+            res = env.fling(*d.action) if d and not why else None
         else:
             d, kind = policy.grasp(env, obs, rng), "grasp"
-            res = env.grasp(*d.action) if d else None
+            why = stop_reason(policy, d, obs.coverage)
+            res = env.grasp(*d.action) if d and not why else None
             if res is not None and res.ok:
                 seen, blows, labelled, shown = env.observe(), [], [], []
                 for b in range(NUM_BLOWS):
@@ -312,15 +333,18 @@ def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
                     shown.append(Step("blow", i, b, seen, bd, after.coverage, blower=nozzle))
                     seen = after
                     blows.append(after.coverage)
-                env.place()
+                placed = env.place().coverage
                 # Reported once the step is over: a step cut by a divergence reports nothing.
-                show(Step("grasp", i, -1, obs, d, blows[-1], _pixels(env, res.points)))
+                show(Step("grasp", i, -1, obs, d, placed, _pixels(env, res.points)))
                 for st in shown:
                     show(st)
                 for t in labelled:
                     emit(*t)
-                emit("grasp", obs, d, blows[-1])
+                emit("grasp", obs, d, placed)  # the label: coverage after the whole step
                 out.blows.append(blows)
+        if why:
+            out.ended, out.stopped = why, True
+            break
         if res is None:
             # The heuristic finds none when no sampled pair makes a grasp the arms can execute.
             out.ended = "no cloth in view" if obs.mask.sum() < 2 else f"no executable {kind} found"

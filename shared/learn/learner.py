@@ -392,8 +392,9 @@ def load_weights(nets: dict[str, torch.nn.Module], blobs: dict[str, bytes]) -> N
         _load_state(nets[n], safetensors.torch.load(blob), f"weights of {n!r}")
 
 
-def load_policy(path: str | os.PathLike[str], method: str):
-    """The greedy (eps = 0) policy of a checkpoint's networks, for evaluation."""
+def load_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
+    """The greedy (eps = 0) policy of a checkpoint's networks, for evaluation; ``stop``: it
+    may end an episode (LearnedPolicy)."""
     from shared.learn.policy import LearnedPolicy
 
     _, state = Learner.read_state(path)
@@ -405,7 +406,7 @@ def load_policy(path: str | os.PathLike[str], method: str):
         )
     nets = make_nets(method, cfg["width"], cfg["blocks"])
     Learner.load_nets(nets, path, only=tuple(learned_nets(method, cfg["stage"])))
-    return LearnedPolicy(method, nets, cfg["stage"])
+    return LearnedPolicy(method, nets, cfg["stage"], stop=stop)
 
 
 GRASP_METHODS = ("dextairity-fixed", "flingbot-plus")
@@ -429,11 +430,12 @@ def grasp_source(path: str | os.PathLike[str]) -> dict[str, Any]:
     return cfg
 
 
-def load_grasp_policy(path: str | os.PathLike[str], method: str):
+def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
     """The greedy policy of ``method`` (one of GRASP_METHODS) that grasps with a checkpoint's
     learned grasp network (see grasp_source) and keeps the method's own follow-up: the fixed
     blow for dextairity-fixed, the fling for flingbot-plus. The paper's Table I rows use such
-    grasps ("FlingBot+ uses our grasping policy")."""
+    grasps ("FlingBot+ uses our grasping policy"). ``stop``: it may end an episode
+    (LearnedPolicy; every grasp network predicts the coverage after its step)."""
     from shared.learn.policy import LearnedPolicy
 
     if method not in GRASP_METHODS:
@@ -446,5 +448,7 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str):
     Learner.load_nets(nets, path, only=("grasp",))
     grasp = {"grasp": nets["grasp"]}
     if method == "flingbot-plus":
-        return LearnedPolicy("flingbot-plus", grasp)
-    return LearnedPolicy("dextairity", grasp, stage="grasp")  # the fixed blow is the heuristic's
+        return LearnedPolicy("flingbot-plus", grasp, stop=stop)
+    return LearnedPolicy(
+        "dextairity", grasp, stage="grasp", stop=stop
+    )  # the fixed blow is the heuristic's

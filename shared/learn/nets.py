@@ -175,8 +175,9 @@ class RotatedValueNet(nn.Module):
 
 
 class GraspNet(RotatedValueNet):
-    """DextAIRity's grasp value: predicted coverage after the grasp and its blows, per pixel
-    C and angle theta of the edge-coincident grasp (8 rotations over [0, pi))."""
+    """DextAIRity's grasp value: predicted coverage after the step (the grasp, its blows and
+    the place), per pixel C and angle theta of the edge-coincident grasp (8 rotations over
+    [0, pi))."""
 
     def __init__(self, width: int = 32, blocks: int = 2, image: int = 256) -> None:
         super().__init__(NetConfig(8, 1, math.pi, width, blocks, image))

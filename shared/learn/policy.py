@@ -133,7 +133,9 @@ def _map_info(values: npt.NDArray[np.float32], rec: dict[str, int], explore: boo
 
 class LearnedPolicy(HeuristicPolicy):
     """eps-greedy over the learned networks of ``method`` at ``stage`` (see the module table);
-    the rest is the heuristic policy. ``eps`` maps a network name to its exploration rate."""
+    the rest is the heuristic policy. ``eps`` maps a network name to its exploration rate.
+    ``stop``: end an episode when the grasp (or fling) network predicts the coverage after
+    the next step below the current one (shared.env.methods.stop_reason)."""
 
     def __init__(
         self,
@@ -141,8 +143,10 @@ class LearnedPolicy(HeuristicPolicy):
         nets: dict[str, torch.nn.Module],
         stage: str = "both",
         eps: dict[str, float] | None = None,
+        stop: bool = False,
     ) -> None:
         super().__init__(method)
+        self.stop = stop
         self.nets = nets
         self.stage = stage
         self.active = learned_nets(method, stage)

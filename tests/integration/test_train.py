@@ -195,9 +195,19 @@ def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
         "eval", "--method", "dextairity-fixed", "--method", "flingbot-plus", "--method",
         "pick-place", "--grasp-checkpoint", run_dir, "--task", "normal-rect", "--episodes", "1",
         "--workers", "1", "--resolution", "16", "--max-steps", "1", "--out", str(out), "--quiet",
+        "--stop", "--grip", "point",
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
-    rows = {r["method"]: r for r in json.loads((out / "results.json").read_text())["results"]}
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["grip"] == "point" and results["config"]["stop"] is True
+    rows = {r["method"]: r for r in results["results"]}
+    for r in rows.values():  # an episode that stopped is not counted as ended early
+        stopped = [e for e in r["per_episode"] if e["stopped"]]
+        assert r["stopped"] == len(stopped) and all(
+            e["ended"].startswith("stopped") for e in stopped
+        )
+        assert r["ended_early"] == sum(1 for e in r["per_episode"] if e["ended"]) - len(stopped)
+    assert rows["pick-place"]["stopped"] == 0
     assert rows["dextairity-fixed"]["policy"] == rows["flingbot-plus"]["policy"] == "learned grasp"
     assert rows["pick-place"]["policy"] == "heuristic"
     assert "learned grasp" in res.stdout
@@ -208,6 +218,39 @@ def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
     assert res.returncode == 2 and "at stage 'blow'" in res.stderr
     res = run("eval", "--method", "pick-place", "--grasp-checkpoint", run_dir)
     assert res.returncode == 2 and "takes a learned grasp" in res.stderr
+
+
+@pytest.mark.parametrize("value", [0.05, 1.5])
+def test_a_stopping_policy_ends_the_episode_when_no_grasp_is_predicted_to_help(
+    value: float,
+) -> None:
+    """stop=True: the episode ends before a grasp whose predicted coverage after the step is
+    below the current coverage (the paper's policy stops by choosing a pivot off the cloth);
+    the grasp's label is the coverage after the whole step (blows and place)."""
+    from shared.env.methods import TEST_SEED0, run_episode
+    from shared.learn.nets import GraspNet
+    from shared.learn.policy import LearnedPolicy
+
+    net = GraspNet(width=8, blocks=0)
+    torch.nn.init.zeros_(net.fcn.head.weight)
+    torch.nn.init.constant_(net.fcn.head.bias, value)  # predicts `value` everywhere
+    for stop in (False, True):
+        policy = LearnedPolicy("dextairity", {"grasp": net}, stage="grasp", stop=stop)
+        seen: list[tuple] = []
+        res = run_episode(
+            "dextairity-fixed", "normal-rect", TEST_SEED0, 16, 2, policy=policy,
+            on_transition=lambda *t, seen=seen: seen.append(t),
+        )  # fmt: skip
+        labels = [t[3] for t in seen if t[0] == "grasp"]
+        if stop and value < res.coverage[0]:
+            assert res.stopped and len(res.coverage) == 1 and not labels
+            assert (
+                res.ended
+                == f"stopped: predicted coverage 0.050 below the current {res.coverage[0]:.3f}"
+            )
+        else:
+            assert not res.stopped and not res.ended and len(res.coverage) == 3
+            assert labels == pytest.approx(res.coverage[1:])  # the coverage after each step
 
 
 def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
