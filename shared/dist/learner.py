@@ -144,7 +144,12 @@ class LearnerService:
                 f"{self.cfg.learner.method!r}"
             )
         Learner.load_nets(self.learner.nets, path)
-        self.learner.extra["init"] = {"from": str(path), "episodes": int(state["episodes"])}
+        own = int(state["episodes"])
+        self.learner.extra["init"] = {
+            "from": str(path),
+            "episodes": own,
+            "episodes_total": int(state.get("episodes_total", own)),  # with its own ancestry
+        }
         self.log(f"learner: networks from {path} ({state['episodes']} episodes of training)")
 
     # ---------------------------------------------------------------- storing

@@ -339,7 +339,9 @@ class Learner:
 def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Path:
     """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
-    to and a SHA-256; no optimiser, no replay; only the networks the run learned): about a MB
+    to, ``episodes_total`` and ``init`` when the run started from another's networks (its
+    ancestry's episodes included) and a SHA-256; no optimiser, no replay; only the networks
+    the run learned): about a MB
     per network, which evaluation (``--checkpoint``, ``--grasp-checkpoint``) and a new run
     (``--init``) read like a checkpoint, and which can be shipped. ``dst`` must not hold a
     checkpoint already."""
@@ -354,11 +356,15 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     mine = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
     safetensors.torch.save_file(mine, str(out / "nets.safetensors"))
     keep = ("config", "episodes", "updates", "version", "last_loss")
+    init = state.get("extra", {}).get("init")  # a run started from another's networks
+    before = 0 if init is None else int(init.get("episodes_total", init["episodes"]))
     meta = {
         "format": FORMAT,
         "weights_only": True,
         "nets": learned,
         **{k: state[k] for k in keep},
+        "episodes_total": int(state["episodes"]) + before,
+        "init": init,
         "source": str(ck),
         "sha256": {"nets.safetensors": _sha256(out / "nets.safetensors")},
     }

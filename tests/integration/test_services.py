@@ -236,6 +236,7 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
 
     # A grasp-stage export (launch's default network size) to start the run's networks from.
     src = Learner(LearnerConfig(stage="grasp", seed=5))
+    src.episodes = 40  # as if it had learned from 40 episodes
     init = export_weights(src.save(tmp_path / "src" / "checkpoint"), tmp_path / "init")
     res = subprocess.run(
         cli(
@@ -275,7 +276,11 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert len(files) == 3
     state = json.loads((tmp_path / "L" / "checkpoint" / "state.json").read_text())
     assert state["config"]["updates_per_episode"] == 3.0  # launch passed it to the learner
-    assert state["extra"]["init"] == {"from": str(init), "episodes": 0}  # and --init
+    assert state["extra"]["init"] == {"from": str(init), "episodes": 40, "episodes_total": 40}
+    # An export of the run counts its ancestry's episodes, and says where it started.
+    meta = json.loads((export_weights(tmp_path / "L", tmp_path / "x") / "state.json").read_text())
+    assert meta["episodes"] == 3 and meta["episodes_total"] == 3 + 40
+    assert meta["init"]["from"] == str(init)
     assert f"networks from {init}" in (tmp_path / "L" / "logs" / "learner.log").read_text()
     # --explore-from: the schedule goes on from 1,600 episodes (grasp 1 - 50/100, blow floor).
     assert state["extra"]["explore_from"] == 1600

@@ -304,7 +304,7 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     version, blobs = svc.learner.weights()
     published = safetensors.torch.load(blobs["grasp"])
     assert version == 0 and all(torch.equal(published[k[6:]], v) for k, v in mine.items())
-    assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2}
+    assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2, "episodes_total": 2}
     assert svc.schedule_episodes == 0
     ahead = LearnerService(replace(cfg, explore_from=700), log=lambda s: None)
     assert ahead.schedule_episodes == 700 and ahead.learner.extra["explore_from"] == 700
@@ -332,6 +332,7 @@ def test_the_shipped_grasp_network_is_a_trained_grasp_stage_export() -> None:
     assert state["weights_only"] and state["nets"] == ["grasp"]
     assert (state["config"]["method"], state["config"]["stage"]) == ("dextairity", "grasp")
     assert state["episodes"] >= 500 and state["updates"]["grasp"] >= 2 * state["episodes"]
+    assert state["episodes_total"] >= state["episodes"]  # with the runs it continued
     env = UnfoldEnv("large-rect", seed=TEST_SEED0, resolution=16)
     obs = env.reset()
     for method in GRASP_METHODS:
