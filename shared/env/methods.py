@@ -297,7 +297,8 @@ def _pixels(env: UnfoldEnv, points) -> npt.NDArray[np.float64] | None:
 
 def stop_reason(policy: Policy, d: Decision | None, coverage: float) -> str:
     """Why a policy that may stop (``policy.stop``) ends the episode instead of executing
-    ``d``: its network predicts the coverage after the step (its training label) below the
+    ``d``: its network predicts the coverage after the step (its training label: after a
+    grasp's blows and place, a fling's or a pick's settling) below the
     ``coverage`` the cloth has now. "" to go on. The paper's policy ends an episode the same
     way, by choosing a pivot off the cloth (which leaves the coverage as it is)."""
     if not getattr(policy, "stop", False) or d is None or not d.info:
@@ -311,18 +312,23 @@ def stop_reason(policy: Policy, d: Decision | None, coverage: float) -> str:
 def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
     """The interaction steps of run_episode (one grasp and what follows it each)."""
     for i in range(max_steps):
-        obs, why = env.observe(), ""
+        obs = env.observe()
         if method == "pick-place":
             d, kind = policy.pick_place(env, obs, rng), "pick"
-            res = env.pick_place(*d.action) if d else None
         elif method in ("flingbot", "flingbot-plus"):
             d, kind = policy.fling(env, obs, rng), "fling"
-            why = stop_reason(policy, d, obs.coverage)
-            res = env.fling(*d.action) if d and not why else None
         else:
             d, kind = policy.grasp(env, obs, rng), "grasp"
-            why = stop_reason(policy, d, obs.coverage)
-            res = env.grasp(*d.action) if d and not why else None
+        why = stop_reason(policy, d, obs.coverage)
+        if why:
+            out.ended, out.stopped = why, True
+            break
+        if kind == "pick":
+            res = env.pick_place(*d.action) if d else None
+        elif kind == "fling":
+            res = env.fling(*d.action) if d else None
+        else:
+            res = env.grasp(*d.action) if d else None
             if res is not None and res.ok:
                 seen, blows, labelled, shown = env.observe(), [], [], []
                 for b in range(NUM_BLOWS):
@@ -342,9 +348,6 @@ def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
                     emit(*t)
                 emit("grasp", obs, d, placed)  # the label: coverage after the whole step
                 out.blows.append(blows)
-        if why:
-            out.ended, out.stopped = why, True
-            break
         if res is None:
             # The heuristic finds none when no sampled pair makes a grasp the arms can execute.
             out.ended = "no cloth in view" if obs.mask.sum() < 2 else f"no executable {kind} found"

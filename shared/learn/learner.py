@@ -341,10 +341,9 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
     to, ``episodes_total`` and ``init`` when the run started from another's networks (its
     ancestry's episodes included) and a SHA-256; no optimiser, no replay; only the networks
-    the run learned): about a MB
-    per network, which evaluation (``--checkpoint``, ``--grasp-checkpoint``) and a new run
-    (``--init``) read like a checkpoint, and which can be shipped. ``dst`` must not hold a
-    checkpoint already."""
+    the run learned): about a MB per network, which evaluation (``--checkpoint``,
+    ``--grasp-checkpoint``) and a new run (``--init``) read like a checkpoint, and which can
+    be shipped. ``dst`` must not hold a checkpoint already."""
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
@@ -455,6 +454,5 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = Fa
     grasp = {"grasp": nets["grasp"]}
     if method == "flingbot-plus":
         return LearnedPolicy("flingbot-plus", grasp, stop=stop)
-    return LearnedPolicy(
-        "dextairity", grasp, stage="grasp", stop=stop
-    )  # the fixed blow is the heuristic's
+    # dextairity at stage grasp: the blow is the heuristic's, the fixed blow.
+    return LearnedPolicy("dextairity", grasp, stage="grasp", stop=stop)

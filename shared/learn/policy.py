@@ -134,7 +134,7 @@ def _map_info(values: npt.NDArray[np.float32], rec: dict[str, int], explore: boo
 class LearnedPolicy(HeuristicPolicy):
     """eps-greedy over the learned networks of ``method`` at ``stage`` (see the module table);
     the rest is the heuristic policy. ``eps`` maps a network name to its exploration rate.
-    ``stop``: end an episode when the grasp (or fling) network predicts the coverage after
+    ``stop``: end an episode when the grasp (fling, pick) network predicts the coverage after
     the next step below the current one (shared.env.methods.stop_reason)."""
 
     def __init__(
