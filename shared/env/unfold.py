@@ -57,9 +57,20 @@ FLING_MAX_WIDTH = 0.7
 FLING_SPEED = 0.6
 """FlingBot's fling speed, m/s (a UR5 allows ~1)."""
 FLING_STROKE = 0.2
-"""Forward and back by this much, m (FlingBot)."""
-FLING_LINE_Y = -0.2
-"""The line the grippers hold the cloth on before a fling, m."""
+"""The fling's forward stroke, m (FlingBot)."""
+FLING_LINE_Y = -0.1
+"""The line the grippers hold the cloth on before a fling, m: the stroke ends 0.1 m either
+side of the arms' bases (y = 0), where they lift highest."""
+FLING_RELEASE_Z = 0.04
+"""The grippers' height when they let go after a fling, m (FlingBot)."""
+FLING_LAY_BACK = 0.05
+"""How much farther the lay-down moves back than it lowers, m. Lowering a hanging cloth
+faster than pulling it back piles the hanging part under the grippers: the original's
+0.4 m back from up to 0.7 m high did, and flat large-rect cloths flung from their near edge
+kept 0.59-0.74 of their area (0.92-1.0 laid back this far)."""
+FLING_END_Y = -0.5
+"""The lay-down ends no farther back than this, m: the cloth's near edge, which slides on a
+few cm after the grippers stop, stays in the top camera's view (|y| <= 0.55 m)."""
 PICK_SPEED = 0.3
 """Quasi-static pick-and-place tool speed, m/s."""
 
@@ -269,8 +280,9 @@ class UnfoldEnv:
     ) -> GraspResult:
         """FlingBot's primitive: a dual-arm grasp with an explicit ``width`` (m, FlingBot's
         center / angle / width) or edge-coincident when ``width`` is None (FlingBot+); lift to
-        0.3 m, stretch up to 0.7 m, lift until the cloth clears the table, fling forward and
-        back over 0.2 m at 0.6 m/s while lowering to 4 cm, release."""
+        0.3 m, stretch up to 0.7 m, lift until the cloth clears the table (or as high as the
+        arms reach), fling 0.2 m forward at 0.6 m/s, lay down: back and down to 4 cm at
+        0.6 m/s, moving back 5 cm more than it lowers; release."""
         if self.holding:
             raise RuntimeError("fling: the cloth is already held; place it first")
         points, why = self.grasp_targets(pixel, angle, width)
@@ -294,8 +306,16 @@ class UnfoldEnv:
                 break
             z += 0.05
             self._hold_at(half, FLING_LINE_Y, z)
-        self._hold_at(half, FLING_LINE_Y + FLING_STROKE, z, FLING_SPEED)
-        self._hold_at(half, FLING_LINE_Y - FLING_STROKE, 0.04, FLING_SPEED)
+        y_front = FLING_LINE_Y + FLING_STROKE
+        self._hold_at(half, y_front, z, FLING_SPEED)
+        # Lay down: back farther than down, so the hanging part is laid out in front of the
+        # grippers as they pull its edge back (as far as the arms reach; at least FlingBot's 0.4 m).
+        y_end = max(y_front - (z - FLING_RELEASE_Z) - FLING_LAY_BACK, FLING_END_Y)
+        while y_end < FLING_LINE_Y - FLING_STROKE and self.cell.check_hold(
+            half, FLING_RELEASE_Z, y_end
+        ):
+            y_end += 0.05
+        self._hold_at(half, y_end, FLING_RELEASE_Z, FLING_SPEED)
         for k in range(2):
             self.sim.release(0, k)
         self.holding = False

@@ -11,6 +11,7 @@ import pytest
 from shared.env.methods import EpisodeResult, HeuristicPolicy, _steps
 from shared.env.sensing import heuristic_grasp_points
 from shared.env.unfold import UnfoldEnv, grasp_action
+from shared.sim.config import SimConfig
 
 pytestmark = pytest.mark.integration
 
@@ -91,6 +92,27 @@ def test_fling_and_pick_place_primitives() -> None:
     assert not off.ok and "not on the cloth" in off.reason
     with pytest.raises(ValueError, match=r"place pixel = \(300"):
         env.pick_place((us[k], vs[k]), (300, 5))
+
+
+@pytest.mark.parametrize("contact", ["triangle", "particle"])
+def test_a_fling_lays_a_flat_cloth_out_flat(contact: str) -> None:
+    """A flat large-rect cloth (0.72 m x 0.74 m) flung from its near edge: it hangs longer
+    than the arms lift it, so its foot drags on the table; the lay-down pulls back farther
+    than it lowers, and the cloth lands flat, one layer, in front of the grippers. (Lowering
+    0.56 m over 0.4 m back piled the hanging part under them: 0.62 of the area.)"""
+    env = UnfoldEnv("large-rect", seed=1_000_001, sim_config=SimConfig(contact=contact))
+    env.sim.set_positions(0, env.sim.flat_layout(0))
+    env.sim.step(20)
+    x = env.sim.positions(0)
+    near, far = float(x[:, 1].min()), float(x[:, 1].max())
+    res = env.fling(tuple(env.cams.world_to_top_pixel([0.0, near + 0.02])), 0.0)
+    assert res.ok, res.reason
+    assert res.width == pytest.approx(0.7)  # stretched to the fling's widest
+    x = env.sim.positions(0)
+    assert env.coverage_log[-1][1] > 0.97
+    assert x[:, 2].max() < 0.01  # no layer on another
+    assert x[:, 1].max() - x[:, 1].min() > 0.97 * (far - near)  # its whole length
+    assert x[:, 1].min() > -0.56  # the near edge at most at the top camera's view's edge
 
 
 def _cloth_in_the_back_left() -> UnfoldEnv:
