@@ -38,7 +38,7 @@ import torch
 import zenoh
 
 from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
-from shared.learn.learner import Learner, LearnerConfig
+from shared.learn.learner import Learner, LearnerConfig, init_nets
 from shared.learn.train import exploration
 from shared.record import EpisodeWriter, MetricsLog, read_episode
 from shared.schema import dextairity_pb2 as pb
@@ -135,15 +135,8 @@ class LearnerService:
         self.t0 = time.time()
 
     def _init_from(self, path: str) -> None:
-        """Start the new run's networks from another run's (same method and network size)."""
-        _, state = Learner.read_state(path)
-        method = state["config"]["method"]
-        if method != self.cfg.learner.method:
-            raise ValueError(
-                f"init = {path!r} holds networks of method {method!r}: expected "
-                f"{self.cfg.learner.method!r}"
-            )
-        Learner.load_nets(self.learner.nets, path)
+        """Start the new run's networks from another run's (``init_nets``)."""
+        state = init_nets(self.learner.nets, self.cfg.learner.method, path)
         own = int(state["episodes"])
         self.learner.extra["init"] = {
             "from": str(path),

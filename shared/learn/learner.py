@@ -435,6 +435,26 @@ def grasp_source(path: str | os.PathLike[str]) -> dict[str, Any]:
     return cfg
 
 
+def init_nets(
+    nets: dict[str, torch.nn.Module], method: str, path: str | os.PathLike[str]
+) -> dict[str, Any]:
+    """Load a new ``method`` run's networks from another run's checkpoint or export (--init):
+    one of the same method (every network it holds), or for flingbot-plus a dextairity run's
+    learned grasp (the same edge-coincident grasp network, its value the coverage after the
+    step). The same network size. Returns the checkpoint's state."""
+    _, state = Learner.read_state(path)
+    theirs = state["config"]["method"]
+    if theirs == method:
+        return Learner.load_nets(nets, path)
+    if (theirs, method) != ("dextairity", "flingbot-plus"):
+        also = " or a dextairity run that learned its grasp" if method == "flingbot-plus" else ""
+        raise ValueError(
+            f"init = {str(path)!r} holds networks of method {theirs!r}: expected {method!r}{also}"
+        )
+    grasp_source(path)  # it learned the grasp (stage grasp or both)
+    return Learner.load_nets(nets, path, only=("grasp",))
+
+
 def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
     """The greedy policy of ``method`` (one of GRASP_METHODS) that grasps with a checkpoint's
     learned grasp network (see grasp_source) and keeps the method's own follow-up: the fixed

@@ -28,7 +28,7 @@ import torch
 from tqdm import tqdm
 
 from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
-from shared.learn.learner import Learner, LearnerConfig, load_weights
+from shared.learn.learner import Learner, LearnerConfig, init_nets, load_weights
 from shared.learn.policy import LearnedPolicy, make_nets
 from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
 from shared.record import EpisodeWriter
@@ -156,7 +156,7 @@ def _start(cfg: TrainConfig, run: Path) -> Learner:
     except ValueError:
         learner = Learner(cfg.learner_config())
         if cfg.init:
-            Learner.load_nets(learner.nets, cfg.init)
+            init_nets(learner.nets, cfg.learner_config().method, cfg.init)
         if cfg.init_blow:
             Learner.load_nets(learner.nets, cfg.init_blow, only=("blow",))
         return learner

@@ -312,8 +312,20 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
         LearnerServiceConfig(run="n", explore_from=700, resume=True)
     with pytest.raises(ValueError, match=r"init = .* with resume"):
         LearnerServiceConfig(run="n", init=str(out), resume=True)
-    other = replace(cfg, learner=LearnerConfig(method="flingbot-plus", width=8, blocks=0))
-    with pytest.raises(ValueError, match="holds networks of method 'dextairity'"):
+    # FlingBot+ starts from the dextairity grasp (the same network); FlingBot (its own) cannot.
+    fp = LearnerService(
+        replace(cfg, run="fp", learner=replace(cfg.learner, method="flingbot-plus")),
+        log=lambda s: None,
+    )
+    _, blobs = fp.learner.weights()
+    assert blobs.keys() == {"grasp"}
+    assert all(
+        torch.equal(safetensors.torch.load(blobs["grasp"])[k[6:]], v) for k, v in mine.items()
+    )
+    other = replace(cfg, learner=LearnerConfig(method="flingbot", width=8, blocks=0))
+    with pytest.raises(
+        ValueError, match=r"holds networks of method 'dextairity': expected 'flingbot'$"
+    ):
         LearnerService(other, log=lambda s: None)
     # train --init reads it too.
     init_run = replace(_cfg(tmp_path / "i", 1, stage="both"), init=str(out))
