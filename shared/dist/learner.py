@@ -57,6 +57,8 @@ from shared.validation import check_range
 from shared.viz.live import LiveRerun, RerunTarget
 
 METRICS_S = 2.0
+UPDATES_PER_TURN = 4
+"""Updates per network between two looks at the inbox and the stop signal."""
 
 
 @dataclass(frozen=True)
@@ -385,8 +387,9 @@ class LearnerService:
             while not stop.is_set():
                 if self.cfg.episodes is not None and self.learner.episodes >= self.cfg.episodes:
                     break
-                try:
-                    kind, key, data = self.inbox.get(timeout=0.2)
+                behind = any(self.learner.due(n) for n in self.learner.active)
+                try:  # no wait while updates are due
+                    kind, key, data = self.inbox.get(timeout=0.0 if behind else 0.2)
                 except queue.Empty:
                     kind = None
                 if kind == "t":
@@ -407,7 +410,9 @@ class LearnerService:
                     if self.live:
                         self.live.set_sources(sorted(self.seen_actors))
                 if self.inbox.empty():
-                    self.learner.train_due()
+                    # A few at a time: transitions, acks and Ctrl-C are answered between them
+                    # (a learner behind by hundreds of updates once took minutes to stop).
+                    self.learner.train_due(limit=UPDATES_PER_TURN)
                     if self.learner.version != self._published:
                         self._publish_weights()
                 if time.time() - last_metrics > METRICS_S:

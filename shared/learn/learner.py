@@ -175,9 +175,13 @@ class Learner:
         self.last_loss[name] = value
         return value
 
-    def train_due(self) -> dict[str, list[float]]:
-        """Every update due now; bumps the weights' version when any was made."""
-        out = {n: [self.update(n) for _ in range(self.due(n))] for n in self.active}
+    def train_due(self, limit: int | None = None) -> dict[str, list[float]]:
+        """Every update due now (at most ``limit`` per network: the rest stay due); bumps the
+        weights' version when any was made."""
+        out = {
+            n: [self.update(n) for _ in range(min(self.due(n), limit or self.due(n)))]
+            for n in self.active
+        }
         if any(out.values()):
             self.version += 1
         return out

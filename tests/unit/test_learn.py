@@ -226,6 +226,9 @@ def test_updates_keep_pace_with_episodes() -> None:
     learner.end_episode()
     learner.end_episode()
     assert learner.due("blow") == 4
+    out = learner.train_due(limit=3)  # a few now, the rest stay due
+    assert [len(out[n]) for n in ("grasp", "blow")] == [3, 3]
+    assert learner.due("grasp") == learner.due("blow") == 1
 
 
 def _params(nets) -> dict[str, torch.Tensor]:
