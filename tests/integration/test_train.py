@@ -332,17 +332,25 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     train_in_process(init_run, progress=False)
 
 
-def test_the_shipped_grasp_network_is_a_trained_grasp_stage_export() -> None:
-    """weights/grasp-normal-rect: a dextairity grasp-stage export that loads for both methods
-    that take a learned grasp, and whose values are coverages (an untrained net's are ~0)."""
+@pytest.mark.parametrize(
+    ("folder", "trained"),
+    [
+        ("grasp-normal-rect", ("dextairity", "grasp")),
+        ("grasp-flingbot-plus-normal-rect", ("flingbot-plus", "both")),
+    ],
+)
+def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) -> None:
+    """weights/FOLDER: a grasp export (DextAIRity's with the fixed blow, FlingBot+'s with the
+    fling) that loads for both methods that take a learned grasp, and whose values are
+    coverages (an untrained net's are ~0)."""
     from shared.env.methods import TEST_SEED0
     from shared.env.unfold import UnfoldEnv
     from shared.learn.learner import GRASP_METHODS, load_grasp_policy
 
-    path = Path(__file__).resolve().parents[2] / "weights" / "grasp-normal-rect"
+    path = Path(__file__).resolve().parents[2] / "weights" / folder
     _, state = Learner.read_state(path)  # checks the SHA-256
     assert state["weights_only"] and state["nets"] == ["grasp"]
-    assert (state["config"]["method"], state["config"]["stage"]) == ("dextairity", "grasp")
+    assert (state["config"]["method"], state["config"]["stage"]) == trained
     assert state["episodes"] >= 500 and state["updates"]["grasp"] >= 2 * state["episodes"]
     assert state["episodes_total"] >= state["episodes"]  # with the runs it continued
     env = UnfoldEnv("large-rect", seed=TEST_SEED0, resolution=16)
