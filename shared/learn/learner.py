@@ -178,10 +178,10 @@ class Learner:
     def train_due(self, limit: int | None = None) -> dict[str, list[float]]:
         """Every update due now (at most ``limit`` per network: the rest stay due); bumps the
         weights' version when any was made."""
-        out = {
-            n: [self.update(n) for _ in range(min(self.due(n), limit or self.due(n)))]
-            for n in self.active
-        }
+        due = {n: self.due(n) for n in self.active}
+        if limit is not None:
+            due = {n: min(k, limit) for n, k in due.items()}
+        out = {n: [self.update(n) for _ in range(k)] for n, k in due.items()}
         if any(out.values()):
             self.version += 1
         return out
