@@ -288,7 +288,7 @@ def _mcap(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bench_episode(contact: str = "triangle") -> dict[str, object]:
+def _bench_episode(contact: str = "particle") -> dict[str, object]:
     import cProfile
     import pstats
     import time
@@ -350,9 +350,9 @@ def _bench(args: argparse.Namespace) -> int:
         import numba
 
         numba.set_num_threads(1)
-        # Both contact models side by side in one run; the first (the default) is the
-        # headline and its fields stay at the top level.
-        runs = [_bench_episode(c) for c in args.contact or ["triangle", "particle"]]
+        # Both contact models side by side in one run; the first (the default for
+        # xlarge-rect) is the headline and its fields stay at the top level.
+        runs = [_bench_episode(c) for c in args.contact or ["particle", "triangle"]]
         r = dict(runs[0])
         for other in runs[1:]:
             r[other["contact"]] = other
@@ -419,14 +419,16 @@ def _rerun_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _contact_arg(p: argparse.ArgumentParser) -> None:
+    from shared.sim.catalog import CONTACT_AUTO
     from shared.sim.config import CONTACT_MODELS
 
     p.add_argument(
         "--contact",
-        default="triangle",
-        choices=list(CONTACT_MODELS),
-        help="the simulator's self-collision model: triangle (default: layers 8 mm apart) or "
-        "particle (FleX's, about 3x faster, layers one particle spacing apart)",
+        default=CONTACT_AUTO,
+        choices=[CONTACT_AUTO, *CONTACT_MODELS],
+        help="the simulator's self-collision model: particle (FleX's, layers one particle "
+        "spacing apart, about 2.3x less CPU), triangle (layers 8 mm apart) or auto (the default: "
+        "particle for rectangles, triangle for garments)",
     )
 
 

@@ -42,7 +42,7 @@ from shared.schema.messages import (
     encode_episode_end,
     encode_transition,
 )
-from shared.sim.catalog import ASSET_KINDS
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
 from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import LiveRerun, RerunTarget
@@ -78,8 +78,9 @@ class ActorConfig:
     """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
     rerun: RerunTarget | None = None
     """Stream this actor's views to Rerun (see shared.viz.live)."""
-    contact: str = "triangle"
-    """The simulator's self-collision model (SimConfig.contact)."""
+    contact: str = CONTACT_AUTO
+    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
+    (``task_contact``), stored resolved."""
 
     def __post_init__(self) -> None:
         check_id("run", self.run)
@@ -89,7 +90,7 @@ class ActorConfig:
             raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
         check_range("seed", self.seed, lo=0, hi=TEST_SEED0 - 1)
         check_range("resolution", self.resolution, lo=16, hi=200)
-        SimConfig(contact=self.contact)  # validates the name
+        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
 
 
 @dataclass

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from shared.learn.policy import check_stage
 from shared.schema.messages import check_id
+from shared.sim.catalog import CONTACT_AUTO, task_contact
 from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
@@ -53,8 +54,9 @@ class LaunchConfig:
     resume: bool = False
     extra_learner_args: tuple[str, ...] = ()
     rerun: RerunTarget | None = None
-    contact: str = "triangle"
-    """The simulator's self-collision model (SimConfig.contact)."""
+    contact: str = CONTACT_AUTO
+    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
+    (``task_contact``), stored resolved."""
     init: str | None = None
     """A checkpoint (or export) whose networks the new run starts from."""
     explore_from: int = 0
@@ -62,7 +64,7 @@ class LaunchConfig:
 
     def __post_init__(self) -> None:
         check_range("actors", self.actors, lo=1, hi=256)
-        SimConfig(contact=self.contact)  # validates the name
+        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
         check_id("run", self.run)
         check_stage(self.method, self.stage)
         if self.episodes is not None:

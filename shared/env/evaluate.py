@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from shared.env.methods import MAX_STEPS, TEST_SEED0, check_method, run_episode
-from shared.sim.catalog import ASSET_KINDS
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
 from shared.sim.config import SimConfig
 from shared.validation import check_range
 
@@ -51,8 +51,9 @@ class EvalConfig:
     """Interaction steps per episode (the paper: 5)."""
     rerun: object | None = None
     """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
-    contact: str = "triangle"
-    """The simulator's self-collision model (SimConfig.contact)."""
+    contact: str = CONTACT_AUTO
+    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
+    (``task_contact``), stored resolved."""
     grip: str = "patch"
     """What a gripper holds (SimConfig.grip): every particle within its radius, or a point."""
     grasp_checkpoint: str | None = None
@@ -89,7 +90,8 @@ class EvalConfig:
         check_range("workers", self.workers, lo=1, hi=256)
         check_range("resolution", self.resolution, lo=16, hi=200)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
-        SimConfig(contact=self.contact, grip=self.grip)  # validates the names
+        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
+        SimConfig(grip=self.grip)  # validates the name
         if self.grasp_checkpoint is not None:
             from shared.learn.learner import GRASP_METHODS, grasp_source
 
@@ -133,7 +135,7 @@ def _job(
     checkpoint: str | None = None,
     episode: int | None = None,
     max_steps: int = MAX_STEPS,
-    contact: str = "triangle",
+    contact: str = CONTACT_AUTO,
     grasp_checkpoint: str | None = None,
     stop: bool = False,
     grip: str = "patch",
@@ -237,7 +239,7 @@ def format_table(rows: list[dict[str, object]]) -> str:
 def plot(
     rows: list[dict[str, object]],
     path: Path,
-    contact: str = "triangle",
+    contact: str = "particle",
     grip: str = "patch",
     stop: bool = False,
 ) -> None:

@@ -38,6 +38,7 @@ from shared.env.unfold import (
     blower_pose,
     grasp_action,
 )
+from shared.sim.catalog import CONTACT_AUTO, task_contact
 from shared.sim.cloth import SimulationDiverged
 from shared.sim.config import SimConfig
 
@@ -259,13 +260,14 @@ def run_episode(
     policy: Policy | None = None,
     on_transition: Transition | None = None,
     on_step: StepViewer | None = None,
-    contact: str = "triangle",
+    contact: str = CONTACT_AUTO,
     grip: str = "patch",
 ) -> EpisodeResult:
     """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
     policy unless ``policy`` is given; ``on_transition`` sees every labelled action and
     ``on_step`` every primitive (for viewers), both once its step is over. ``contact``: the
-    simulator's self-collision model (SimConfig.contact); ``grip``: what a gripper holds
+    simulator's self-collision model (SimConfig.contact; ``"auto"``: the task's,
+    ``task_contact``); ``grip``: what a gripper holds
     (SimConfig.grip)."""
     check_method(method, learned=policy is not None)
     policy = policy or HeuristicPolicy(method)
@@ -273,7 +275,10 @@ def run_episode(
     show = on_step or (lambda s: None)
     c0 = time.process_time()
     env = UnfoldEnv(
-        task, seed=seed, resolution=resolution, sim_config=SimConfig(contact=contact, grip=grip)
+        task,
+        seed=seed,
+        resolution=resolution,
+        sim_config=SimConfig(contact=task_contact(task, contact), grip=grip),
     )
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, task, seed)

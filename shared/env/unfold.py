@@ -33,7 +33,7 @@ from shared.env.cell import GRIPPER_LINE_Y, Cell
 from shared.env.grasp import edge_coincident_grasp
 from shared.env.sensing import top_edge_sag
 from shared.sim import scenes
-from shared.sim.catalog import ASSET_KINDS, named_asset
+from shared.sim.catalog import ASSET_KINDS, named_asset, task_contact
 from shared.sim.cloth import ClothSim
 from shared.sim.config import AirConfig, SimConfig
 from shared.sim.coverage import CoverageMeter
@@ -152,7 +152,10 @@ class UnfoldEnv:
             raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
         self.asset = named_asset(self.task, self.seed, self.resolution)
         self.sim = ClothSim(
-            [self.asset], self.sim_config or SimConfig(), self.air or AirConfig(), [self.seed]
+            [self.asset],
+            self.sim_config or SimConfig(contact=task_contact(self.task)),
+            self.air or AirConfig(),
+            [self.seed],
         )
         self.cams = Cameras()
         self.meter = CoverageMeter()

@@ -38,8 +38,7 @@ from shared.schema.messages import (
     encode_episode_end,
     encode_transition,
 )
-from shared.sim.catalog import ASSET_KINDS
-from shared.sim.config import SimConfig
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
 from shared.validation import check_range
 
 
@@ -62,8 +61,9 @@ class TrainConfig:
     init_blow: str | None = None
     """A checkpoint to take the blow network from (overrides ``init`` for it)."""
     learner: LearnerConfig | None = None
-    contact: str = "triangle"
-    """The simulator's self-collision model (SimConfig.contact)."""
+    contact: str = CONTACT_AUTO
+    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
+    (``task_contact``), stored resolved."""
 
     def __post_init__(self) -> None:
         if self.task not in ASSET_KINDS:
@@ -76,7 +76,7 @@ class TrainConfig:
                 f"the held-out test seeds ({TEST_SEED0})"
             )
         check_range("resolution", self.resolution, lo=16, hi=200)
-        SimConfig(contact=self.contact)  # validates the name
+        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
 

@@ -16,10 +16,31 @@ import numpy as np
 from shared.sim.assets import DENSITY_RANGE, random_color, rectangle, tshirt
 from shared.sim.assets import dress as make_dress
 from shared.sim.cloth import ClothAsset
+from shared.sim.config import CONTACT_MODELS
 
 ASSET_KINDS = ("normal-rect", "large-rect", "xlarge-rect", "shirt", "dress")
+GARMENT_KINDS = ("shirt", "dress")
+CONTACT_AUTO = "auto"
+"""The task-level default contact model: see ``task_contact``."""
 REACH = 0.7
 """A UR5's comfortable reach in m: Large Rect has at least one edge beyond it."""
+
+
+def task_contact(task: str, contact: str = CONTACT_AUTO) -> str:
+    """The self-collision model (SimConfig.contact) a task runs with: ``contact``, or for
+    ``"auto"`` (the default of every command) FleX's ``particle`` model for the rectangles and
+    ``triangle`` for the garments, whose two sewn layers a particle spacing apart behave like a
+    quilt (docs/simulator.md, "Contact models"). On rectangles the two give the same Table I
+    within its intervals at about 2.3x less CPU, and the shipped networks were trained with it."""
+    if task not in ASSET_KINDS:
+        raise ValueError(f"task = {task!r}: expected one of {list(ASSET_KINDS)}")
+    if contact == CONTACT_AUTO:
+        return "triangle" if task in GARMENT_KINDS else "particle"
+    if contact not in CONTACT_MODELS:
+        raise ValueError(
+            f"contact = {contact!r}: expected {CONTACT_AUTO!r} or one of {list(CONTACT_MODELS)}"
+        )
+    return contact
 
 
 def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:

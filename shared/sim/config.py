@@ -109,7 +109,9 @@ class SimConfig:
     ``thickness``, with the side each particle is on tracked (layers 8 mm apart, no
     pass-through). ``"particle"``: FleX's model (the paper's simulator), particles against
     particles at ``particle_contact`` spacings (layers one spacing apart: 23 mm at 40 x 40
-    over 0.9 m); ~3x faster in the jet, coarser. See docs/simulator.md, "Contact models"."""
+    over 0.9 m); ~3x faster in the jet, coarser. See docs/simulator.md, "Contact models".
+    The tasks' default (every command's ``--contact auto``) is ``catalog.task_contact``:
+    particles for the rectangles, triangles for the garments."""
     particle_contact: float = 1.0
     """Contact distance of the ``"particle"`` model in particle spacings (at least
     ``thickness``). A particle meeting a sheet in the middle of a grid square is 0.71 spacing

@@ -27,7 +27,7 @@ from shared.env.methods import NUM_BLOWS
 from shared.env.sensing import heuristic_grasp_points, top_edge_sag
 from shared.env.unfold import ARM_SPEED, BLOW_FRAMES, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH
 from shared.sim import scenes
-from shared.sim.catalog import ASSET_KINDS, named_asset
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, named_asset, task_contact
 from shared.sim.cloth import ClothSim
 from shared.sim.config import AirConfig, SimConfig
 from shared.sim.coverage import CoverageMeter
@@ -54,8 +54,9 @@ class DemoConfig:
     """Also write demo.gif."""
     frame_every: int = 5
     """Physics frames between written images (5 = 20 images per simulated second)."""
-    contact: str = "triangle"
-    """The simulator's self-collision model (SimConfig.contact)."""
+    contact: str = CONTACT_AUTO
+    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the asset's
+    (``task_contact``), stored resolved."""
 
     def __post_init__(self) -> None:
         if self.asset not in ASSET_KINDS:
@@ -64,7 +65,7 @@ class DemoConfig:
         check_range("frame_every", self.frame_every, lo=1, hi=1000)
         if self.thrust_n is not None:
             check_range("thrust_n", self.thrust_n, lo=0.0, hi=1000.0)
-        SimConfig(contact=self.contact)  # validates the name
+        object.__setattr__(self, "contact", task_contact(self.asset, self.contact))
 
 
 @dataclass

@@ -143,18 +143,20 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
     """--contact particle runs the episodes with the particle model: the same held-out cloth
     crumples differently (its layers lie a particle spacing apart), and results.json says so."""
     starts = {}
-    for contact in ("triangle", "particle"):
-        out = tmp_path / contact
+    for contact in ("triangle", "particle", None):
+        out = tmp_path / str(contact)
         res = run(
             "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
-            "--workers", "1", "--resolution", "16", "--max-steps", "1", "--contact", contact,
-            "--out", str(out), "--quiet",
+            "--workers", "1", "--resolution", "16", "--max-steps", "1",
+            *(["--contact", contact] if contact else []), "--out", str(out), "--quiet",
         )  # fmt: skip
         assert res.returncode == 0, res.stderr
         data = json.loads((out / "results.json").read_text())
-        assert data["config"]["contact"] == contact
+        # Without --contact a rectangle runs with the particle model, and says so.
+        assert data["config"]["contact"] == (contact or "particle")
         starts[contact] = data["results"][0]["per_episode"][0]["coverage"][0]
     assert starts["triangle"] != starts["particle"]
+    assert starts[None] == starts["particle"]
     bad = run(
         "eval", "--method", "dextairity-fixed", "--contact", "spheres", "--out", str(tmp_path)
     )

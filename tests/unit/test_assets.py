@@ -16,6 +16,7 @@ from shared.sim.assets import (
     rectangle,
     tshirt,
 )
+from shared.sim.catalog import ASSET_KINDS, GARMENT_KINDS, task_contact
 from shared.sim.cloth import ClothAsset
 from shared.sim.mesh import BACK, FRONT, SEAM, ClothMesh
 
@@ -249,3 +250,18 @@ def test_make_asset_dispatch() -> None:
         make_asset("rect", 0, height=0.3)
     with pytest.raises(ValueError, match=r"rect.*tshirt.*dress"):
         make_asset("sock", 0)
+
+
+def test_task_contact_defaults_per_task_and_names_bad_values() -> None:
+    """ "auto" is FleX's particle model for the rectangles and triangles for the garments; an
+    explicit model is kept; a bad model or task is refused naming it."""
+    assert [task_contact(t) for t in ASSET_KINDS] == [
+        "triangle" if t in GARMENT_KINDS else "particle" for t in ASSET_KINDS
+    ]
+    assert task_contact("xlarge-rect") == "particle" and task_contact("dress") == "triangle"
+    assert task_contact("shirt", "particle") == "particle"
+    assert task_contact("large-rect", "triangle") == "triangle"
+    with pytest.raises(ValueError, match=r"contact = 'spheres'.*'auto'.*triangle.*particle"):
+        task_contact("large-rect", "spheres")
+    with pytest.raises(ValueError, match="task = 'towel'"):
+        task_contact("towel")
