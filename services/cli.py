@@ -248,6 +248,21 @@ def _rerun(args: argparse.Namespace):
     return parse_target(args.rerun)
 
 
+def _curves(args: argparse.Namespace) -> int:
+    from shared.viz.curves import write_curves
+    from shared.viz.view import find_run
+
+    r = write_curves(find_run(args.run, args.runs_root), args.out)
+    for why in r["skipped"]:
+        print(f"curves: skipped {why}", file=sys.stderr)
+    w = r["window"]
+    print(
+        f"{r['run']}: {r['episodes']} episodes; mean final coverage {r['first_final_mean']:.3f} "
+        f"over the first {w}, {r['last_final_mean']:.3f} over the last {w}; wrote {r['out']}"
+    )
+    return 0
+
+
 def _view(args: argparse.Namespace) -> int:
     from shared.viz.view import view_run
 
@@ -705,6 +720,18 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
     vw.add_argument("--quiet", action="store_true", help="no progress bar")
     vw.set_defaults(func=_view)
+
+    cu = sub.add_parser(
+        "curves",
+        help="plot a run's training curves to a PNG",
+        description="Plot a run's final coverage per stored episode (with its running mean) "
+        "and each network's loss, from its MCAP files, to RUN/curves.png (or --out); print the "
+        "mean final coverage over its first and last 64 episodes.",
+    )
+    cu.add_argument("run", help="run id (runs/RUN) or a run folder")
+    cu.add_argument("--out", default=None, metavar="FILE.png", help="default RUN/curves.png")
+    cu.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
+    cu.set_defaults(func=_curves)
 
     ro = sub.add_parser(
         "router",

@@ -8,6 +8,7 @@ Usage::
     w.view(payload)                          # each step view (images on /view/top, /view/value)
     path = w.finish(end, stored=12)          # the EpisodeEnd; the summary and index are written
     ep = read_episode(path)                  # {"transitions", "views", "end", "metadata"}
+    meta, end = read_episode_end(path)       # just the metadata and the EpisodeEnd
     n = recover("broken.mcap", "fixed.mcap") # every complete message of a truncated file
     m = MetricsLog("runs/r1/learner"); m.write(payload); m.close()   # the learner's metrics
     read_metrics("runs/r1/learner")          # every LearnerMetrics of every learner start
@@ -169,6 +170,19 @@ def read_episode(path: str | os.PathLike[str]) -> dict[str, Any]:
                 out["end"] = pb.EpisodeEnd.FromString(data)
     out["views"].sort(key=lambda v: v.index)
     return out
+
+
+def read_episode_end(path: str | os.PathLike[str]) -> tuple[dict[str, Any], pb.EpisodeEnd | None]:
+    """An episode file's metadata and its EpisodeEnd (None if it has none), without decoding
+    its images: what training curves need from each of thousands of files."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        meta = {rec.name: dict(rec.metadata) for rec in reader.iter_metadata()}
+        f.seek(0)
+        end = None
+        for _s, _c, message in make_reader(f).iter_messages(topics=["/episode"]):
+            end = pb.EpisodeEnd.FromString(message.data)
+    return meta, end
 
 
 class MetricsLog:

@@ -236,6 +236,8 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
                 learner.save(run / "checkpoint")
     bar.close()
     lines = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln]
+    from shared.viz.curves import plot_curves
+
     plot_curves(lines, run / "curves.png", f"{cfg.method} ({cfg.stage}) on {cfg.task}")
     return {
         "run": str(run),
@@ -246,40 +248,3 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
         "recent_final_coverage": float(np.mean(recent)) if recent else None,
         "wall_s": time.time() - t0,
     }
-
-
-def plot_curves(lines: list[dict], path: Path, title: str) -> None:
-    """Final coverage per episode (and its running mean) and each network's loss."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
-    ep = np.array([ln["episode"] for ln in lines])
-    final = np.array([ln["final"] for ln in lines])
-    a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
-    if len(final) >= 2:
-        w = min(16, len(final))
-        run_mean = np.convolve(final, np.ones(w) / w, mode="valid")
-        a.plot(ep[w - 1 :], 100 * run_mean, "-", label=f"mean of {w}")
-    a.set_xlabel("episode")
-    a.set_ylabel("coverage (%)")
-    a.set_ylim(0, 105)
-    a.grid(alpha=0.3)
-    a.legend()
-    names = sorted({n for ln in lines for n in ln["loss"]})
-    for n in names:
-        pts = [(ln["episode"], ln["loss"][n]) for ln in lines if n in ln["loss"]]
-        if pts:
-            x, y = zip(*pts, strict=True)
-            b.semilogy(x, y, label=f"{n} loss")
-    b.set_xlabel("episode")
-    b.set_ylabel("MSE")
-    b.grid(alpha=0.3)
-    if names:
-        b.legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)

@@ -74,7 +74,7 @@ def select(files: list[tuple[str, int, Path]], ids: list[str] | None):
     return keep
 
 
-def _metrics_from_jsonl(line: dict, t0: int) -> pb.LearnerMetrics:
+def metrics_from_jsonl(line: dict, t0: int) -> pb.LearnerMetrics:
     """A metrics.jsonl line of the in-process trainer as the learner's LearnerMetrics."""
     m = pb.LearnerMetrics(episodes=int(line["episode"]) + 1, weights_version=line["version"])
     m.header.time_ns = int(line.get("time_ns", t0))
@@ -125,7 +125,7 @@ def build(
     if jsonl.exists():
         # (lines written before they carried their time go on the stored timeline only)
         lines = [json.loads(ln) for ln in jsonl.read_text().splitlines() if ln.strip()]
-        for m in (_metrics_from_jsonl(ln, 0) for ln in lines):
+        for m in (metrics_from_jsonl(ln, 0) for ln in lines):
             log.metrics(m, service=False)
             metrics.append(m)
     return {

@@ -314,6 +314,31 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     finals = [r for r in rows["/training/coverage/final"] if "stored" in r]
     assert sorted(r["stored"] for r in finals) == [0, 1, 2]
     assert any("Scalars:scalars" in r for r in rows["/learner/alive/actor-1"])
+    # `curves` plots the run from its files, in stored order, and skips a file cut short.
+    by_stored = sorted(episodes, key=lambda ep: int(ep["metadata"]["episode"]["stored"]))
+    finals = [ep["end"].coverage[-1] for ep in by_stored]
+    cut = tmp_path / "L" / "episodes" / "actor-9" / "7.mcap"
+    cut.parent.mkdir()
+    cut.write_bytes(files[0].read_bytes()[:3000])
+    png = tmp_path / "curves.png"
+    res = subprocess.run(
+        cli("curves", "L", "--runs-root", str(tmp_path), "--out", str(png)),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert f"3 episodes; mean final coverage {finals[0]:.3f} over the first 1, " in res.stdout
+    assert f"{finals[-1]:.3f} over the last 1; wrote {png}" in res.stdout
+    assert "skipped" in res.stderr and "actor-9/7.mcap" in res.stderr
+    import cv2
+
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[1] > 2 * img.shape[0] and img.std() > 10
+    bad = subprocess.run(
+        cli("curves", "nope", "--runs-root", str(tmp_path)), capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "run = 'nope'" in bad.stderr
 
 
 def test_mcap_recover_command(tmp_path: Path) -> None:

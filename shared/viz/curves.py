@@ -1,0 +1,137 @@
+"""``dextairity curves RUN``: a run's training curves as a PNG, from what the run persisted.
+
+Usage::
+
+    summary = write_curves(find_run("grasp4"))      # writes runs/grasp4/curves.png
+
+Every stored episode's final coverage (the EpisodeEnd of ``episodes/SOURCE/N.mcap``, in the
+order the learner stored them) with its running mean, and each network's loss at that point
+(the learner's ``learner/metrics-*.mcap``, or a ``train --in-process`` run's
+``metrics.jsonl``). Reads no images, so a run of thousands of episodes takes seconds. A file a
+crash cut short is skipped and named.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from shared.record import read_episode_end, read_metrics
+from shared.viz.view import episode_files, metrics_from_jsonl
+
+WINDOW = 64
+"""Episodes at each end of the run whose mean final coverage the summary reports."""
+LOSS_WINDOW = 16
+"""Points of each loss curve in its running mean."""
+
+
+def plot_curves(lines: list[dict], path: Path, title: str) -> None:
+    """Final coverage per episode (and its running mean) and each network's loss."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    ep = np.array([ln["episode"] for ln in lines])
+    final = np.array([ln["final"] for ln in lines])
+    a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
+    if len(final) >= 2:
+        w = min(16, len(final))
+        run_mean = np.convolve(final, np.ones(w) / w, mode="valid")
+        a.plot(ep[w - 1 :], 100 * run_mean, "-", label=f"mean of {w}")
+    a.set_xlabel("episode")
+    a.set_ylabel("coverage (%)")
+    a.set_ylim(0, 105)
+    a.grid(alpha=0.3)
+    a.legend()
+    names = sorted({n for ln in lines for n in ln["loss"]})
+    for n in names:
+        pts = [(ln["episode"], ln["loss"][n]) for ln in lines if n in ln["loss"]]
+        if pts:
+            x, y = (np.asarray(v) for v in zip(*pts, strict=True))
+            if len(y) >= 2 * LOSS_WINDOW:  # one batch's loss is noisy: its running mean too
+                (raw,) = b.semilogy(x, y, alpha=0.25)
+                mean = np.convolve(y, np.ones(LOSS_WINDOW) / LOSS_WINDOW, mode="valid")
+                b.semilogy(x[LOSS_WINDOW - 1 :], mean, color=raw.get_color(), label=f"{n} loss")
+            else:
+                b.semilogy(x, y, label=f"{n} loss")
+    b.set_xlabel("episode")
+    b.set_ylabel("MSE")
+    b.grid(alpha=0.3)
+    if names:
+        b.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
+    """(one line per stored episode: ``episode`` (its rank), ``source``, ``start``, ``final``
+    and ``loss`` (each network's latest loss by then); the files skipped, with why; a title)."""
+    ends, skipped = [], []
+    for src, e, path in episode_files(run_dir):
+        try:
+            meta, end = read_episode_end(path)
+        except Exception as err:  # a file cut by a crash: say so, go on
+            skipped.append(f"{path}: {err} (try `dextairity mcap recover {path}`)")
+            continue
+        if end is None or not end.coverage:
+            skipped.append(f"{path}: no episode end")
+            continue
+        stored = meta.get("episode", {}).get("stored")
+        ends.append(
+            (int(stored) if stored is not None else 1 << 62, end.header.time_ns, src, e, end)
+        )
+    ends.sort(key=lambda x: x[:4])
+    learner = run_dir / "learner"
+    metrics = read_metrics(learner) if learner.is_dir() else []
+    jsonl = run_dir / "metrics.jsonl"
+    if not metrics and jsonl.exists():
+        rows = [json.loads(ln) for ln in jsonl.read_text().splitlines() if ln.strip()]
+        metrics = [metrics_from_jsonl(r, 0) for r in rows]
+    lines, j = [], -1
+    for k, (_stored, _t, src, _e, end) in enumerate(ends):
+        while j + 1 < len(metrics) and metrics[j + 1].episodes <= k + 1:
+            j += 1
+        lines.append(
+            {
+                "episode": k,
+                "source": src,
+                "start": float(end.coverage[0]),
+                "final": float(end.coverage[-1]),
+                "loss": dict(metrics[j].losses) if j >= 0 else {},
+            }
+        )
+    title = f"{run_dir.name}: {len(lines)} episodes"
+    if ends:
+        title += f" of {ends[0][4].method} on {ends[0][4].task}"
+    return lines, skipped, title
+
+
+def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, object]:
+    """Plot ``run_dir``'s training curves to ``out`` (default RUN/curves.png); the summary."""
+    lines, skipped, title = training_lines(run_dir)
+    if not lines:
+        raise ValueError(
+            f"run {str(run_dir)!r} has no finished episode to plot (episodes/SOURCE/N.mcap"
+            + (f"; skipped {len(skipped)}: {skipped[0]}" if skipped else "")
+            + ")"
+        )
+    path = Path(out) if out is not None else run_dir / "curves.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plot_curves(lines, path, title)
+    final = np.array([ln["final"] for ln in lines])
+    w = min(WINDOW, max(1, len(final) // 2))
+    return {
+        "run": str(run_dir),
+        "episodes": len(lines),
+        "window": w,
+        "first_final_mean": float(final[:w].mean()),
+        "last_final_mean": float(final[-w:].mean()),
+        "skipped": skipped,
+        "out": str(path),
+    }
