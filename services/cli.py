@@ -371,8 +371,9 @@ def _bench(args: argparse.Namespace) -> int:
         r = dict(runs[0])
         for other in runs[1:]:
             r[other["contact"]] = other
+            # How many times the headline model's CPU this one takes.
             other["cpu_ratio_vs_" + runs[0]["contact"]] = (
-                runs[0]["cpu_s_per_episode"] / other["cpu_s_per_episode"]
+                other["cpu_s_per_episode"] / runs[0]["cpu_s_per_episode"]
             )
         if args.json:
             print(json.dumps(r, indent=2))
@@ -386,6 +387,11 @@ def _bench(args: argparse.Namespace) -> int:
                     f"{s['kinematics']:.1f}, other {e['other_cpu_s']:.1f}); robot time "
                     f"{e['robot_s_per_episode']:.1f} s; final coverage {e['coverage'][-1]:.2f}; "
                     f"goal <= 15 CPU-s: {'met' if e['met'] else 'NOT met'}"
+                    + "".join(
+                        f"; {v:.2f}x the {k.rsplit('_', 1)[1]} model's CPU"
+                        for k, v in e.items()
+                        if k.startswith("cpu_ratio_vs_")
+                    )
                 )
         return 0
     if args.target == "sim":

@@ -161,3 +161,17 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
         "eval", "--method", "dextairity-fixed", "--contact", "spheres", "--out", str(tmp_path)
     )
     assert bad.returncode == 2 and "spheres" in bad.stderr
+
+
+def test_bench_episode_json_reports_cpu_and_its_split() -> None:
+    """One 5-step dextairity-fixed episode on xlarge-rect: CPU-s, its split, the goal."""
+    res = run("bench", "episode", "--json", "--contact", "particle")
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert (r["method"], r["task"], r["contact"]) == ("dextairity-fixed", "xlarge-rect", "particle")
+    assert r["interaction_steps"] == len(r["coverage"]) - 1 >= 1
+    split = r["split_cpu_s"]
+    assert split["physics"] > split["rendering"] > 0 and split["kinematics"] > 0
+    assert sum(split.values()) + r["other_cpu_s"] == pytest.approx(r["cpu_s_per_episode"])
+    assert r["met"] == (r["cpu_s_per_episode"] <= r["goal_cpu_s_per_episode"] == 15.0)
+    assert r["robot_s_per_episode"] > 10  # five grasps, lifts and up to 20 blow steps
