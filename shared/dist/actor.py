@@ -43,7 +43,6 @@ from shared.schema.messages import (
     encode_transition,
 )
 from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
-from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import LiveRerun, RerunTarget
 from shared.viz.views import encode_step
@@ -217,16 +216,18 @@ def run_actor(cfg: ActorConfig, log=print) -> dict[str, int]:
                 e = box.begin()
             step, views = [0], [0]
 
-            def emit(kind, obs, decision, target, e=e, policy=policy, step=step) -> None:
+            acted = max(version, 0)  # the weights this episode acts with
+
+            def emit(kind, obs, decision, target, e=e, policy=policy, step=step, v=acted) -> None:
                 for s in policy.samples(kind, obs, decision, target):
-                    payload = encode_transition(hdr.next(), s, e, step[0], max(version, 0))
+                    payload = encode_transition(hdr.next(), s, e, step[0], v)
                     with lock:
                         box.append(e, TRANSITION, payload)
                     pub_t.put(payload)
                     step[0] += 1
 
-            def show(st, e=e, views=views) -> None:
-                payload = encode_step(hdr.next(), st, e, views[0], max(version, 0))
+            def show(st, e=e, views=views, v=acted) -> None:
+                payload = encode_step(hdr.next(), st, e, views[0], v)
                 with lock:
                     box.append(e, VIEW, payload)
                 pub_v.put(payload)

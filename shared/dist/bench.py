@@ -132,7 +132,9 @@ def _weights_latency(actors: int) -> dict[str, float]:
     pub = reliable_publisher(session, keys.weights(RUN))
     learner = Learner(LearnerConfig())
     version, blobs = learner.weights()
-    payload = encode_weights(Headers(RUN, "learner").next(), version + 1, blobs, "dextairity", "both")
+    payload = encode_weights(
+        Headers(RUN, "learner").next(), version + 1, blobs, "dextairity", "both"
+    )
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     readies = [ctx.Event() for _ in range(actors)]

@@ -32,7 +32,6 @@ from tqdm import tqdm
 from shared.learn.policy import check_stage
 from shared.schema.messages import check_id
 from shared.sim.catalog import CONTACT_AUTO, task_contact
-from shared.sim.config import SimConfig
 from shared.validation import check_range
 from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
 
@@ -104,7 +103,14 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
             target = RerunTarget("connect", DEFAULT_VIEWER)
         rerun = target.argv()
     learner_cmd = _cli(
-        "learner", *common, "--listen", endpoint, "--method", cfg.method, "--stage", cfg.stage,
+        "learner",
+        *common,
+        "--listen",
+        endpoint,
+        "--method",
+        cfg.method,
+        "--stage",
+        cfg.stage,
         *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
         *(["--resume"] if cfg.resume else []),
         *(["--init", cfg.init] if cfg.init else []),
@@ -155,10 +161,26 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
     actors = []
     for k in range(cfg.actors):
         cmd = _cli(
-            "actor", *common, "--connect", endpoint, "--task", cfg.task, "--method", cfg.method,
-            "--stage", cfg.stage, "--id", f"actor-{k}", "--seed", str(k * ACTOR_SEED_STRIDE),
-            "--resolution", str(cfg.resolution), "--max-steps", str(cfg.max_steps),
-            "--contact", cfg.contact,
+            "actor",
+            *common,
+            "--connect",
+            endpoint,
+            "--task",
+            cfg.task,
+            "--method",
+            cfg.method,
+            "--stage",
+            cfg.stage,
+            "--id",
+            f"actor-{k}",
+            "--seed",
+            str(k * ACTOR_SEED_STRIDE),
+            "--resolution",
+            str(cfg.resolution),
+            "--max-steps",
+            str(cfg.max_steps),
+            "--contact",
+            cfg.contact,
         )
         f = (logs / f"actor-{k}.log").open("a")
         actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))

@@ -6,9 +6,10 @@ Usage::
     run_learner(LearnerServiceConfig(run="r1", listen=["tcp/127.0.0.1:7447"]))
 
 - Transitions and step views are held per (source, episode) until the episode's end arrives
-  with all of them; then the episode is written to ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples
-  go into the replays, and the actor gets an ack. Duplicates (a resend) are dropped by
-  (source, episode, step); an episode already stored is acknowledged again, never stored twice.
+  with all of them; then the episode is written to
+  ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples go into the replays, and the actor
+  gets an ack. Duplicates (a resend) are dropped by (source, episode, step); an episode
+  already stored is acknowledged again, never stored twice.
   An episode reported incomplete is recorded (marked so) but never trained on.
 - A message that does not decode, has another schema version, is oversize, comes from another
   run or names a sender other than its key's is rejected, logged and counted.
@@ -30,7 +31,7 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numba
@@ -73,7 +74,7 @@ class LearnerServiceConfig:
     checkpoint_every: int = 8
     runs_root: str = "runs"
     mode: str = "peer"
-    learner: LearnerConfig = LearnerConfig()
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
     rerun: RerunTarget | None = None
     init: str | None = None
     """A checkpoint (or ``dextairity export`` folder) whose networks a new run starts from."""
@@ -254,9 +255,7 @@ class LearnerService:
             or sorted(p["views"]) != list(range(end.views))
         ):
             return  # more to come
-        w = EpisodeWriter(
-            self.dir / "episodes", ep[0], ep[1], run_config=asdict(self.cfg.learner)
-        )
+        w = EpisodeWriter(self.dir / "episodes", ep[0], ep[1], run_config=asdict(self.cfg.learner))
         for step in sorted(p["steps"]):
             w.transition(p["steps"][step][0])
         for index in sorted(p["views"]):
@@ -429,7 +428,6 @@ class LearnerService:
                 s.undeclare()
             self.session.close()
         return m
-
 
     def _report(self, pub_m, metrics_log: MetricsLog) -> dict:
         """Metrics: published, appended to the metrics file, streamed, printed."""
