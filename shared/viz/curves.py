@@ -13,13 +13,12 @@ crash cut short is skipped and named.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from shared.record import read_episode_end, read_metrics
-from shared.viz.view import episode_files, metrics_from_jsonl
+from shared.record import read_episode_end
+from shared.viz.view import episode_files, run_metrics, training_order
 
 WINDOW = 64
 """Episodes at each end of the run whose mean final coverage the summary reports."""
@@ -82,17 +81,10 @@ def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
         if end is None or not end.coverage:
             skipped.append(f"{path}: no episode end")
             continue
-        stored = meta.get("episode", {}).get("stored")
-        ends.append(
-            (int(stored) if stored is not None else 1 << 62, end.header.time_ns, src, e, end)
-        )
+        ends.append((*training_order(meta, end), src, e, end))
     ends.sort(key=lambda x: x[:4])
-    learner = run_dir / "learner"
-    metrics = read_metrics(learner) if learner.is_dir() else []
-    jsonl = run_dir / "metrics.jsonl"
-    if not metrics and jsonl.exists():
-        rows = [json.loads(ln) for ln in jsonl.read_text().splitlines() if ln.strip()]
-        metrics = [metrics_from_jsonl(r, 0) for r in rows]
+    service, in_process = run_metrics(run_dir)
+    metrics = service or in_process
     lines, j = [], -1
     for k, (_stored, _t, src, _e, end) in enumerate(ends):
         while j + 1 < len(metrics) and metrics[j + 1].episodes <= k + 1:

@@ -74,6 +74,34 @@ def select(files: list[tuple[str, int, Path]], ids: list[str] | None):
     return keep
 
 
+UNSTORED = 1 << 62
+"""The stored index ``training_order`` gives a file without one (it sorts after the rest)."""
+
+
+def training_order(meta: dict, end: pb.EpisodeEnd | None) -> tuple[int, int]:
+    """Sort key of an episode file: the learner's stored index (from its ``episode``
+    metadata); files without one after those, by their end time."""
+    stored = meta.get("episode", {}).get("stored")
+    return (
+        int(stored) if stored is not None else UNSTORED,
+        end.header.time_ns if end is not None else 0,
+    )
+
+
+def run_metrics(run_dir: Path) -> tuple[list[pb.LearnerMetrics], list[pb.LearnerMetrics]]:
+    """A run's training metrics: the distributed learner's (``learner/``) and the in-process
+    trainer's (``metrics.jsonl``, as LearnerMetrics), each in order."""
+    service = read_metrics(run_dir / "learner") if (run_dir / "learner").is_dir() else []
+    jsonl = run_dir / "metrics.jsonl"
+    lines = (
+        [json.loads(ln) for ln in jsonl.read_text().splitlines() if ln.strip()]
+        if (jsonl.exists())
+        else []
+    )
+    # (lines written before they carried their time go on the stored timeline only)
+    return service, [metrics_from_jsonl(ln, 0) for ln in lines]
+
+
 def metrics_from_jsonl(line: dict, t0: int) -> pb.LearnerMetrics:
     """A metrics.jsonl line of the in-process trainer as the learner's LearnerMetrics."""
     m = pb.LearnerMetrics(episodes=int(line["episode"]) + 1, weights_version=line["version"])
@@ -100,34 +128,27 @@ def build(
         except Exception as err:  # a file cut by a crash: say so, go on
             print(f"view: skipped {path}: {err} (try `dextairity mcap recover {path}`)")
             continue
-        meta = ep["metadata"].get("episode", {})
-        t_end = ep["end"].header.time_ns if ep["end"] is not None else 0
-        loaded.append((int(meta["stored"]) if "stored" in meta else None, t_end, src, e, ep))
-    # Training order: the learner's stored index; files without one by their end time.
-    loaded.sort(key=lambda x: (x[0] if x[0] is not None else 1 << 62, x[1], x[2], x[3]))
+        loaded.append((*training_order(ep["metadata"], ep["end"]), src, e, ep))
+    loaded.sort(key=lambda x: x[:4])
     log = RunLogger(rec)
     sources = sorted({x[2] for x in loaded})
     views = 0
     for rank, (stored, _t, src, _e, ep) in enumerate(
         tqdm(loaded, desc="log", unit="ep", disable=not progress)
     ):
-        index = stored if stored is not None else rank
+        index = stored if stored != UNSTORED else rank
         versions = [v.weights_version for v in ep["views"]]
         for v in ep["views"]:
             log.view(src, v, index)
             views += 1
         if ep["end"] is not None:
             log.episode(src, ep["end"], index, max(versions) if versions else -1)
-    metrics = read_metrics(run_dir / "learner") if (run_dir / "learner").is_dir() else []
-    for m in metrics:
+    service, in_process = run_metrics(run_dir)
+    for m in service:
         log.metrics(m)
-    jsonl = run_dir / "metrics.jsonl"
-    if jsonl.exists():
-        # (lines written before they carried their time go on the stored timeline only)
-        lines = [json.loads(ln) for ln in jsonl.read_text().splitlines() if ln.strip()]
-        for m in (metrics_from_jsonl(ln, 0) for ln in lines):
-            log.metrics(m, service=False)
-            metrics.append(m)
+    for m in in_process:
+        log.metrics(m, service=False)
+    metrics = service + in_process
     return {
         "run": str(run_dir),
         "episodes": len(loaded),
