@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.dist.launch import free_port
-from shared.dist.outbox import TRANSITION, VIEW, Outbox
-from shared.record import read_episode
+from services.launch.launch import free_port
+from shared.recording.episodes import read_episode
 from shared.schema.messages import (
     Headers,
     Sample,
@@ -24,6 +23,7 @@ from shared.schema.messages import (
     decode_transition,
     encode_transition,
 )
+from shared.transport.outbox import TRANSITION, VIEW, Outbox
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -126,7 +126,7 @@ def test_two_actors_and_a_learner(tmp_path: Path) -> None:
 def _put(ep: str, key: str, payload: bytes) -> None:
     import zenoh
 
-    from shared.dist.transport import open_session
+    from shared.transport.session import open_session
 
     s = open_session(connect=[ep])
     time.sleep(0.5)
@@ -232,7 +232,7 @@ def test_killed_actor_and_learner_lose_nothing_acknowledged(tmp_path: Path) -> N
 
 
 def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> None:
-    from shared.learn.learner import Learner, LearnerConfig, export_weights
+    from shared.learning.learner import Learner, LearnerConfig, export_weights
 
     # A grasp-stage export (launch's default network size) to start the run's networks from.
     src = Learner(LearnerConfig(stage="grasp", seed=5))
@@ -296,13 +296,13 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
         assert [v.index for v in ep["views"]] == list(range(ep["end"].views))
         assert ep["views"][0].kind == "grasp" and ep["views"][0].image.format == "jpeg"
     assert sorted(int(ep["metadata"]["episode"]["stored"]) for ep in episodes) == [0, 1, 2]
-    from shared.record import read_metrics
+    from shared.recording.episodes import read_metrics
 
     metrics = read_metrics(tmp_path / "L" / "learner")
     assert metrics and metrics[-1].episodes == 3
     assert {a for m in metrics for a in m.actor_ids} == {"actor-0", "actor-1"}
     # The learner streamed both actors' views, the stored episodes and its metrics live.
-    from shared.viz.rrd import read_rrd
+    from shared.viewing.rrd import read_rrd
 
     rows = read_rrd(tmp_path / "live.rrd")
     for actor in ("actor-0", "actor-1"):
@@ -342,7 +342,7 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
 
 
 def test_mcap_recover_command(tmp_path: Path) -> None:
-    from shared.record import EpisodeWriter
+    from shared.recording.episodes import EpisodeWriter
 
     w = EpisodeWriter(tmp_path, "a0", 0)
     h = Headers("r", "a0")

@@ -14,9 +14,9 @@ import pytest
 import safetensors.torch
 import torch
 
-from shared.learn.learner import Learner, LearnerConfig
-from shared.learn.policy import image_tensor
-from shared.learn.train import TrainConfig, train_in_process
+from services.learner.inprocess import TrainConfig, train_in_process
+from shared.learning.learner import Learner, LearnerConfig
+from shared.policies.learned import image_tensor
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -160,9 +160,9 @@ def test_every_baseline_trains_its_network(tmp_path: Path, method: str, net: str
 def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
     """--grasp-checkpoint: dextairity-fixed and flingbot-plus grasp with a grasp-stage run's
     network (greedy, the value map's best executable action) and keep their blow or fling."""
-    from shared.env.methods import TEST_SEED0, run_episode
-    from shared.env.unfold import UnfoldEnv
-    from shared.learn.learner import load_grasp_policy
+    from shared.envs.episode import TEST_SEED0, run_episode
+    from shared.envs.unfold import UnfoldEnv
+    from shared.learning.learner import load_grasp_policy
 
     cfg = replace(_cfg(tmp_path / "g", 1, stage="grasp"), max_steps=2)
     train_in_process(cfg, progress=False)
@@ -227,9 +227,9 @@ def test_a_stopping_policy_ends_the_episode_when_no_grasp_is_predicted_to_help(
     """stop=True: the episode ends before a grasp whose predicted coverage after the step is
     below the current coverage (the paper's policy stops by choosing a pivot off the cloth);
     the grasp's label is the coverage after the whole step (blows and place)."""
-    from shared.env.methods import TEST_SEED0, run_episode
-    from shared.learn.nets import GraspNet
-    from shared.learn.policy import LearnedPolicy
+    from shared.envs.episode import TEST_SEED0, run_episode
+    from shared.policies.learned import LearnedPolicy
+    from shared.policies.nets import GraspNet
 
     net = GraspNet(width=8, blocks=0)
     torch.nn.init.zeros_(net.fcn.head.weight)
@@ -259,9 +259,9 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     """`dextairity export`: the networks a run learned, its config and counters, no optimiser
     or replay; eval reads it as it reads the run (the same episodes), a new run starts from it
     (--init), and resuming it is refused with what to do instead."""
-    from shared.dist.learner import LearnerService, LearnerServiceConfig
-    from shared.env.methods import TEST_SEED0, run_episode
-    from shared.learn.learner import load_grasp_policy
+    from services.learner.service import LearnerService, LearnerServiceConfig
+    from shared.envs.episode import TEST_SEED0, run_episode
+    from shared.learning.learner import load_grasp_policy
 
     run_dir = tmp_path / "g"
     train_in_process(_cfg(run_dir, 2, stage="grasp"), progress=False)
@@ -343,9 +343,9 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
     """weights/FOLDER: a grasp export (DextAIRity's with the fixed blow, FlingBot+'s with the
     fling) that loads for both methods that take a learned grasp, and whose values are
     coverages (an untrained net's are ~0)."""
-    from shared.env.methods import TEST_SEED0
-    from shared.env.unfold import UnfoldEnv
-    from shared.learn.learner import GRASP_METHODS, load_grasp_policy
+    from shared.envs.episode import TEST_SEED0
+    from shared.envs.unfold import UnfoldEnv
+    from shared.learning.learner import GRASP_METHODS, load_grasp_policy
 
     path = Path(__file__).resolve().parents[2] / "weights" / folder
     _, state = Learner.read_state(path)  # checks the SHA-256

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from shared.env.methods import EpisodeResult, HeuristicPolicy, _steps
-from shared.env.sensing import heuristic_grasp_points
-from shared.env.unfold import UnfoldEnv, grasp_action
+from shared.envs.episode import EpisodeResult, HeuristicPolicy, _steps
+from shared.envs.sensing import heuristic_grasp_points
+from shared.envs.unfold import UnfoldEnv, grasp_action
 from shared.sim.config import SimConfig
 
 pytestmark = pytest.mark.integration

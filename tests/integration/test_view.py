@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 import pytest
 
-from shared.record import read_episode
-from shared.viz.browser import find_chromium
-from shared.viz.rrd import read_rrd
+from shared.recording.episodes import read_episode
+from shared.viewing.browser import find_chromium
+from shared.viewing.rrd import read_rrd
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
@@ -90,7 +90,7 @@ def test_view_builds_the_recording_from_the_runs_mcap_files(trained: Path, tmp_p
     assert any("method **dextairity**, task **normal-rect**, seed 1" in r["TextDocument:text"][0]
                for r in info)  # fmt: skip
     # The blueprint travels in the file.
-    from shared.viz.rrd import recordings
+    from shared.viewing.rrd import recordings
 
     assert recordings(out) == [f"{trained.name}-view"]
 

@@ -8,9 +8,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from shared.env.grasp import edge_coincident_grasp
-from shared.env.sensing import heuristic_grasp_points
-from shared.env.ur5 import MAX_REACH, UR5Kinematics, dh_forward
+from shared.envs.grasp import edge_coincident_grasp
+from shared.envs.sensing import heuristic_grasp_points
+from shared.envs.ur5 import MAX_REACH, UR5Kinematics, dh_forward
 from shared.sim.render import Cameras
 
 
@@ -160,7 +160,7 @@ def test_model_matches_the_published_forward_kinematics(q, tool0) -> None:
 
 
 def test_cell_reach_rejects_with_the_arm_and_the_reason() -> None:
-    from shared.env.cell import Cell
+    from shared.envs.cell import Cell
 
     cell = Cell()
     ok = cell.check_grasp(np.array([-0.3, -0.1, 0.01]), np.array([0.3, 0.1, 0.01]))

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from shared.env.unfold import Observation, UnfoldEnv
-from shared.learn.learner import Learner, LearnerConfig, load_weights, predict
-from shared.learn.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
-from shared.learn.policy import decode_grasp, make_nets
-from shared.learn.replay import Replay
-from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.envs.unfold import Observation, UnfoldEnv
+from shared.learning.learner import Learner, LearnerConfig, load_weights, predict
+from shared.learning.replay import Replay
+from shared.learning.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.policies.learned import decode_grasp, make_nets
+from shared.policies.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
 from shared.schema.messages import Sample
 from shared.sim.render import Cameras
 

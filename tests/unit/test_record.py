@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from shared.record import EpisodeWriter, read_episode, recover
+from shared.recording.episodes import EpisodeWriter, read_episode, recover
 from shared.schema.messages import (
     Headers,
     Sample,
@@ -96,7 +96,7 @@ def test_a_truncated_file_is_recovered_with_its_complete_messages(tmp_path) -> N
 
 
 def test_an_outbox_episode_cut_mid_record_is_closed_cleanly(tmp_path) -> None:
-    from shared.dist.outbox import END, TRANSITION, Outbox
+    from shared.transport.outbox import END, TRANSITION, Outbox
 
     box = Outbox(tmp_path)
     e = box.begin()

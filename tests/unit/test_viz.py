@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from shared.env.methods import Decision, Step
-from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation
-from shared.record import EpisodeWriter, MetricsLog, read_episode, read_metrics
+from shared.envs.episode import Decision, Step
+from shared.envs.unfold import BLOW_PX, BLOW_RZ, Observation
+from shared.recording.episodes import EpisodeWriter, MetricsLog, read_episode, read_metrics
 from shared.schema import dextairity_pb2 as pb
 from shared.schema.messages import (
     Headers,
@@ -23,10 +23,10 @@ from shared.schema.messages import (
     encode_episode_end,
     encode_metrics,
 )
-from shared.viz.live import LiveRerun, RerunTarget, parse_target
-from shared.viz.rerun_log import APP, RunLogger, blow_tick, heatmap, step_tick
-from shared.viz.rrd import read_rrd, recordings
-from shared.viz.views import encode_step, view_arrays
+from shared.viewing.live import LiveRerun, RerunTarget, parse_target
+from shared.viewing.rerun_log import APP, RunLogger, blow_tick, heatmap, step_tick
+from shared.viewing.rrd import read_rrd, recordings
+from shared.viewing.views import encode_step, view_arrays
 
 R = 64
 
@@ -309,7 +309,7 @@ def test_live_save_writes_a_recording(tmp_path: Path) -> None:
 
 
 def test_actor_envs_get_a_rerun_file_each() -> None:
-    from services.cli import _actor_children, build_parser
+    from services.cli.main import _actor_children, build_parser
 
     argv = ["actor", "--run", "r", "--envs", "2", "--id", "a", "--rerun", "save", "x/live.rrd"]
     args = build_parser().parse_args(argv)

@@ -28,7 +28,7 @@ from pathlib import Path
 import rerun as rr
 
 from shared.schema.messages import decode_episode_end, decode_metrics, decode_view
-from shared.viz.rerun_log import APP, RunLogger, blueprint
+from shared.viewing.rerun_log import APP, RunLogger, blueprint
 
 DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
 MODES = ("spawn", "connect", "save")

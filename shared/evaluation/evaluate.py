@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from shared.env.methods import MAX_STEPS, TEST_SEED0, check_method, run_episode
+from shared.envs.episode import MAX_STEPS, TEST_SEED0, check_method, run_episode
 from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
 from shared.sim.config import SimConfig
 from shared.validation import check_range
@@ -50,7 +50,7 @@ class EvalConfig:
     max_steps: int = MAX_STEPS
     """Interaction steps per episode (the paper: 5)."""
     rerun: object | None = None
-    """A shared.viz.live.RerunTarget: stream every episode's views (one tab per method)."""
+    """A shared.viewing.live.RerunTarget: stream every episode's views (one tab per method)."""
     contact: str = CONTACT_AUTO
     """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
     (``task_contact``), stored resolved."""
@@ -69,7 +69,7 @@ class EvalConfig:
         """The method the checkpoint trained (None without one)."""
         if self.checkpoint is None:
             return None
-        from shared.learn.learner import Learner
+        from shared.learning.learner import Learner
 
         return Learner.read_state(self.checkpoint)[1]["config"]["method"]
 
@@ -93,7 +93,7 @@ class EvalConfig:
         object.__setattr__(self, "contact", task_contact(self.task, self.contact))
         SimConfig(grip=self.grip)  # validates the name
         if self.grasp_checkpoint is not None:
-            from shared.learn.learner import GRASP_METHODS, grasp_source
+            from shared.learning.learner import GRASP_METHODS, grasp_source
 
             grasp_source(self.grasp_checkpoint)  # it holds a learned grasp
             takers = [m for m in self.methods if m in GRASP_METHODS and m != learned]
@@ -107,7 +107,7 @@ class EvalConfig:
     def policy_of(self, method: str) -> str:
         """Who decides for ``method``: 'heuristic', 'learned' (the checkpoint's networks) or
         'learned grasp' (grasp_checkpoint's grasp network, the method's own follow-up)."""
-        from shared.learn.learner import GRASP_METHODS
+        from shared.learning.learner import GRASP_METHODS
 
         if method == self.learned_method():
             return "learned"
@@ -145,7 +145,7 @@ def _job(
     with its networks; ``grasp_checkpoint``: it grasps with that run's grasp network."""
     policy = None
     if checkpoint is not None or grasp_checkpoint is not None:
-        from shared.learn.learner import load_grasp_policy, load_policy
+        from shared.learning.learner import load_grasp_policy, load_policy
 
         key = (checkpoint or f"grasp:{grasp_checkpoint}", method, stop)
         if key not in _POLICIES:  # once per worker process
@@ -170,7 +170,7 @@ def _job(
     out = res.to_dict()
     if episode is not None:
         from shared.schema.messages import Headers, encode_episode_end
-        from shared.viz.views import encode_step
+        from shared.viewing.views import encode_step
 
         hdr = Headers("eval", method)
         out["_views"] = [encode_step(hdr.next(), st, episode, i) for i, st in enumerate(steps)]
@@ -293,7 +293,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     ]
     live = None
     if cfg.rerun:
-        from shared.viz.live import LiveRerun
+        from shared.viewing.live import LiveRerun
 
         run_id = f"eval-{out.resolve().name}"
         live = LiveRerun(cfg.rerun, run_id, list(cfg.methods), 4096, 0, training=False)

@@ -35,9 +35,9 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from shared.env.methods import Decision, HeuristicPolicy
-from shared.env.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv
-from shared.learn.nets import (
+from shared.envs.episode import Decision, HeuristicPolicy
+from shared.envs.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv
+from shared.policies.nets import (
     FLING_WIDTHS,
     PICK_DISTANCE,
     BlowNet,
@@ -135,7 +135,7 @@ class LearnedPolicy(HeuristicPolicy):
     """eps-greedy over the learned networks of ``method`` at ``stage`` (see the module table);
     the rest is the heuristic policy. ``eps`` maps a network name to its exploration rate.
     ``stop``: end an episode when the grasp (fling, pick) network predicts the coverage after
-    the next step below the current one (shared.env.methods.stop_reason)."""
+    the next step below the current one (shared.envs.episode.stop_reason)."""
 
     def __init__(
         self,

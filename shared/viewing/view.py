@@ -29,10 +29,10 @@ from urllib.parse import quote
 import rerun as rr
 from tqdm import tqdm
 
-from shared.record import read_episode, read_metrics
+from shared.recording.episodes import read_episode, read_metrics
 from shared.schema import dextairity_pb2 as pb
-from shared.viz.live import check_display
-from shared.viz.rerun_log import APP, RunLogger, blueprint
+from shared.viewing.live import check_display
+from shared.viewing.rerun_log import APP, RunLogger, blueprint
 
 _EPISODE_ID = re.compile(r"^(?:([A-Za-z0-9_.\-]{1,64})/)?(\d+)$")
 
@@ -226,8 +226,8 @@ def _serve(rrd, bind, web_port, grpc_port, screenshot, wait_s, serve_s) -> dict:
             time.sleep(0.2)
         print(f"view: web viewer at {out['url']}", flush=True)
         if screenshot:
-            from shared.viz.browser import rendered
-            from shared.viz.browser import screenshot as shoot
+            from shared.viewing.browser import rendered
+            from shared.viewing.browser import screenshot as shoot
 
             path = shoot(out["url"], screenshot, wait_s, ready=rendered)
             out["screenshot"] = str(path)

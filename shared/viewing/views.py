@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from shared.env.methods import Step
-from shared.env.unfold import BLOW_PX, BLOW_RZ
+from shared.envs.episode import Step
+from shared.envs.unfold import BLOW_PX, BLOW_RZ
 from shared.schema import dextairity_pb2 as pb
 from shared.schema.messages import encode_view
 

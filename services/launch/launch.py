@@ -29,11 +29,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from shared.learn.policy import check_stage
+from shared.policies.learned import check_stage
 from shared.schema.messages import check_id
 from shared.sim.catalog import CONTACT_AUTO, task_contact
 from shared.validation import check_range
-from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
+from shared.viewing.live import DEFAULT_VIEWER, RerunTarget, check_display
 
 ACTOR_SEED_STRIDE = 100_000
 """Actor k draws its cloths from seeds k * 100,000 + episode."""
@@ -68,7 +68,7 @@ class LaunchConfig:
         check_stage(self.method, self.stage)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
-        from shared.dist.learner import LearnerServiceConfig
+        from services.learner.service import LearnerServiceConfig
 
         # The learner's own checks of these, before anything starts.
         LearnerServiceConfig(

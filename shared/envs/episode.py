@@ -6,7 +6,7 @@ Usage::
     result.coverage          # [start, after step 1, ...]; result.blows: coverage per blow step
 
 Methods (with the paper's heuristic policies; ``policy=`` plugs in learned ones, see
-shared.learn.policy):
+shared.policies.learned):
 - ``dextairity-fixed``: heuristic grasp (the farthest of 100 random pairs of cloth pixels, as an
   edge-coincident grasp), lift and stretch, 4 blow steps with the fixed blow (middle, facing
   forward), place.
@@ -29,8 +29,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from shared.env.sensing import heuristic_grasp_points
-from shared.env.unfold import (
+from shared.envs.sensing import heuristic_grasp_points
+from shared.envs.unfold import (
     BLOW_PX,
     BLOW_RZ,
     Observation,

@@ -39,9 +39,9 @@ import safetensors.torch
 import torch
 import torch.nn.functional as F
 
-from shared.learn.nets import BlowNet
-from shared.learn.policy import check_stage, learned_nets, make_nets
-from shared.learn.replay import Replay, Spec
+from shared.learning.replay import Replay, Spec
+from shared.policies.learned import check_stage, learned_nets, make_nets
+from shared.policies.nets import BlowNet
 from shared.schema.messages import Sample
 from shared.validation import check_range
 
@@ -404,7 +404,7 @@ def load_weights(nets: dict[str, torch.nn.Module], blobs: dict[str, bytes]) -> N
 def load_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
     """The greedy (eps = 0) policy of a checkpoint's networks, for evaluation; ``stop``: it
     may end an episode (LearnedPolicy)."""
-    from shared.learn.policy import LearnedPolicy
+    from shared.policies.learned import LearnedPolicy
 
     _, state = Learner.read_state(path)
     cfg = state["config"]
@@ -465,7 +465,7 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = Fa
     blow for dextairity-fixed, the fling for flingbot-plus. The paper's Table I rows use such
     grasps ("FlingBot+ uses our grasping policy"). ``stop``: it may end an episode
     (LearnedPolicy; every grasp network predicts the coverage after its step)."""
-    from shared.learn.policy import LearnedPolicy
+    from shared.policies.learned import LearnedPolicy
 
     if method not in GRASP_METHODS:
         raise ValueError(

@@ -14,8 +14,8 @@ import time
 import numpy as np
 import torch
 
-from shared.learn.learner import Learner, LearnerConfig, replay_spec
-from shared.learn.policy import BLOW_CANDIDATES, image_tensor
+from shared.learning.learner import Learner, LearnerConfig, replay_spec
+from shared.policies.learned import BLOW_CANDIDATES, image_tensor
 from shared.schema.messages import Sample
 
 FILL = 512

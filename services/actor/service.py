@@ -27,12 +27,10 @@ from pathlib import Path
 import numba
 import torch
 
-from shared.dist.outbox import END, TRANSITION, VIEW, Outbox
-from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
-from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
-from shared.learn.learner import load_weights
-from shared.learn.policy import LearnedPolicy, check_stage, make_nets
-from shared.learn.train import exploration
+from services.learner.inprocess import exploration
+from shared.envs.episode import MAX_STEPS, TEST_SEED0, run_episode
+from shared.learning.learner import load_weights
+from shared.policies.learned import LearnedPolicy, check_stage, make_nets
 from shared.schema import keys
 from shared.schema.messages import (
     Headers,
@@ -43,9 +41,11 @@ from shared.schema.messages import (
     encode_transition,
 )
 from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
+from shared.transport.outbox import END, TRANSITION, VIEW, Outbox
+from shared.transport.session import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.validation import check_range
-from shared.viz.live import LiveRerun, RerunTarget
-from shared.viz.views import encode_step
+from shared.viewing.live import LiveRerun, RerunTarget
+from shared.viewing.views import encode_step
 
 RESEND_S = 20.0
 
@@ -76,7 +76,7 @@ class ActorConfig:
     keep_sent: bool = False
     """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
     rerun: RerunTarget | None = None
-    """Stream this actor's views to Rerun (see shared.viz.live)."""
+    """Stream this actor's views to Rerun (see shared.viewing.live)."""
     contact: str = CONTACT_AUTO
     """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
     (``task_contact``), stored resolved."""

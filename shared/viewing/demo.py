@@ -22,10 +22,10 @@ import numpy as np
 from PIL import Image, ImageDraw
 from tqdm import tqdm
 
-from shared.env.cell import GRIPPER_LINE_Y
-from shared.env.methods import NUM_BLOWS
-from shared.env.sensing import heuristic_grasp_points, top_edge_sag
-from shared.env.unfold import ARM_SPEED, BLOW_FRAMES, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH
+from shared.envs.cell import GRIPPER_LINE_Y
+from shared.envs.episode import NUM_BLOWS
+from shared.envs.sensing import heuristic_grasp_points, top_edge_sag
+from shared.envs.unfold import ARM_SPEED, BLOW_FRAMES, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH
 from shared.sim import scenes
 from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, named_asset, task_contact
 from shared.sim.cloth import ClothSim

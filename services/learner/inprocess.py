@@ -27,11 +27,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from shared.env.methods import MAX_STEPS, TEST_SEED0, run_episode
-from shared.learn.learner import Learner, LearnerConfig, init_nets, load_weights
-from shared.learn.policy import LearnedPolicy, make_nets
-from shared.learn.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
-from shared.record import EpisodeWriter
+from shared.envs.episode import MAX_STEPS, TEST_SEED0, run_episode
+from shared.learning.learner import Learner, LearnerConfig, init_nets, load_weights
+from shared.learning.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.policies.learned import LearnedPolicy, make_nets
+from shared.recording.episodes import EpisodeWriter
 from shared.schema.messages import (
     Headers,
     decode_episode_end,
@@ -131,7 +131,7 @@ SOURCE = "inprocess"
 
 def record_episode(run: Path, cfg: TrainConfig, index: int, res, samples, steps, version: int):
     """The episode's MCAP file, as the distributed learner would write it."""
-    from shared.viz.views import encode_step
+    from shared.viewing.views import encode_step
 
     hdr = Headers(re.sub(r"[^A-Za-z0-9_.\-]", "_", run.resolve().name)[:64] or "run", SOURCE)
     w = EpisodeWriter(run / "episodes", SOURCE, index, run_config=asdict(cfg.learner_config()))
@@ -236,7 +236,7 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
                 learner.save(run / "checkpoint")
     bar.close()
     lines = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln]
-    from shared.viz.curves import plot_curves
+    from shared.viewing.curves import plot_curves
 
     plot_curves(lines, run / "curves.png", f"{cfg.method} ({cfg.stage}) on {cfg.task}")
     return {

@@ -45,7 +45,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from shared.schema import dextairity_pb2 as pb
-from shared.viz.views import view_arrays
+from shared.viewing.views import view_arrays
 
 APP = "dextairity"
 STEP_STRIDE = 8

@@ -38,10 +38,9 @@ import numba
 import torch
 import zenoh
 
-from shared.dist.transport import DEFAULT_ENDPOINT, open_session, reliable_publisher
-from shared.learn.learner import Learner, LearnerConfig, init_nets
-from shared.learn.train import exploration
-from shared.record import EpisodeWriter, MetricsLog, read_episode
+from services.learner.inprocess import exploration
+from shared.learning.learner import Learner, LearnerConfig, init_nets
+from shared.recording.episodes import EpisodeWriter, MetricsLog, read_episode
 from shared.schema import dextairity_pb2 as pb
 from shared.schema import keys
 from shared.schema.messages import (
@@ -54,8 +53,9 @@ from shared.schema.messages import (
     encode_metrics,
     encode_weights,
 )
+from shared.transport.session import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.validation import check_range
-from shared.viz.live import LiveRerun, RerunTarget
+from shared.viewing.live import LiveRerun, RerunTarget
 
 METRICS_S = 2.0
 UPDATES_PER_TURN = 4

@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from shared.env.cell import GRIPPER_LINE_Y, Cell
-from shared.env.grasp import edge_coincident_grasp
-from shared.env.sensing import top_edge_sag
+from shared.envs.cell import GRIPPER_LINE_Y, Cell
+from shared.envs.grasp import edge_coincident_grasp
+from shared.envs.sensing import top_edge_sag
 from shared.sim import scenes
 from shared.sim.catalog import ASSET_KINDS, named_asset, task_contact
 from shared.sim.cloth import ClothSim

@@ -16,11 +16,11 @@ from pathlib import Path
 import numba
 import torch
 
-from shared.env.methods import TEST_SEED0, run_episode
-from shared.learn.policy import LearnedPolicy, make_nets
+from shared.envs.episode import TEST_SEED0, run_episode
+from shared.policies.learned import LearnedPolicy, make_nets
 from shared.schema.messages import Headers
-from shared.viz.live import LiveRerun, RerunTarget
-from shared.viz.views import encode_step
+from shared.viewing.live import LiveRerun, RerunTarget
+from shared.viewing.views import encode_step
 
 
 def run_view_bench(max_steps: int = 2) -> dict:

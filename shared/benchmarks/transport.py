@@ -18,8 +18,7 @@ import time
 
 import numpy as np
 
-from shared.dist.launch import free_port
-from shared.dist.transport import open_session, reliable_publisher
+from services.launch.launch import free_port
 from shared.schema import keys
 from shared.schema.messages import (
     Headers,
@@ -29,6 +28,7 @@ from shared.schema.messages import (
     encode_transition,
     encode_weights,
 )
+from shared.transport.session import open_session, reliable_publisher
 
 RUN = "bench"
 
@@ -53,8 +53,8 @@ def _publisher(endpoint: str, actor: str, n: int, side: int, ours: bool, go) -> 
 def _actor_weights(endpoint: str, actor: str, ready, out) -> None:
     import torch
 
-    from shared.learn.learner import load_weights
-    from shared.learn.policy import make_nets
+    from shared.learning.learner import load_weights
+    from shared.policies.learned import make_nets
 
     torch.set_num_threads(1)
     nets = make_nets("dextairity")
@@ -125,7 +125,7 @@ def _throughput(actors: int, messages: int, side: int, ours: bool) -> dict[str, 
 
 
 def _weights_latency(actors: int) -> dict[str, float]:
-    from shared.learn.learner import Learner, LearnerConfig
+    from shared.learning.learner import Learner, LearnerConfig
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = open_session(listen=[endpoint])

@@ -25,7 +25,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from shared.env.ur5 import UR5Kinematics
+from shared.envs.ur5 import UR5Kinematics
 from shared.sim.scenes import NOZZLE_BEHIND, NOZZLE_HEIGHT, NOZZLE_PITCH
 
 LEFT_BASE = (-0.75, 0.0, 0.0)

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.record import read_episode_end
-from shared.viz.view import episode_files, run_metrics, training_order
+from shared.recording.episodes import read_episode_end
+from shared.viewing.view import episode_files, run_metrics, training_order
 
 WINDOW = 64
 """Episodes at each end of the run whose mean final coverage the summary reports."""

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from shared.sim.demo import DemoConfig, run_demo
+    from shared.viewing.demo import DemoConfig, run_demo
 
     cfg = DemoConfig(
         asset=args.asset,
@@ -43,8 +43,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from shared.env.evaluate import EvalConfig, format_table, run_eval
-    from shared.env.methods import TEST_SEED0
+    from shared.envs.episode import TEST_SEED0
+    from shared.evaluation.evaluate import EvalConfig, format_table, run_eval
 
     cfg = EvalConfig(
         methods=tuple(args.method),
@@ -69,7 +69,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from shared.learn.train import TrainConfig, train_in_process
+    from services.learner.inprocess import TrainConfig, train_in_process
 
     if not args.in_process:
         raise ValueError(
@@ -99,7 +99,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from shared.learn.learner import Learner, export_weights
+    from shared.learning.learner import Learner, export_weights
 
     out = export_weights(args.run, args.out)
     _, state = Learner.read_state(out)
@@ -113,7 +113,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _learner_config(args: argparse.Namespace):
-    from shared.learn.learner import LearnerConfig
+    from shared.learning.learner import LearnerConfig
 
     return LearnerConfig(
         method=args.method,
@@ -127,7 +127,7 @@ def _learner_config(args: argparse.Namespace):
 
 
 def _learner(args: argparse.Namespace) -> int:
-    from shared.dist.learner import LearnerServiceConfig, run_learner
+    from services.learner.service import LearnerServiceConfig, run_learner
 
     cfg = LearnerServiceConfig(
         run=args.run,
@@ -148,10 +148,10 @@ def _learner(args: argparse.Namespace) -> int:
 
 
 def _actor(args: argparse.Namespace) -> int:
-    from shared.dist.actor import ActorConfig, run_actor
+    from services.actor.service import ActorConfig, run_actor
 
     if args.envs > 1:
-        from shared.dist.launch import run_children
+        from services.launch.launch import run_children
 
         return run_children(_actor_children(args))
 
@@ -190,7 +190,7 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
     if target is not None and target.mode == "spawn":  # one viewer for all the children
         import rerun as rr
 
-        from shared.viz.live import DEFAULT_VIEWER, RerunTarget, check_display
+        from shared.viewing.live import DEFAULT_VIEWER, RerunTarget, check_display
 
         check_display()
         rr.spawn(connect=False)
@@ -216,7 +216,7 @@ def _actor_children(args: argparse.Namespace) -> list[list[str]]:
 
 
 def _launch(args: argparse.Namespace) -> int:
-    from shared.dist.launch import LaunchConfig, launch
+    from services.launch.launch import LaunchConfig, launch
 
     cfg = LaunchConfig(
         actors=args.actors,
@@ -243,14 +243,14 @@ def _launch(args: argparse.Namespace) -> int:
 
 
 def _rerun(args: argparse.Namespace):
-    from shared.viz.live import parse_target
+    from shared.viewing.live import parse_target
 
     return parse_target(args.rerun)
 
 
 def _curves(args: argparse.Namespace) -> int:
-    from shared.viz.curves import write_curves
-    from shared.viz.view import find_run
+    from shared.viewing.curves import write_curves
+    from shared.viewing.view import find_run
 
     r = write_curves(find_run(args.run, args.runs_root), args.out)
     for why in r["skipped"]:
@@ -264,7 +264,7 @@ def _curves(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from shared.viz.view import view_run
+    from shared.viewing.view import view_run
 
     if args.screenshot and not args.web:
         raise ValueError("--screenshot needs --web (it photographs the web viewer)")
@@ -288,14 +288,14 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _router(args: argparse.Namespace) -> int:
-    from shared.dist.transport import run_router
+    from shared.transport.session import run_router
 
     run_router(args.listen or ["tcp/0.0.0.0:7447"], args.config, log=lambda s: print(s, flush=True))
     return 0
 
 
 def _mcap(args: argparse.Namespace) -> int:
-    from shared.record import recover
+    from shared.recording.episodes import recover
 
     out = args.out or str(args.file).removesuffix(".mcap") + ".recovered.mcap"
     kept = recover(args.file, out)
@@ -308,7 +308,7 @@ def _bench_episode(contact: str = "particle") -> dict[str, object]:
     import pstats
     import time
 
-    from shared.env.methods import TEST_SEED0, run_episode
+    from shared.envs.episode import TEST_SEED0, run_episode
 
     # Compile and warm up.
     run_episode("dextairity-fixed", "xlarge-rect", TEST_SEED0, max_steps=1, contact=contact)
@@ -344,19 +344,19 @@ def _bench_episode(contact: str = "particle") -> dict[str, object]:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.target == "transport":
-        from shared.dist.bench import format_report, run_transport_bench
+        from shared.benchmarks.transport import format_report, run_transport_bench
 
         r = run_transport_bench(actors=args.actors, messages=100 if args.quick else 400)
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         return 0
     if args.target == "view":
-        from shared.viz.bench import format_report, run_view_bench
+        from shared.benchmarks.view import format_report, run_view_bench
 
         r = run_view_bench(max_steps=1 if args.quick else 2)
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         return 0
     if args.target == "learner":
-        from shared.learn.bench import format_report, run_learner_bench
+        from shared.benchmarks.learner import format_report, run_learner_bench
 
         r = run_learner_bench(repeats=2 if args.quick else 5)
         print(json.dumps(r, indent=2) if args.json else format_report(r))
@@ -395,7 +395,7 @@ def _bench(args: argparse.Namespace) -> int:
                 )
         return 0
     if args.target == "sim":
-        from shared.sim.bench import BenchConfig, format_report, run_sim_bench
+        from shared.benchmarks.sim import BenchConfig, format_report, run_sim_bench
 
         res = tuple(args.resolution) if args.resolution else BenchConfig.resolutions
         report = run_sim_bench(
@@ -454,7 +454,7 @@ def _contact_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _service_args(p: argparse.ArgumentParser) -> None:
-    from shared.learn.policy import LEARNED_METHODS, STAGES
+    from shared.policies.learned import LEARNED_METHODS, STAGES
 
     p.add_argument("--run", default="run", help="run id: files go to RUNS_ROOT/RUN")
     p.add_argument("--runs-root", default="runs", help="folder of runs (default runs)")
@@ -500,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     _contact_arg(demo)
     demo.set_defaults(func=_demo)
 
-    from shared.env.methods import METHODS
+    from shared.envs.episode import METHODS
 
     ev = sub.add_parser(
         "eval",
@@ -551,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     _rerun_arg(ev)
     ev.set_defaults(func=_eval)
 
-    from shared.learn.policy import LEARNED_METHODS, STAGES
+    from shared.policies.learned import LEARNED_METHODS, STAGES
 
     tr = sub.add_parser(
         "train",
