@@ -9,10 +9,35 @@ Usage::
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+
+class ConfigError(ValueError):
+    """Something the user gave is wrong (a flag's value, a file or run they named): the command
+    line prints it as one line and exits 2. Any other exception is a bug and keeps its
+    traceback."""
+
+
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+def check_id(field: str, value: str) -> None:
+    """Run and source ids become key-expression chunks and folder names: 1-64 letters,
+    digits, '_', '.', '-'."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ValueError(
+            f"{field} = {value!r}: expected 1-64 characters of letters, digits, '_', '.', '-'"
+        )
+
+
+def check_choice(field: str, value: Any, choices) -> None:
+    """Raise ValueError unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{field} = {value!r}: expected one of {list(choices)}")
 
 
 def check_finite(field: str, value: Any) -> None:

@@ -19,75 +19,71 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from tqdm import tqdm
 
-from shared.policies.learned import check_stage
-from shared.schema.messages import check_id
-from shared.sim.catalog import CONTACT_AUTO, task_contact
-from shared.validation import check_range
-from shared.viewing.live import DEFAULT_VIEWER, RerunTarget, check_display
-
-ACTOR_SEED_STRIDE = 100_000
-"""Actor k draws its cloths from seeds k * 100,000 + episode."""
+from shared.envs.config import MAX_STEPS, EnvConfig
+from shared.learning.learner import LearnerConfig, check_start
+from shared.options import Command, nested, opt, quiet_flag, to_argv
+from shared.runs import DEFAULT_ROOT, resolve_run
+from shared.seeds import ENV_SLOT_STRIDE
+from shared.transport.session import free_port
+from shared.validation import ConfigError, check_range
+from shared.viewing.target import DEFAULT_VIEWER, RerunTarget, check_display, parse_target
 
 
 @dataclass(frozen=True)
 class LaunchConfig:
-    actors: int = 2
-    task: str = "normal-rect"
-    method: str = "dextairity"
-    stage: str = "both"
-    run: str = "run"
-    episodes: int | None = None
-    runs_root: str = "runs"
-    resolution: int = 40
-    max_steps: int = 5
-    resume: bool = False
-    extra_learner_args: tuple[str, ...] = ()
-    rerun: RerunTarget | None = None
-    contact: str = CONTACT_AUTO
-    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
-    (``task_contact``), stored resolved."""
-    init: str | None = None
-    """A checkpoint (or export) whose networks the new run starts from."""
-    explore_from: int = 0
-    """The new run explores as if this many episodes had been learned already."""
+    actors: int = opt(2)
+    """Actor processes (actor k draws its cloths from training slot k)."""
+    run: str = opt("run")
+    """The run: an id (its folder is RUNS_ROOT/RUN) or a path to its folder."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    """Where run ids live."""
+    episodes: int | None = opt(None)
+    """Stop once this many episodes are stored (none: until Ctrl-C)."""
+    resume: bool = opt(False)
+    """Continue the run's checkpoint."""
+    init: str | None = opt(None, metavar="CKPT")
+    """Start the new run from this checkpoint's networks (a run, or a `dextairity export`
+    folder such as weights/grasp-normal-rect), with a fresh replay."""
+    explore_from: int = opt(0, metavar="N")
+    """The new run explores as if N episodes had been learned already (continuing an --init
+    run's schedule)."""
+    learner: LearnerConfig = nested(LearnerConfig)
+    env: EnvConfig = nested(EnvConfig)
+    max_steps: int = opt(MAX_STEPS)
+    """Interaction steps per episode."""
+    rerun: RerunTarget | None = opt(None, nargs="+", parse=parse_target, metavar="MODE")
+    """The learner streams every actor's views, the stored episodes and its metrics to
+    Rerun: spawn (a native viewer here), connect [ADDR] (default
+    rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
 
     def __post_init__(self) -> None:
-        check_range("actors", self.actors, lo=1, hi=256)
-        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
-        check_id("run", self.run)
-        check_stage(self.method, self.stage)
+        check_range("actors", self.actors, lo=1, hi=ENV_SLOT_STRIDE)
+        run = resolve_run(self.run, self.runs_root)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
-        from services.learner.service import LearnerServiceConfig
-
+        check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         # The learner's own checks of these, before anything starts.
-        LearnerServiceConfig(
-            run=self.run, resume=self.resume, init=self.init, explore_from=self.explore_from
+        check_start(
+            run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
         )
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services.cli", *args]
+def _service(name: str, *args: str) -> list[str]:
+    """A service's process: ``python -m services.NAME ...`` (launch imports none of them)."""
+    return [sys.executable, "-m", f"services.{name}", *args]
 
 
 def launch(cfg: LaunchConfig, progress: bool = True) -> int:
-    run_dir = Path(cfg.runs_root) / cfg.run
+    run = resolve_run(cfg.run, cfg.runs_root)
+    run_dir = run.dir
     logs = run_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -102,26 +98,18 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
             rr.spawn(connect=False)
             target = RerunTarget("connect", DEFAULT_VIEWER)
         rerun = target.argv()
-    learner_cmd = _cli(
+    learner_cmd = _service(
         "learner",
         *common,
         "--listen",
         endpoint,
-        "--method",
-        cfg.method,
-        "--stage",
-        cfg.stage,
-        *(["--episodes", str(cfg.episodes)] if cfg.episodes else []),
-        *(["--resume"] if cfg.resume else []),
-        *(["--init", cfg.init] if cfg.init else []),
-        *(["--explore-from", str(cfg.explore_from)] if cfg.explore_from else []),
+        *to_argv(cfg, only=("episodes", "resume", "init", "explore_from", "learner")),
         *rerun,
-        *cfg.extra_learner_args,
     )
     learner = subprocess.Popen(
         learner_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
     )
-    bar = tqdm(total=cfg.episodes, desc=f"run {cfg.run}", unit="ep", disable=not progress)
+    bar = tqdm(total=cfg.episodes, desc=f"run {run.id}", unit="ep", disable=not progress)
     listening = threading.Event()
     last: dict = {}
 
@@ -152,35 +140,35 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
             tail = (logs / "learner.log").read_text().strip().splitlines()[-3:]
             if learner.poll() is None:
                 learner.kill()
-            raise ValueError(
+            raise ConfigError(
                 f"the learner did not start (exit {learner.returncode}): "
                 + " | ".join(tail)
                 + f" (see {logs}/learner.log)"
             )
-    print(f"run {cfg.run}: writing {run_dir} (learner on {endpoint})", file=sys.stderr)
+    print(f"run {run.id}: writing {run_dir} (learner on {endpoint})", file=sys.stderr)
     actors = []
+    lc = cfg.learner
     for k in range(cfg.actors):
-        cmd = _cli(
+        cmd = _service(
             "actor",
             *common,
             "--connect",
             endpoint,
-            "--task",
-            cfg.task,
             "--method",
-            cfg.method,
+            lc.method,
             "--stage",
-            cfg.stage,
+            lc.stage,
+            "--width",
+            str(lc.width),
+            "--blocks",
+            str(lc.blocks),
             "--id",
             f"actor-{k}",
-            "--seed",
-            str(k * ACTOR_SEED_STRIDE),
-            "--resolution",
-            str(cfg.resolution),
+            "--slot",
+            str(k),
             "--max-steps",
             str(cfg.max_steps),
-            "--contact",
-            cfg.contact,
+            *to_argv(cfg, only=("env",), full=True),
         )
         f = (logs / f"actor-{k}.log").open("a")
         actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))
@@ -207,7 +195,7 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
     bar.close()
     ok = all(c == 0 for c in codes)
     print(
-        f"run {cfg.run}: {last.get('episodes', 0)} episodes stored in {run_dir}/episodes, "
+        f"run {run.id}: {last.get('episodes', 0)} episodes stored in {run_dir}/episodes, "
         f"checkpoint in {run_dir}/checkpoint; exit codes {codes}"
         + (" (interrupted)" if interrupted else ""),
         file=sys.stderr,
@@ -215,16 +203,16 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
     return 0 if ok else 1
 
 
-def run_children(cmds: list[list[str]]) -> int:
-    """Run processes side by side, pass SIGTERM/SIGINT on to them, exit 0 if all did."""
-    procs = [subprocess.Popen(c) for c in cmds]
+def main(cfg: LaunchConfig, args) -> int:
+    return launch(cfg, progress=not args.quiet)
 
-    def forward(sig, _frame) -> None:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(sig)
 
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, forward)
-    codes = [p.wait() for p in procs]
-    return 0 if all(c == 0 for c in codes) else 1
+COMMAND = Command(
+    "launch",
+    "a learner and N actors on this host, one command",
+    LaunchConfig,
+    main,
+    description="Start a learner and N actors on this host over loopback; stop on Ctrl-C or "
+    "once E episodes are stored.",
+    extra=quiet_flag,
+)

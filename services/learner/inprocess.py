@@ -1,24 +1,24 @@
-"""``dextairity train --in-process``: an actor and the learner in one process, with the same
-boundary the distributed run has (samples go in, versioned weight bytes come out).
+"""``dextairity train``: an actor and the learner in one process, with the same boundary the
+distributed run has (samples go in, versioned weight bytes come out).
 
 Usage::
 
-    summary = train_in_process(TrainConfig(method="dextairity", stage="blow",
-                                           task="normal-rect", episodes=64, run="runs/blow"))
+    summary = train_in_process(TrainConfig(learner=LearnerConfig(stage="blow"),
+                                           env=EnvConfig(task="normal-rect"), episodes=64,
+                                           run="blow"))
 
-The run folder holds ``checkpoint/`` (see learner), ``metrics.jsonl`` (one line per episode:
-coverage, eps, updates, losses, CPU time), ``curves.png`` and ``episodes/inprocess/N.mcap``
-(every episode: its step views, transitions and end, as the distributed learner writes them;
-``dextairity view`` shows them). Running again with the same
-folder resumes where the last checkpoint stopped (episodes after it are collected again, from
-the same seeds, so the result equals an uninterrupted run). Training seeds are
-``seed, seed + 1, ...``, below the held-out test range.
+The run folder (``RUNS_ROOT/RUN``, or the path given) holds ``checkpoint/`` (see the learner),
+``metrics.jsonl`` (one line per episode: coverage, eps, updates, losses, CPU time),
+``curves.png`` and ``episodes/inprocess/N.mcap`` (every episode: its step views, transitions
+and end, as the distributed learner writes them; ``dextairity view`` shows them). Running
+again with the same run resumes where the last checkpoint stopped (episodes after it are
+collected again, from the same seeds, so the result equals an uninterrupted run). Episode i
+uses cloth seed ``training_seed(slot, i)`` (shared.seeds).
 """
 
 from __future__ import annotations
 
 import json
-import re
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,80 +27,82 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from shared.envs.episode import MAX_STEPS, TEST_SEED0, run_episode
+from shared.envs.config import MAX_STEPS, EnvConfig
+from shared.envs.episode import run_episode
 from shared.learning.learner import Learner, LearnerConfig, init_nets, load_weights
-from shared.learning.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
+from shared.learning.schedule import exploration
+from shared.options import Command, nested, opt, quiet_flag
 from shared.policies.learned import LearnedPolicy, make_nets
 from shared.recording.episodes import EpisodeWriter
+from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.schema.messages import (
     Headers,
     decode_episode_end,
     encode_episode_end,
     encode_transition,
 )
-from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
+from shared.seeds import MAX_SLOTS, SLOT_SEEDS, training_seed
 from shared.validation import check_range
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    method: str = "dextairity"
-    stage: str = "both"
-    task: str = "normal-rect"
-    episodes: int = 64
+    learner: LearnerConfig = nested(LearnerConfig)
+    env: EnvConfig = nested(EnvConfig)
+    episodes: int = opt(64)
     """Train until this many episodes have been collected (counting resumed ones)."""
-    run: str = "runs/dextairity"
-    seed: int = 0
-    resolution: int = 40
-    max_steps: int = MAX_STEPS
-    checkpoint_every: int = 8
+    run: str = opt("dextairity")
+    """The run: an id (its folder is RUNS_ROOT/RUN) or a path to its folder; the same run
+    again resumes."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    """Where run ids live."""
+    slot: int = opt(0)
+    """The training seed range (shared.seeds): episode i uses training_seed(slot, i)."""
+    max_steps: int = opt(MAX_STEPS)
+    """Interaction steps per episode."""
+    checkpoint_every: int = opt(8)
     """Episodes between checkpoints (and at the end)."""
-    init: str | None = None
-    """A checkpoint to take the networks' weights from (the paper's stage 3 starts from the
-    grasp of stage 1 and the blow of stage 2): ``init`` for all, see ``init_blow``."""
-    init_blow: str | None = None
+    init: str | None = opt(None, metavar="CKPT")
+    """A checkpoint (run, export) to take the networks' weights from (the paper's stage 3
+    starts from the grasp of stage 1 and the blow of stage 2): ``init`` for all, see
+    ``init_blow``."""
+    init_blow: str | None = opt(None, metavar="CKPT")
     """A checkpoint to take the blow network from (overrides ``init`` for it)."""
-    learner: LearnerConfig | None = None
-    contact: str = CONTACT_AUTO
-    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
-    (``task_contact``), stored resolved."""
 
     def __post_init__(self) -> None:
-        if self.task not in ASSET_KINDS:
-            raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
-        check_range("episodes", self.episodes, lo=1, hi=10_000_000)
-        check_range("seed", self.seed, lo=0)
-        if self.seed + self.episodes > TEST_SEED0:
-            raise ValueError(
-                f"seed = {self.seed}: training seeds seed .. seed + episodes must stay below "
-                f"the held-out test seeds ({TEST_SEED0})"
-            )
-        check_range("resolution", self.resolution, lo=16, hi=200)
-        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
+        resolve_run(self.run, self.runs_root)
+        check_range("episodes", self.episodes, lo=1, hi=SLOT_SEEDS)
+        check_range("slot", self.slot, lo=0, hi=MAX_SLOTS - 1)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
+        for name in ("init", "init_blow"):  # stored as the checkpoint folders they name
+            if getattr(self, name) is not None:
+                found = Learner.find(getattr(self, name), self.runs_root)
+                object.__setattr__(self, name, str(found))
+
+    @property
+    def method(self) -> str:
+        return self.learner.method
+
+    @property
+    def stage(self) -> str:
+        return self.learner.stage
 
     def learner_config(self) -> LearnerConfig:
-        base = self.learner or LearnerConfig()
-        return LearnerConfig(
-            **{**base.__dict__, "method": self.method, "stage": self.stage, "seed": self.seed}
-        )
-
-
-def exploration(episodes: int) -> dict[str, float]:
-    """eps per network after ``episodes`` collected episodes (the paper's schedules)."""
-    g = epsilon(episodes, GRASP_HORIZON)
-    return {"grasp": g, "fling": g, "pick": g, "blow": epsilon(episodes, BLOW_HORIZON)}
+        return self.learner
 
 
 class InProcessActor:
     """The actor role: its own copy of the networks, refreshed from versioned weight bytes."""
 
     def __init__(self, cfg: TrainConfig) -> None:
+        from shared.envs.unfold import UnfoldEnv
+
         self.cfg = cfg
         lc = cfg.learner_config()
         self.nets = make_nets(cfg.method, lc.width, lc.blocks)
         self.version = -1
+        self.env = UnfoldEnv(cfg.env)
 
     def sync(self, version: int, blobs: dict[str, bytes]) -> None:
         if version != self.version:
@@ -113,17 +115,18 @@ class InProcessActor:
         policy = LearnedPolicy(cfg.method, self.nets, cfg.stage, eps)
         samples, steps = [], []
         res = run_episode(
+            self.env,
             cfg.method,
-            cfg.task,
-            cfg.seed + index,
-            cfg.resolution,
+            policy,
+            training_seed(cfg.slot, index),
             cfg.max_steps,
-            policy=policy,
             on_transition=lambda *t: samples.extend(policy.samples(*t)),
             on_step=steps.append,
-            contact=cfg.contact,
         )
         return res, samples, {n: eps[n] for n in policy.active}, steps
+
+    def close(self) -> None:
+        self.env.close()
 
 
 SOURCE = "inprocess"
@@ -133,7 +136,7 @@ def record_episode(run: Path, cfg: TrainConfig, index: int, res, samples, steps,
     """The episode's MCAP file, as the distributed learner would write it."""
     from shared.viewing.views import encode_step
 
-    hdr = Headers(re.sub(r"[^A-Za-z0-9_.\-]", "_", run.resolve().name)[:64] or "run", SOURCE)
+    hdr = Headers(resolve_run(cfg.run, cfg.runs_root).id, SOURCE)
     w = EpisodeWriter(run / "episodes", SOURCE, index, run_config=asdict(cfg.learner_config()))
     for i, s in enumerate(samples):
         w.transition(encode_transition(hdr.next(), s, index, i, max(version, 0)))
@@ -152,7 +155,7 @@ def record_episode(run: Path, cfg: TrainConfig, index: int, res, samples, steps,
 
 def _start(cfg: TrainConfig, run: Path) -> Learner:
     try:
-        ck = Learner.find(run)
+        ck = Learner.find(run / "checkpoint")
     except ValueError:
         learner = Learner(cfg.learner_config())
         if cfg.init:
@@ -180,10 +183,17 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
 
     numba.set_num_threads(1)
     torch.set_num_threads(1)
-    run = Path(cfg.run)
+    run = resolve_run(cfg.run, cfg.runs_root).dir
     run.mkdir(parents=True, exist_ok=True)
     learner = _start(cfg, run)
     actor = InProcessActor(cfg)
+    try:
+        return _train(cfg, run, learner, actor, progress)
+    finally:
+        actor.close()
+
+
+def _train(cfg: TrainConfig, run: Path, learner: Learner, actor: InProcessActor, progress: bool):
     metrics = run / "metrics.jsonl"
     _trim_metrics(metrics, learner.episodes)
     bar = tqdm(
@@ -238,7 +248,7 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
     lines = [json.loads(ln) for ln in metrics.read_text().splitlines() if ln]
     from shared.viewing.curves import plot_curves
 
-    plot_curves(lines, run / "curves.png", f"{cfg.method} ({cfg.stage}) on {cfg.task}")
+    plot_curves(lines, run / "curves.png", f"{cfg.method} ({cfg.stage}) on {cfg.env.task}")
     return {
         "run": str(run),
         "episodes": learner.episodes,
@@ -248,3 +258,33 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
         "recent_final_coverage": float(np.mean(recent)) if recent else None,
         "wall_s": time.time() - t0,
     }
+
+
+def main(cfg: TrainConfig, args) -> int:
+    summary = train_in_process(cfg, progress=not args.quiet)
+    print(json.dumps(summary, indent=2))
+    run = summary["run"]
+    print(f"wrote {run}/checkpoint, {run}/metrics.jsonl, {run}/curves.png")
+    return 0
+
+
+def _train_flags(p) -> None:
+    quiet_flag(p)
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="actor and learner in one process: what train always does (the flag is "
+        "accepted for older command lines; the distributed run is `dextairity launch`)",
+    )
+
+
+COMMAND = Command(
+    "train",
+    "train a method's networks in one process (self-supervised, coverage as the label)",
+    TrainConfig,
+    main,
+    description="Train the grasp and blow networks (or a baseline's) from episodes on a task, "
+    "actor and learner in one process; checkpoints, metrics.jsonl and curves.png go in the run "
+    "folder, and running again with the same run resumes.",
+    extra=_train_flags,
+)

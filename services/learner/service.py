@@ -31,21 +31,24 @@ import queue
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numba
 import torch
 import zenoh
 
-from services.learner.inprocess import exploration
-from shared.learning.learner import Learner, LearnerConfig, init_nets
+from shared.learning.learner import Learner, LearnerConfig, check_start, init_nets
+from shared.learning.schedule import exploration
+from shared.options import Command, nested, opt
+from shared.policies.learned import arch_of
 from shared.recording.episodes import EpisodeWriter, MetricsLog, read_episode
+from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.schema import dextairity_pb2 as pb
 from shared.schema import keys
 from shared.schema.messages import (
     Headers,
-    check_id,
     decode_episode_end,
     decode_transition,
     decode_view,
@@ -55,49 +58,55 @@ from shared.schema.messages import (
 )
 from shared.transport.session import DEFAULT_ENDPOINT, open_session, reliable_publisher
 from shared.validation import check_range
-from shared.viewing.live import LiveRerun, RerunTarget
+from shared.viewing.target import RerunTarget, parse_target
+
+if TYPE_CHECKING:
+    from shared.viewing.live import LiveRerun
 
 METRICS_S = 2.0
 UPDATES_PER_TURN = 4
 """Updates per network between two looks at the inbox and the stop signal."""
+QUARANTINE = "quarantine"
+"""The run's folder for episode files found unreadable on a restart (never deleted)."""
 
 
 @dataclass(frozen=True)
 class LearnerServiceConfig:
-    run: str = "run"
-    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    connect: tuple[str, ...] = ()
-    """Routers to connect to (across hosts; with mode "client", listen is not used)."""
-    resume: bool = False
-    episodes: int | None = None
+    run: str = opt("run")
+    """The run: an id (its folder is RUNS_ROOT/RUN) or a path to its folder."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    """Where run ids live."""
+    listen: tuple[str, ...] = opt((DEFAULT_ENDPOINT,))
+    """Zenoh endpoints to listen on (peer mode)."""
+    connect: tuple[str, ...] = opt(())
+    """Routers to connect to (across hosts; with mode client, listen is not used)."""
+    mode: str = opt("peer", choices=("peer", "client"))
+    """Zenoh mode: peer (one host) or client (through a router)."""
+    resume: bool = opt(False)
+    """Continue from the run's checkpoint."""
+    episodes: int | None = opt(None)
     """Stop (checkpoint, exit 0) once this many episodes are stored."""
-    checkpoint_every: int = 8
-    runs_root: str = "runs"
-    mode: str = "peer"
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
-    rerun: RerunTarget | None = None
-    init: str | None = None
-    """A checkpoint (or ``dextairity export`` folder) whose networks a new run starts from."""
-    explore_from: int = 0
-    """Exploration as if this many episodes had been learned before this run's first (a run
-    that continues another's networks with --init continues its schedule too); a resumed run
-    keeps the one it started with."""
+    checkpoint_every: int = opt(8)
+    """Stored episodes between checkpoints (and one at the end)."""
+    learner: LearnerConfig = nested(LearnerConfig)
+    rerun: RerunTarget | None = opt(None, nargs="+", parse=parse_target, metavar="MODE")
+    """Stream every source's views, the stored episodes and the metrics to Rerun: spawn (a
+    native viewer), connect [ADDR] (default rerun+http://127.0.0.1:9876/proxy) or save
+    FILE.rrd."""
+    init: str | None = opt(None, metavar="CKPT")
+    """A new run starts from this checkpoint's (or ``dextairity export`` folder's) networks,
+    with a fresh replay."""
+    explore_from: int = opt(0, metavar="N")
+    """Explore as if N episodes had been learned before this run's first (a run that
+    continues another's networks with --init continues its schedule too); a resumed run keeps
+    the one it started with."""
 
     def __post_init__(self) -> None:
-        check_id("run", self.run)
-        check_range("explore_from", self.explore_from, lo=0)
-        if self.explore_from and self.resume:
-            raise ValueError(
-                f"explore_from = {self.explore_from} with resume: a resumed run keeps the "
-                "schedule it started with"
-            )
-        if self.init is not None and self.resume:
-            raise ValueError(
-                f"init = {self.init!r} with resume: a resumed run keeps its own networks; "
-                "pass one of them"
-            )
-        if self.init is not None:
-            Learner.read_state(self.init)  # names a missing or corrupted checkpoint now
+        run = resolve_run(self.run, self.runs_root)
+        init = check_start(
+            run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
+        )
+        object.__setattr__(self, "init", init)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
@@ -106,16 +115,12 @@ class LearnerServiceConfig:
 class LearnerService:
     def __init__(self, cfg: LearnerServiceConfig, log=print) -> None:
         self.cfg, self.log = cfg, log
-        self.dir = Path(cfg.runs_root) / cfg.run
+        r = resolve_run(cfg.run, cfg.runs_root)
+        self.run_id, self.dir = r.id, r.dir
         self.ckpt = self.dir / "checkpoint"
         if cfg.resume:
             self.learner = Learner.load(self.ckpt, expect=cfg.learner)
         else:
-            if (self.ckpt / "state.json").exists():
-                raise ValueError(
-                    f"run {str(self.dir)!r} has a checkpoint: pass --resume to continue it, "
-                    "or choose another --run"
-                )
             self.learner = Learner(cfg.learner)
             if cfg.init is not None:
                 self._init_from(cfg.init)
@@ -125,13 +130,16 @@ class LearnerService:
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
         self.pending: dict[tuple[str, int], dict] = {}
-        self.counts = {"transitions": 0, "duplicates": 0, "rejected": 0, "incomplete": 0}
-        self.actors: set[str] = set()
+        self.counts = {
+            "transitions": 0, "duplicates": 0, "rejected": 0, "incomplete": 0, "quarantined": 0
+        }  # fmt: skip
+        self.actors: dict[str, str] = {}
+        """The sources alive now and their roles ("actor", "bridge")."""
         self.seen_actors: set[str] = set()
         self.live: LiveRerun | None = None
         self.lags: list[int] = []
         self.inbox: queue.Queue = queue.Queue()
-        self.hdr = Headers(cfg.run, "learner")
+        self.hdr = Headers(self.run_id, "learner")
         self._weights_lock = threading.Lock()
         self._weights_payload = b""
         self._published = -1
@@ -158,8 +166,7 @@ class LearnerService:
             try:
                 ep = read_episode(path)
             except Exception as e:  # truncated while writing: not acked, it will come again
-                self.log(f"learner: {path} is unreadable ({e}); removed, its actor resends it")
-                path.unlink()
+                self._quarantine(path, e)
                 continue
             if ep["end"] is None or not ep["end"].complete:
                 continue
@@ -169,13 +176,27 @@ class LearnerService:
             self.stored.add(key)
             self.log(f"learner: stored {path} again from disk")
 
+    def _quarantine(self, path: Path, err: Exception) -> None:
+        """Move an unreadable episode file aside (never delete what might be evidence): to
+        RUN/quarantine/SOURCE/, with a timestamp if that name is taken; say so and count it."""
+        dest = self.dir / QUARANTINE / path.parent.name / path.name
+        if dest.exists():
+            dest = dest.with_name(f"{path.stem}.{time.strftime('%Y%m%dT%H%M%S')}{path.suffix}")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        path.rename(dest)
+        self.counts["quarantined"] += 1
+        self.log(
+            f"learner: {path} is unreadable ({err}); moved to {dest} (its source resends the "
+            "episode if it was not acknowledged; `dextairity mcap recover` reads what is left)"
+        )
+
     def _reject(self, what: str, key: str, why: str) -> None:
         self.counts["rejected"] += 1
         self.log(f"learner: rejected {what} on {key}: {why}")
 
     def _check_sender(self, header: pb.Header, key: str) -> str:
-        if header.run_id != self.cfg.run:
-            return f"run_id = {header.run_id!r}: expected {self.cfg.run!r}"
+        if header.run_id != self.run_id:
+            return f"run_id = {header.run_id!r}: expected {self.run_id!r}"
         if header.source_id != keys.source_of(key):
             return f"unknown source: header.source_id = {header.source_id!r} on key {key}"
         return ""
@@ -287,7 +308,7 @@ class LearnerService:
 
     def _ack(self, ep: tuple[str, int]) -> None:
         self.session.put(
-            keys.acks(self.cfg.run, ep[0]),
+            keys.acks(self.run_id, ep[0]),
             encode_ack(self.hdr.next(), ep[0], ep[1]),
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
@@ -306,7 +327,13 @@ class LearnerService:
         version, blobs = self.learner.weights()
         c = self.cfg.learner
         payload = encode_weights(
-            self.hdr.next(), version, blobs, c.method, c.stage, self.schedule_episodes
+            self.hdr.next(),
+            version,
+            blobs,
+            c.method,
+            c.stage,
+            self.schedule_episodes,
+            arch_of(self.learner.nets, c.width, c.blocks),
         )
         with self._weights_lock:
             self._weights_payload = payload
@@ -316,7 +343,7 @@ class LearnerService:
     def _on_query(self, query) -> None:
         with self._weights_lock:
             payload = self._weights_payload
-        query.reply(keys.weights_latest(self.cfg.run), payload)
+        query.reply(keys.weights_latest(self.run_id), payload)
 
     def metrics(self) -> dict:
         lag = sum(self.lags[-256:]) / max(1, len(self.lags[-256:]))
@@ -332,12 +359,30 @@ class LearnerService:
             "actors": len(self.actors),
             "rejected": self.counts["rejected"],
             "actor_ids": sorted(self.actors),
+            "quarantined": self.counts["quarantined"],
+            "source_roles": dict(sorted(self.actors.items())),
             "eps": {
                 n: v
                 for n, v in exploration(self.schedule_episodes).items()
                 if n in self.learner.replays
             },
         }
+
+    def _on_alive(self, key: str, kind: str) -> None:
+        """A source's liveliness token appeared (joined) or went (lost); roles other than the
+        learner's are sources, told apart only by their id and role."""
+        role, source = keys.role_of(key), keys.source_of(key)
+        if role == "learner":
+            return
+        if kind.endswith("PUT"):
+            self.actors[source] = role
+            self.seen_actors.add(source)
+            self.log(f"learner: {role} {source} joined")
+        else:
+            self.actors.pop(source, None)
+            self.log(f"learner: {role} {source} lost")
+        if self.live:
+            self.live.set_sources(sorted(self.seen_actors))
 
     # ---------------------------------------------------------------- main loop
     def run(self) -> dict:
@@ -350,7 +395,7 @@ class LearnerService:
         self.session = open_session(
             mode=self.cfg.mode, listen=listen, connect=list(self.cfg.connect)
         )
-        run = self.cfg.run
+        run = self.run_id
         if self.cfg.resume:
             self._rebuild_from_disk()
         put = self.inbox.put
@@ -365,8 +410,8 @@ class LearnerService:
             self.session.declare_subscriber(
                 keys.views(run, "*"), lambda s: put(("v", str(s.key_expr), s.payload.to_bytes()))
             ),
-            self.session.liveliness().declare_subscriber(
-                keys.alive(run, "actor", "*"),
+            self.session.liveliness().declare_subscriber(  # every source role
+                keys.alive(run, "*", "*"),
                 lambda s: put(("alive", str(s.key_expr), str(s.kind))),
                 history=True,
             ),
@@ -378,6 +423,8 @@ class LearnerService:
         token = self.session.liveliness().declare_token(keys.alive(run, "learner", "learner"))
         metrics_log = MetricsLog(self.dir / "learner")
         if self.cfg.rerun:
+            from shared.viewing.live import LiveRerun
+
             self.live = LiveRerun(self.cfg.rerun, run, log=self.log)
         where = f"connected to {list(self.cfg.connect)}" if not listen else f"on {listen}"
         self.log(f"learner: run {run} in {self.dir}, listening {where}")
@@ -398,16 +445,7 @@ class LearnerService:
                 elif kind == "v":
                     self.on_view(key, data)
                 elif kind == "alive":
-                    actor = keys.source_of(key)
-                    if data.endswith("PUT"):
-                        self.actors.add(actor)
-                        self.seen_actors.add(actor)
-                        self.log(f"learner: {actor} joined")
-                    else:
-                        self.actors.discard(actor)
-                        self.log(f"learner: {actor} lost")
-                    if self.live:
-                        self.live.set_sources(sorted(self.seen_actors))
+                    self._on_alive(key, data)
                 if self.inbox.empty():
                     # A few at a time: transitions, acks and Ctrl-C are answered between them
                     # (a learner behind by hundreds of updates once took minutes to stop).
@@ -443,3 +481,18 @@ class LearnerService:
 
 def run_learner(cfg: LearnerServiceConfig, log=print) -> dict:
     return LearnerService(cfg, log).run()
+
+
+def main(cfg: LearnerServiceConfig, args) -> int:
+    run_learner(cfg, log=lambda s: print(s, flush=True))
+    return 0
+
+
+COMMAND = Command(
+    "learner",
+    "the learner service: stores episodes, trains, publishes weights over Zenoh",
+    LearnerServiceConfig,
+    main,
+    description="Ingest transitions from actors and bridges over Zenoh, store each episode "
+    "(MCAP and replay), acknowledge it, train, and publish versioned weights.",
+)

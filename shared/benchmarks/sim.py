@@ -31,10 +31,11 @@ from dataclasses import dataclass
 import numba
 from tqdm import tqdm
 
+from shared.options import opt
 from shared.sim import scenes
 from shared.sim.assets import rectangle
 from shared.sim.cloth import ClothSim
-from shared.sim.config import AirConfig, SimConfig
+from shared.sim.config import CONTACT_MODELS, AirConfig, SimConfig
 
 GOAL_CPU_S_PER_SIM_S = 0.25
 GOAL_SPEEDUP = 10.0
@@ -44,23 +45,25 @@ GOAL_SPEEDUP = 10.0
 class BenchConfig:
     """What to measure."""
 
-    resolutions: tuple[int, ...] = (40, 64)
+    resolutions: tuple[int, ...] = opt((40, 64), flag="--resolution")
     """Particles per edge of the measured cloths."""
-    blow_frames: int = 150
+    blow_frames: int = opt(150)
     """Frames (10 ms each) timed in the blow scene."""
-    batch: int = 4
+    batch: int = opt(4)
     """Cloths in the batch for the one-core / both-cores rate."""
-    drop_seconds: float = 0.25
+    drop_seconds: float = opt(0.25)
     """Simulated seconds of the drop-and-settle comparison (the cloth lands at ~0.14 s)."""
-    pybullet: bool = True
+    pybullet: bool = opt(True)
     """Run the PyBullet reference."""
-    compile_times: bool = True
+    compile_times: bool = opt(True)
     """Measure the kernels' compile time in fresh processes."""
-    quick: bool = False
+    quick: bool = opt(False)
     """Shorter runs and no compile timing: noisier numbers, for smoke tests."""
-    contacts: tuple[str, ...] = ("triangle", "particle")
+    contacts: tuple[str, ...] = opt(
+        ("triangle", "particle"), flag="--contact", choices=tuple(CONTACT_MODELS)
+    )
     """Self-collision models timed in the blow scene, side by side (the first is the one the
-    drop-and-settle comparison and the goal use: the default)."""
+    drop-and-settle comparison and the goal use)."""
 
 
 def _blow_scene(res: int, n: int = 1, contact: str = "triangle") -> ClothSim:

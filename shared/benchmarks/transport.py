@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 
-from services.launch.launch import free_port
 from shared.schema import keys
 from shared.schema.messages import (
     Headers,
@@ -28,7 +27,7 @@ from shared.schema.messages import (
     encode_transition,
     encode_weights,
 )
-from shared.transport.session import open_session, reliable_publisher
+from shared.transport.session import free_port, open_session, reliable_publisher
 
 RUN = "bench"
 
@@ -130,10 +129,14 @@ def _weights_latency(actors: int) -> dict[str, float]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = open_session(listen=[endpoint])
     pub = reliable_publisher(session, keys.weights(RUN))
-    learner = Learner(LearnerConfig())
+    from shared.policies.learned import arch_of
+
+    cfg = LearnerConfig()
+    learner = Learner(cfg)
     version, blobs = learner.weights()
+    arch = arch_of(learner.nets, cfg.width, cfg.blocks)
     payload = encode_weights(
-        Headers(RUN, "learner").next(), version + 1, blobs, "dextairity", "both"
+        Headers(RUN, "learner").next(), version + 1, blobs, "dextairity", "both", 0, arch
     )
     ctx = mp.get_context("spawn")
     out = ctx.Queue()

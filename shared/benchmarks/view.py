@@ -16,9 +16,11 @@ from pathlib import Path
 import numba
 import torch
 
-from shared.envs.episode import TEST_SEED0, run_episode
+from shared.envs.config import EnvConfig
+from shared.envs.episode import run_episode
 from shared.policies.learned import LearnedPolicy, make_nets
 from shared.schema.messages import Headers
+from shared.seeds import VALIDATION
 from shared.viewing.live import LiveRerun, RerunTarget
 from shared.viewing.views import encode_step
 
@@ -28,19 +30,24 @@ def run_view_bench(max_steps: int = 2) -> dict:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     policy = LearnedPolicy("dextairity", make_nets("dextairity"), "both", {"grasp": 0, "blow": 0})
-    run_episode("dextairity", "normal-rect", TEST_SEED0, max_steps=1, policy=policy)  # warm up
-    for seed in range(TEST_SEED0 + 1, TEST_SEED0 + 20):  # an untrained grasp may find none
+    from shared.envs.unfold import UnfoldEnv
+
+    env = UnfoldEnv(EnvConfig(task="normal-rect"))
+    run_episode(env, "dextairity", policy, VALIDATION.start, max_steps=1)  # warm up
+    for seed in range(
+        VALIDATION.start + 1, VALIDATION.start + 20
+    ):  # an untrained grasp may find none
         steps: list = []
         c0 = time.process_time()
         res = run_episode(
-            "dextairity", "normal-rect", seed, max_steps=max_steps, policy=policy,
-            on_step=steps.append,
-        )  # fmt: skip
+            env, "dextairity", policy, seed, max_steps=max_steps, on_step=steps.append
+        )
         episode_cpu = time.process_time() - c0
         if any(st.kind == "blow" for st in steps):
             break
     else:
         raise RuntimeError("no episode with a grasp and blows in 19 seeds")
+    env.close()
     hdr = Headers("bench", "actor-0")
     cost: dict[str, list[float]] = {"grasp": [], "blow": []}
     sizes: dict[str, list[int]] = {"grasp": [], "blow": []}

@@ -1,26 +1,26 @@
-"""Methods of the paper's Table I as policies over UnfoldEnv, and one episode of each.
+"""One episode of a Table I method on any environment (the simulated cell or the robot's).
 
 Usage::
 
-    result = run_episode("dextairity-fixed", "xlarge-rect", seed=1_000_000)
+    with UnfoldEnv(EnvConfig(task="xlarge-rect")) as env:
+        result = run_episode(env, "dextairity-fixed", HeuristicPolicy("dextairity-fixed"),
+                             seed=1_000_000)
     result.coverage          # [start, after step 1, ...]; result.blows: coverage per blow step
 
-Methods (with the paper's heuristic policies; ``policy=`` plugs in learned ones, see
-shared.policies.learned):
-- ``dextairity-fixed``: heuristic grasp (the farthest of 100 random pairs of cloth pixels, as an
-  edge-coincident grasp), lift and stretch, 4 blow steps with the fixed blow (middle, facing
-  forward), place.
-- ``flingbot-plus``: the same grasp, then FlingBot's fling.
-- ``flingbot``: the heuristic pair as FlingBot's (center, angle, width) grasp, then the fling.
-- ``pick-place``: one arm drags a cloth pixel far from the cloth's centre outward.
-- ``dextairity``: the learned grasp and blow networks; refused without a ``policy``.
-Random policies for every action space are in ``random_*``.
-An episode has at most 5 interaction steps and ends early when a grasp is impossible.
+Methods, and the primitives each episode step runs:
+- ``dextairity-fixed`` and ``dextairity``: grasp (edge-coincident), lift and stretch, 4 blow
+  steps, place; the fixed blow (middle, facing forward) or the learned one.
+- ``flingbot-plus``: the edge-coincident grasp, then FlingBot's fling.
+- ``flingbot``: FlingBot's (centre, angle, width) grasp, then the fling.
+- ``pick-place``: one arm drags a cloth point.
+Which action each primitive takes is the policy's (``Policy``; heuristics and learned ones in
+``shared.policies``). An episode has at most ``max_steps`` interaction steps and ends early when
+no action is possible, when the cell refuses one (the reason is kept), or when a policy that
+may stop predicts no gain.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -29,24 +29,11 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from shared.envs.sensing import heuristic_grasp_points
-from shared.envs.unfold import (
-    BLOW_PX,
-    BLOW_RZ,
-    Observation,
-    UnfoldEnv,
-    blower_pose,
-    grasp_action,
-)
-from shared.sim.catalog import CONTACT_AUTO, task_contact
+from shared.envs.config import MAX_STEPS, NUM_BLOWS
+from shared.envs.contract import Action, Environment, Observation, Place, kind_of
 from shared.sim.cloth import SimulationDiverged
-from shared.sim.config import SimConfig
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
-TEST_SEED0 = 1_000_000
-"""Held-out test seeds start here; training uses seeds below it."""
-MAX_STEPS = 5
-NUM_BLOWS = 4
 
 
 def check_method(method: str, learned: bool = False) -> None:
@@ -55,10 +42,9 @@ def check_method(method: str, learned: bool = False) -> None:
         raise ValueError(f"method = {method!r}: expected one of {list(METHODS)}")
     if method == "dextairity" and not learned:
         raise ValueError(
-            "method = 'dextairity' needs the trained grasp and blow networks: train them with "
-            "`dextairity train --method dextairity --in-process --run RUN` and pass "
-            "`--checkpoint RUN`; use 'dextairity-fixed' for the heuristic grasp with the fixed "
-            "blow"
+            "method = 'dextairity' needs the trained grasp and blow networks: pass "
+            "`--checkpoint RUN` (a run or an export that trained them); use 'dextairity-fixed' "
+            "for the heuristic grasp with the fixed blow"
         )
 
 
@@ -77,6 +63,7 @@ class EpisodeResult:
     """It ended because the policy chose to stop (``ended`` says why), not for want of a grasp."""
     cpu_s: float = 0.0
     robot_s: float = 0.0
+    """Seconds the primitives took on the arms (or would take on the real ones)."""
 
     @property
     def final(self) -> float:
@@ -109,9 +96,8 @@ class EpisodeResult:
 class Decision:
     """A policy's action for one primitive, and what a learner needs to learn from it."""
 
-    action: tuple[Any, ...]
-    """The primitive's arguments: grasp (pixel, angle); blow (px, rz); fling (pixel, angle,
-    width or None); pick_place (pick, place)."""
+    action: Action
+    """The primitive with its arguments (shared.envs.contract)."""
     record: dict[str, Any] | None = None
     """The network's view of the action (e.g. rotation and pixel), None for a heuristic one."""
     info: dict[str, Any] | None = None
@@ -121,8 +107,8 @@ class Decision:
 
 @dataclass(frozen=True)
 class Step:
-    """One primitive as a viewer shows it (see shared.viz): what the camera saw before it, the
-    decision, and the geometry in top-down image pixels."""
+    """One primitive as a viewer shows it (see shared.viewing): what the camera saw before it,
+    the decision, and the geometry in top-down image pixels."""
 
     kind: str
     """"grasp", "blow", "fling" or "pick"."""
@@ -138,166 +124,33 @@ class Step:
     """(2, 2) pixels: the two grasp points, or pick-and-place's from and to."""
     blower: npt.NDArray[np.float64] | None = None
     """(2, 2) pixels: the nozzle and where its jet points 0.3 m ahead."""
+    blow_action: tuple[float, float] | None = None
+    """A blow's (p_x, r_z), normalised by the action spec's bounds to [-1, 1]."""
 
 
 class Policy(Protocol):
-    """Chooses the action of each primitive; None: no action possible (the episode ends)."""
+    """Chooses the action of each primitive from what the environment shows (its observation,
+    its camera model, its checks); None: no action possible (the episode ends)."""
 
     def grasp(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+        self, env: Environment, obs: Observation, rng: np.random.Generator
     ) -> Decision | None: ...
 
-    def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision: ...
+    def blow(self, env: Environment, obs: Observation, rng: np.random.Generator) -> Decision: ...
 
     def fling(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+        self, env: Environment, obs: Observation, rng: np.random.Generator
     ) -> Decision | None: ...
 
     def pick_place(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+        self, env: Environment, obs: Observation, rng: np.random.Generator
     ) -> Decision | None: ...
-
-
-def random_grasp(env: UnfoldEnv, rng: np.random.Generator) -> tuple[tuple[float, float], float]:
-    """A random cloth pixel and a random angle (edge-coincident action space)."""
-    mask = env.observe().mask
-    vs, us = np.nonzero(mask)
-    k = int(rng.integers(len(us)))
-    return (float(us[k]), float(vs[k])), float(rng.uniform(0.0, math.pi))
-
-
-def random_blow(rng: np.random.Generator) -> tuple[float, float]:
-    return float(rng.uniform(-BLOW_PX, BLOW_PX)), float(rng.uniform(-BLOW_RZ, BLOW_RZ))
-
-
-def random_pick_place(env: UnfoldEnv, rng: np.random.Generator):
-    mask = env.observe().mask
-    vs, us = np.nonzero(mask)
-    k = int(rng.integers(len(us)))
-    r = env.cams.config.resolution
-    return (float(us[k]), float(vs[k])), (float(rng.uniform(0, r)), float(rng.uniform(0, r)))
-
-
-def heuristic_pick_place(env: UnfoldEnv, rng: np.random.Generator):
-    """Pick one of the 100 cloth pixels farthest from the cloth's centre, place it 1.5x as far
-    out (within the image)."""
-    mask = env.observe().mask
-    vs, us = np.nonzero(mask)
-    cu, cv = us.mean(), vs.mean()
-    d = (us - cu) ** 2 + (vs - cv) ** 2
-    far = np.argsort(d)[-100:]
-    k = int(far[rng.integers(len(far))])
-    r = env.cams.config.resolution - 1
-    pu = float(np.clip(cu + 1.5 * (us[k] - cu), 0, r))
-    pv = float(np.clip(cv + 1.5 * (vs[k] - cv), 0, r))
-    return (float(us[k]), float(vs[k])), (pu, pv)
-
-
-class HeuristicPolicy:
-    """The paper's heuristics: the farthest of 100 random pairs of cloth pixels as the grasp
-    (edge-coincident; for FlingBot as centre, angle and width), the fixed blow (middle, facing
-    forward), and the outward drag for pick-and-place. The grasp is the farthest pair whose
-    grasp the cell can execute (both points reachable, see UnfoldEnv.check_grasp); None only
-    when none of the 100 is."""
-
-    def __init__(self, method: str = "dextairity-fixed") -> None:
-        self.method = method
-
-    def pair_action(self, env: UnfoldEnv, pts, fling: bool) -> tuple[Any, ...]:
-        """The grasp (pixel, angle) or fling (pixel, angle, width or None) of a point pair."""
-        pixel, angle = grasp_action(env.cams, pts)
-        if not fling:
-            return pixel, angle
-        if self.method != "flingbot":
-            return pixel, angle, None
-        # FlingBot's parameters: the centre between the points, the angle, the width.
-        width = float(np.linalg.norm(pts[1][:2] - pts[0][:2]))
-        mid = env.cams.world_to_top_pixel(0.5 * (pts[0][:2] + pts[1][:2]))
-        return (float(mid[0]), float(mid[1])), angle, min(max(width, 0.1), 1.2)
-
-    def _decide(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator, fling: bool
-    ) -> Decision | None:
-        """The action of the farthest sampled pair whose grasp the env would execute: the
-        points grasp / fling would close on (edge-coincident, or FlingBot's explicit width) are
-        on the cloth and both arms reach them (UnfoldEnv.check_grasp on ``obs``)."""
-
-        def executable(pts) -> bool:
-            act = self.pair_action(env, pts, fling)
-            return not env.check_grasp(act[0], act[1], act[2] if fling else None, obs=obs)
-
-        pts = heuristic_grasp_points(env.cams, env.sim, rng, accept=executable)
-        return None if pts is None else Decision(self.pair_action(env, pts, fling))
-
-    def grasp(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
-        return self._decide(env, obs, rng, fling=False)
-
-    def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision:
-        return Decision((0.0, 0.0))
-
-    def fling(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
-        return self._decide(env, obs, rng, fling=True)
-
-    def pick_place(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
-    ) -> Decision | None:
-        return Decision(heuristic_pick_place(env, rng))
 
 
 Transition = Callable[[str, Observation, Decision, float], None]
 StepViewer = Callable[[Step], None]
 """on_transition(kind, observation before, decision, coverage after): kind is "grasp" (coverage
 at the end of its blows), "blow" (after that blow step), "fling" or "pick" (after settling)."""
-
-
-# ------------------------------------------------------------------------------- episodes
-def run_episode(
-    method: str,
-    task: str,
-    seed: int,
-    resolution: int = 40,
-    max_steps: int = MAX_STEPS,
-    policy: Policy | None = None,
-    on_transition: Transition | None = None,
-    on_step: StepViewer | None = None,
-    contact: str = CONTACT_AUTO,
-    grip: str = "patch",
-) -> EpisodeResult:
-    """One episode of ``method`` on the cloth of ``task`` drawn from ``seed``: the heuristic
-    policy unless ``policy`` is given; ``on_transition`` sees every labelled action and
-    ``on_step`` every primitive (for viewers), both once its step is over. ``contact``: the
-    simulator's self-collision model (SimConfig.contact; ``"auto"``: the task's,
-    ``task_contact``); ``grip``: what a gripper holds
-    (SimConfig.grip)."""
-    check_method(method, learned=policy is not None)
-    policy = policy or HeuristicPolicy(method)
-    emit = on_transition or (lambda *a: None)
-    show = on_step or (lambda s: None)
-    c0 = time.process_time()
-    env = UnfoldEnv(
-        task,
-        seed=seed,
-        resolution=resolution,
-        sim_config=SimConfig(contact=task_contact(task, contact), grip=grip),
-    )
-    rng = np.random.default_rng([seed, METHODS.index(method)])
-    out = EpisodeResult(method, task, seed)
-    out.coverage.append(env.reset().coverage)
-    try:
-        _steps(env, method, policy, emit, show, rng, out, max_steps)
-    except SimulationDiverged as e:
-        # Rare: the solver blew up. Nothing after the last good observation is reported.
-        out.ended = f"simulation diverged: {e}"
-    out.cpu_s = time.process_time() - c0
-    out.robot_s = env.robot_seconds
-    env.cell.close()
-    return out
-
-
-def _pixels(env: UnfoldEnv, points) -> npt.NDArray[np.float64] | None:
-    if points is None:
-        return None
-    return env.cams.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
 
 
 def stop_reason(policy: Policy, d: Decision | None, coverage: float) -> str:
@@ -314,8 +167,44 @@ def stop_reason(policy: Policy, d: Decision | None, coverage: float) -> str:
     return f"stopped: predicted coverage {predicted:.3f} below the current {coverage:.3f}"
 
 
+# ------------------------------------------------------------------------------- episodes
+def run_episode(
+    env: Environment,
+    method: str,
+    policy: Policy,
+    seed: int,
+    max_steps: int = MAX_STEPS,
+    on_transition: Transition | None = None,
+    on_step: StepViewer | None = None,
+) -> EpisodeResult:
+    """One episode of ``method`` acted by ``policy`` on ``env`` from ``env.reset(seed)``:
+    ``on_transition`` sees every labelled action and ``on_step`` every primitive (for viewers),
+    both once its step is over. The caller owns (and closes) the environment."""
+    check_method(method, learned=True)
+    emit = on_transition or (lambda *a: None)
+    show = on_step or (lambda s: None)
+    c0 = time.process_time()
+    rng = np.random.default_rng([seed, METHODS.index(method)])
+    out = EpisodeResult(method, env.task, seed)
+    out.coverage.append(env.reset(seed).coverage)
+    try:
+        _steps(env, method, policy, emit, show, rng, out, max_steps)
+    except SimulationDiverged as e:
+        # Rare: the solver blew up. Nothing after the last good observation is reported.
+        out.ended = f"simulation diverged: {e}"
+    out.cpu_s = time.process_time() - c0
+    return out
+
+
+def _pixels(env: Environment, points) -> npt.NDArray[np.float64] | None:
+    if points is None:
+        return None
+    return env.camera.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
+
+
 def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
     """The interaction steps of run_episode (one grasp and what follows it each)."""
+    spec = env.action_spec()
     for i in range(max_steps):
         obs = env.observe()
         if method == "pick-place":
@@ -328,41 +217,48 @@ def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
         if why:
             out.ended, out.stopped = why, True
             break
-        if kind == "pick":
-            res = env.pick_place(*d.action) if d else None
-        elif kind == "fling":
-            res = env.fling(*d.action) if d else None
-        else:
-            res = env.grasp(*d.action) if d else None
-            if res is not None and res.ok:
-                seen, blows, labelled, shown = env.observe(), [], [], []
-                for b in range(NUM_BLOWS):
-                    bd = policy.blow(env, seen, rng)
-                    after = env.blow(*bd.action)
-                    labelled.append(("blow", seen, bd, after.coverage))
-                    nozzle = _pixels(env, blower_pose(*bd.action))
-                    shown.append(Step("blow", i, b, seen, bd, after.coverage, blower=nozzle))
-                    seen = after
-                    blows.append(after.coverage)
-                placed = env.place().coverage
-                # Reported once the step is over: a step cut by a divergence reports nothing.
-                show(Step("grasp", i, -1, obs, d, placed, _pixels(env, res.points)))
-                for st in shown:
-                    show(st)
-                for t in labelled:
-                    emit(*t)
-                emit("grasp", obs, d, placed)  # the label: coverage after the whole step
-                out.blows.append(blows)
-        if res is None:
+        if d is None:
             # The heuristic finds none when no sampled pair makes a grasp the arms can execute.
             out.ended = "no cloth in view" if obs.mask.sum() < 2 else f"no executable {kind} found"
             break
+        if kind_of(d.action) != kind:
+            raise ValueError(f"policy chose a {kind_of(d.action)} for the {kind} of {method!r}")
+        res = env.step(d.action)
+        out.robot_s += res.seconds
         if not res.ok:
             show(Step(kind, i, -1, obs, d, obs.coverage))
-            out.ended = res.reason
+            out.ended = res.refused
             break
-        cov = env.observe().coverage
-        if kind != "grasp":
+        if kind == "grasp":
+            seen, blows, labelled, shown = res.observation, [], [], []
+            for b in range(NUM_BLOWS):
+                bd = policy.blow(env, seen, rng)
+                after = env.step(bd.action)
+                if not after.ok:
+                    raise RuntimeError(f"the cell refused blow {bd.action}: {after.refused}")
+                out.robot_s += after.seconds
+                cov = after.observation.coverage
+                labelled.append(("blow", seen, bd, cov))
+                nozzle = _pixels(env, after.executed.get("pose"))
+                shown.append(
+                    Step("blow", i, b, seen, bd, cov, blower=nozzle,
+                         blow_action=spec.blow_normalised(bd.action))
+                )  # fmt: skip
+                seen = after.observation
+                blows.append(cov)
+            placed = env.step(Place())
+            out.robot_s += placed.seconds
+            cov = placed.observation.coverage
+            # Reported once the step is over: a step cut by a divergence reports nothing.
+            show(Step("grasp", i, -1, obs, d, cov, _pixels(env, res.executed.get("points"))))
+            for st in shown:
+                show(st)
+            for t in labelled:
+                emit(*t)
+            emit("grasp", obs, d, cov)  # the label: coverage after the whole step
+            out.blows.append(blows)
+        else:
+            cov = res.observation.coverage
             emit(kind, obs, d, cov)
-            show(Step(kind, i, -1, obs, d, cov, _pixels(env, res.points)))
+            show(Step(kind, i, -1, obs, d, cov, _pixels(env, res.executed.get("points"))))
         out.coverage.append(cov)

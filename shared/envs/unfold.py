@@ -1,45 +1,62 @@
-"""The cloth-unfolding environment: a crumpled cloth in the cell, and the primitives of
-DextAIRity (grasp, lift and stretch, blow, place) as functions any policy can call.
+"""The simulated cloth-unfolding cell: a crumpled cloth, the three arms, and DextAIRity's
+primitives (grasp, lift and stretch, blow, place; FlingBot's fling; pick-and-place) behind the
+environment contract (``shared.envs.contract``).
 
 Usage::
 
-    env = UnfoldEnv("xlarge-rect", seed=1000)
-    # DextAIRity:
-    obs = env.reset()                                   # crumpled; obs.rgb (256, 256, 3) ...
-    res = env.grasp(pixel=(128, 120), angle=0.3)        # edge-coincident grasp, lift, stretch
-    if res.ok:
-        for _ in range(4):
-            obs = env.blow(px=0.0, rz=0.0)              # 1.5 s of air, a new observation
-        obs = env.place()
-    env.fling(pixel=(128, 120), angle=0.3)              # FlingBot+ (width=...: FlingBot)
-    env.check_grasp((128, 120), 0.3)                    # "" or why grasp / fling would refuse
-    env.pick_place(pick=(100, 90), place=(60, 90))      # quasi-static, one arm
-    print(env.coverage_log)                             # coverage after every primitive
+    with UnfoldEnv(EnvConfig(task="xlarge-rect")) as env:
+        obs = env.reset(seed=1_000_000)                 # crumpled; obs.rgb (256, 256, 3) ...
+        out = env.step(Grasp(pixel=(128, 120), angle=0.3))   # edge-coincident grasp, lift, stretch
+        if out.ok:
+            for _ in range(4):
+                out = env.step(Blow(px=0.0, rz=0.0))    # 1.5 s of air, a new observation
+            out = env.step(Place())
+        env.check(Fling((128, 120), 0.3))               # None, or why it would be refused
+        print(env.coverage_log)                         # coverage after every primitive
 
-An unreachable or impossible action is rejected with the reason and nothing moves; an action
-outside its bounds (or NaN) raises ValueError naming the value. ``robot_seconds`` adds up how
-long the primitives would take on the real arms (tool speed <= 1 m/s, blow steps 1.5 s).
+One environment serves many episodes: ``reset(seed)`` draws the cloth (size, fabric, colour)
+and its crumpling from the seed, so an episode is reproducible from its seed; the arms'
+kinematic models are built once. An unreachable or impossible action is refused with the
+reason and nothing moves; an action outside its bounds (or NaN) raises ValueError naming the
+value. ``StepResult.seconds`` is how long the primitive would take on the real arms (tool
+speed <= 1 m/s, blow steps 1.5 s). ``on_frame`` (a viewer's hook, e.g. the demo's film) is
+called after every physics frame.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
 
 from shared.envs.cell import GRIPPER_LINE_Y, Cell
+from shared.envs.config import EnvConfig
+from shared.envs.contract import (
+    Action,
+    ActionSpec,
+    ArraySpec,
+    Blow,
+    Environment,
+    Fling,
+    Grasp,
+    Observation,
+    ObservationSpec,
+    PickPlace,
+    Place,
+    StepResult,
+    kind_of,
+)
 from shared.envs.grasp import edge_coincident_grasp
-from shared.envs.sensing import top_edge_sag
+from shared.envs.sensing import STRAIGHT, top_edge_sag
 from shared.sim import scenes
-from shared.sim.catalog import ASSET_KINDS, named_asset, task_contact
-from shared.sim.cloth import ClothSim
-from shared.sim.config import AirConfig, SimConfig
-from shared.sim.coverage import CoverageMeter
+from shared.sim.catalog import named_asset
+from shared.sim.cloth import ClothAsset, ClothSim
+from shared.sim.config import AirConfig, CoverageConfig, SimConfig
+from shared.sim.coverage import CoverageMeter, coverage_from_mask
 from shared.sim.crumple import crumple
 from shared.sim.render import Cameras
-from shared.validation import check_finite
 
 LIFT_HEIGHT = 0.30
 HOLD_HEIGHT = 0.10
@@ -50,7 +67,9 @@ ARM_SPEED = 0.5
 BLOW_FRAMES = 150
 """One blow step: 150 physics steps of 10 ms (the paper)."""
 BLOW_PX = 0.1
+"""The blow's |p_x| bound, m (the paper)."""
 BLOW_RZ = math.radians(30.0)
+"""The blow's |r_z| bound, rad (the paper)."""
 GRASP_RADIUS = 0.03
 FLING_MAX_WIDTH = 0.7
 """Widest stretch before a fling (the original code's cap)."""
@@ -73,34 +92,24 @@ FLING_END_Y = -0.5
 few cm after the grippers stop, stays in the top camera's view (|y| <= 0.55 m)."""
 PICK_SPEED = 0.3
 """Quasi-static pick-and-place tool speed, m/s."""
+MESH_CHECK = CoverageConfig(cell=0.002)
+"""The grid of ``mesh_coverage``, the check of the image-based coverage."""
+
+Points = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]
 
 
-@dataclass(frozen=True)
-class Observation:
-    """What the cameras see after a primitive."""
-
-    rgb: npt.NDArray[np.uint8]
-    """(H, W, 3) top-down colour image."""
-    depth: npt.NDArray[np.float64]
-    """(H, W) distance from the top camera, m."""
-    mask: npt.NDArray[np.bool_]
-    """(H, W) cloth pixels."""
-    coverage: float
-    """Top-down cloth area / flat area."""
-
-
-def grasp_action(
-    cams: Cameras, points: tuple[npt.ArrayLike, npt.ArrayLike]
-) -> tuple[tuple[float, float], float]:
-    """The (pixel, angle) of the line through two cloth points, anchored at the first: how a
-    point-pair policy (the paper's heuristic) drives the edge-coincident grasp. (Anchoring at
-    the midpoint would fall off a folded or L-shaped cloth and end the episode.)"""
+def grasp_action(cams: Cameras, points: tuple[npt.ArrayLike, npt.ArrayLike]) -> Grasp:
+    """The grasp through two cloth points, anchored at the first: how a point-pair policy (the
+    paper's heuristic) drives the edge-coincident grasp. (Anchoring at the midpoint would fall
+    off a folded or L-shaped cloth and end the episode.)"""
     uv = cams.world_to_top_pixel(np.array([np.asarray(p, np.float64)[:2] for p in points]))
     d = uv[1] - uv[0]
-    return (float(uv[0, 0]), float(uv[0, 1])), float(math.atan2(d[1], d[0]))
+    return Grasp((float(uv[0, 0]), float(uv[0, 1])), float(math.atan2(d[1], d[0])))
 
 
-def width_grasp_points(cams: Cameras, obs: Observation, centre, angle: float, width: float):
+def width_grasp_points(
+    cams: Cameras, obs: Observation, centre, angle: float, width: float
+) -> tuple[Points | None, str]:
     """FlingBot's grasp: the two points ``width`` m apart through the pixel ``centre`` at image
     ``angle``, read from the observation; (points, "") or (None, why not)."""
     c = cams.top_pixel_to_world(np.floor(np.asarray(centre, np.float64)))
@@ -113,7 +122,7 @@ def width_grasp_points(cams: Cameras, obs: Observation, centre, angle: float, wi
         if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
             return None, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
         points.append(cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
-    return tuple(points), ""
+    return (points[0], points[1]), ""
 
 
 def blower_pose(px: float, rz: float, ahead: float = 0.3) -> npt.NDArray[np.float64]:
@@ -125,183 +134,272 @@ def blower_pose(px: float, rz: float, ahead: float = 0.3) -> npt.NDArray[np.floa
     return np.stack([nozzle, nozzle + ahead * d])
 
 
-@dataclass(frozen=True)
-class GraspResult:
-    ok: bool
-    reason: str = ""
-    points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
-    width: float = 0.0
-    """Distance between the grippers after stretching, m."""
+class UnfoldEnv(Environment):
+    """The simulated cell (see the module docstring)."""
 
-
-@dataclass
-class UnfoldEnv:
-    """One cloth of a task, reproducible by seed (see the module docstring)."""
-
-    task: str
-    seed: int
-    resolution: int = 40
-    sim_config: SimConfig | None = None
-    air: AirConfig | None = None
-    cell: Cell | None = None
-    coverage_log: list[tuple[str, float]] = field(default_factory=list)
-    robot_seconds: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.task not in ASSET_KINDS:
-            raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
-        self.asset = named_asset(self.task, self.seed, self.resolution)
-        self.sim = ClothSim(
-            [self.asset],
-            self.sim_config or SimConfig(contact=task_contact(self.task)),
-            self.air or AirConfig(),
-            [self.seed],
-        )
+    def __init__(
+        self,
+        config: EnvConfig | None = None,
+        cell: Cell | None = None,
+        on_frame: Callable[[], None] | None = None,
+    ) -> None:
+        self.config = config or EnvConfig()
         self.cams = Cameras()
-        self.meter = CoverageMeter()
-        self.cell = self.cell or Cell()
-        self.holding = False
+        self.cell = cell or Cell()
+        self.on_frame = on_frame
+        self.sim: ClothSim | None = None
+        self.asset: ClothAsset | None = None
+        self.seed: int | None = None
+        self.coverage_log: list[tuple[str, float]] = []
+        self.robot_seconds = 0.0
+        self._holding = False
         self.half_width = 0.0
-        self._sides = (0, 1)
+        self._obs: tuple[int, Observation] | None = None
+        self._closed = False
+        r = self.cams.config.resolution
+        self._obs_spec = ObservationSpec(
+            ArraySpec((r, r, 3), np.uint8), ArraySpec((r, r), np.float32), ArraySpec((r, r), bool)
+        )
+        self._act_spec = ActionSpec((r, r), BLOW_PX, BLOW_RZ)
 
-    # ---------------------------------------------------------------- observing
-    def observe(self) -> Observation:
-        x, tri = self.sim.positions(0), self.sim.triangles(0)
-        view = self.cams.top(x, tri, self.asset.color)
-        cov = self.meter.coverage(x, tri, self.asset.flat_area)
-        return Observation(view.rgb, view.depth, view.mask, cov)
+    # ---------------------------------------------------------------- the contract
+    @property
+    def task(self) -> str:
+        return self.config.task
 
-    def _log(self, name: str) -> Observation:
-        obs = self.observe()
-        self.coverage_log.append((name, obs.coverage))
-        return obs
+    @property
+    def camera(self) -> Cameras:
+        return self.cams
 
-    def reset(self) -> Observation:
-        """Crumple the cloth as the paper does (seeded); returns the first observation."""
-        crumple(self.sim, [self.seed])
+    @property
+    def holding(self) -> bool:
+        return self._holding
+
+    def observation_spec(self) -> ObservationSpec:
+        return self._obs_spec
+
+    def action_spec(self) -> ActionSpec:
+        return self._act_spec
+
+    def reset(self, seed: int, crumpled: bool = True) -> Observation:
+        """A new cloth drawn from ``seed``, crumpled as the paper does (seeded); with
+        ``crumpled`` False it lies flat as built (for set-ups of the simulator's own: tests
+        move it with ``sim.set_positions``)."""
+        if self._closed:
+            raise RuntimeError("reset: the environment is closed")
+        cfg = self.config
+        self.seed = int(seed)
+        self.asset = named_asset(cfg.task, self.seed, cfg.resolution)
+        air = AirConfig() if cfg.thrust is None else AirConfig(thrust_n=cfg.thrust)
+        self.sim = ClothSim(
+            [self.asset], SimConfig(contact=cfg.contact, grip=cfg.grip), air, [self.seed]
+        )
+        self._obs = None
+        if crumpled:
+            crumple(self.sim, [self.seed])
         self.coverage_log.clear()
         self.robot_seconds = 0.0
-        self.holding = False
+        self._holding = False
+        self.half_width = 0.0
         return self._log("start")
 
-    # ---------------------------------------------------------------- primitives
-    def _move(self, targets: dict[int, tuple[float, float, float]], speed: float) -> None:
-        frames = scenes.move_grippers(self.sim, 0, targets, speed)
-        self.robot_seconds += frames * self.sim.config.dt
+    def observe(self) -> Observation:
+        """The top camera now (rendered once per state)."""
+        sim = self._sim()
+        frame = sim.revision
+        if self._obs is not None and self._obs[0] == frame:
+            return self._obs[1]
+        x, tri = sim.positions(0), sim.triangles(0)
+        view = self.cams.top(x, tri, self.asset.color)
+        cov = coverage_from_mask(self.cams.table(x, tri), self.cams.table_cell**2, self.flat_area)
+        obs = Observation(view.rgb, view.depth, view.mask, cov)
+        self._obs = (frame, obs)
+        return obs
 
-    def _hold_at(self, half: float, y: float, z: float, speed: float = ARM_SPEED) -> None:
-        left, right = self._sides
-        self._move({left: (-half, y, z), right: (half, y, z)}, speed)
+    @property
+    def flat_area(self) -> float:
+        return self.asset.flat_area if self.asset is not None else 0.0
 
-    def grasp(
-        self, pixel: tuple[float, float], angle: float, max_width: float = MAX_WIDTH
-    ) -> GraspResult:
-        """Edge-coincident dual-arm grasp at (pixel, angle), lift to 0.3 m onto the grippers'
-        line, stretch with the front camera up to ``max_width``, hold 10 cm above the table."""
-        if self.holding:
-            raise RuntimeError("grasp: the cloth is already held; place it first")
-        points, why = self.grasp_targets(pixel, angle)
-        if points is None:
-            return GraspResult(False, why)
-        why = self._grasp_points(points)
+    def mesh_coverage(self) -> float:
+        """The coverage measured from the mesh on a 2 mm grid: a check of the camera's."""
+        sim = self._sim()
+        return CoverageMeter(MESH_CHECK).coverage(
+            sim.positions(0), sim.triangles(0), self.flat_area
+        )
+
+    def check(self, action: Action) -> str | None:
+        self._act_spec.validate(action)
+        self._sim()
+        why = self._refusal(action)
+        return why or None
+
+    def step(self, action: Action) -> StepResult:
+        self._act_spec.validate(action)
+        self._sim()
+        before = self.robot_seconds
+        why = self._refusal(action)
         if why:
-            return GraspResult(False, why)
-        # Straight up to the lift height, then onto the grippers' line, symmetric about x = 0.
-        up = {k: (*points[k][:2], LIFT_HEIGHT) for k in range(2)}
-        self._move(up, ARM_SPEED)
-        half = 0.5 * min(float(np.linalg.norm(points[1][:2] - points[0][:2])), max_width)
-        self._hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT)
-        while half < 0.5 * max_width and top_edge_sag(self.cams, self.sim) > 0.015:
-            half = min(half + 0.01, 0.5 * max_width)
-            self._hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, 0.2)
-        self.sim.step(20)
-        self._hold_at(half, GRIPPER_LINE_Y, HOLD_HEIGHT)
-        self.half_width = half
-        self._log("grasp")
-        return GraspResult(True, points=points, width=2 * half)
+            return StepResult(self.observe(), refused=why, flat_area=self.flat_area)
+        kind = kind_of(action)
+        executed: dict = {}
+        if isinstance(action, Grasp):
+            executed = self._grasp(action)
+        elif isinstance(action, Fling):
+            executed = self._fling(action)
+        elif isinstance(action, Blow):
+            executed = self._blow(action)
+        elif isinstance(action, Place):
+            self._place()
+        else:
+            executed = self._pick_place(action)
+        if "missed" in executed:  # the grippers opened again: nothing moved
+            return StepResult(self.observe(), refused=executed["missed"], flat_area=self.flat_area)
+        obs = self._log(kind)
+        return StepResult(
+            obs,
+            executed=executed,
+            coverage=obs.coverage,
+            flat_area=self.flat_area,
+            seconds=self.robot_seconds - before,
+        )
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self.cell.close()
+            self.sim = None
+
+    # ---------------------------------------------------------------- checks
+    def _sim(self) -> ClothSim:
+        if self.sim is None:
+            raise RuntimeError(
+                "the environment is closed" if self._closed else "no cloth yet: call reset(seed)"
+            )
+        return self.sim
+
+    def _refusal(self, action: Action) -> str:
+        """Why ``action`` cannot be executed now ("" if it can)."""
+        if isinstance(action, Grasp | Fling | PickPlace) and self._holding:
+            return f"{kind_of(action)}: the cloth is already held; place it first"
+        if isinstance(action, Blow | Place) and not self._holding:
+            return f"{kind_of(action)}: no cloth is held; grasp first"
+        if isinstance(action, Grasp | Fling):
+            width = action.width if isinstance(action, Fling) else None
+            points, why = self.grasp_targets(action.pixel, action.angle, width)
+            return why if points is None else self._reach(points)
+        if isinstance(action, Blow):
+            return self.cell.check_blower(action.px, action.rz)
+        if isinstance(action, PickPlace):
+            pts, why = self._pick_points(action)
+            if pts is None:
+                return why
+            return self.cell.check_pick(pts[0]) or self.cell.check_pick(pts[1])
+        return ""
 
     def grasp_targets(
-        self,
-        pixel: tuple[float, float],
-        angle: float,
-        width: float | None = None,
-        obs: Observation | None = None,
-    ) -> tuple[tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None, str]:
-        """The two world points ``grasp(pixel, angle)`` (``width`` None: edge-coincident) or
-        ``fling(pixel, angle, width)`` would close the grippers on, read from ``obs`` (default:
-        a fresh observation); (points, "") or (None, why there are none). Nothing moves."""
-        obs = self.observe() if obs is None else obs
+        self, pixel: tuple[float, float], angle: float, width: float | None = None
+    ) -> tuple[Points | None, str]:
+        """The two world points a grasp (``width`` None: edge-coincident) or FlingBot's fling
+        (``width`` m apart) at (pixel, angle) would close the grippers on, read from the top
+        camera now; (points, "") or (None, why there are none). Nothing moves."""
+        obs = self.observe()
         if width is None:
             g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, pixel, angle)
             return (g.points, "") if g.ok else (None, g.reason)
-        check_finite("fling width", width)
-        if not 0.1 <= width <= 1.2:
-            raise ValueError(f"fling width = {width} m: expected within [0.1, 1.2]")
-        check_finite("pixel", pixel)
-        check_finite("angle", angle)
         return width_grasp_points(self.cams, obs, pixel, angle, width)
 
-    def check_grasp(
-        self,
-        pixel: tuple[float, float],
-        angle: float,
-        width: float | None = None,
-        obs: Observation | None = None,
-    ) -> str:
-        """Why ``grasp(pixel, angle)`` / ``fling(pixel, angle, width)`` would be refused before
-        anything moves (no grasp points, or one the arms cannot reach: the checks those
-        primitives run); "" if the grippers would close. Nothing moves."""
-        points, why = self.grasp_targets(pixel, angle, width, obs)
-        return why if points is None else self._reach(points)
+    def _pick_points(self, action: PickPlace) -> tuple[Points | None, str]:
+        obs = self.observe()
+        u, v = (int(math.floor(a)) for a in action.pick)
+        pu, pv = (int(math.floor(a)) for a in action.place)
+        if not obs.mask[v, u]:
+            return None, f"pick pixel ({u}, {v}) is not on the cloth"
+        p_from = self.cams.top_pixel_to_point(u, v, obs.depth)
+        to = self.cams.top_pixel_to_world([pu, pv])
+        return (p_from, np.array([to[0], to[1], 0.02])), ""
 
     @staticmethod
-    def _left_right(points):
+    def _left_right(points: Points) -> Points:
         """The grasp points as (left arm's, right arm's): the left arm takes the smaller x."""
-        return tuple(sorted(points, key=lambda p: float(p[0])))
+        a, b = sorted(points, key=lambda p: float(p[0]))
+        return a, b
 
-    def _reach(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
+    def _reach(self, points: Points) -> str:
         """The cell's reach check of a dual-arm grasp; "" or why not."""
         return self.cell.check_grasp(*self._left_right(points))
 
-    def _grasp_points(self, points: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> str:
+    # ---------------------------------------------------------------- motion
+    def _frames(self, n: int) -> None:
+        if self.on_frame is None:
+            self.sim.step(n)
+            return
+        for _ in range(n):
+            self.sim.step()
+            self.on_frame()
+
+    def _move(self, targets: dict[int, tuple[float, float, float]], speed: float) -> None:
+        frames = scenes.move_grippers(self.sim, 0, targets, speed, self.on_frame)
+        self.robot_seconds += frames * self.sim.config.dt
+
+    def _hold_at(self, half: float, y: float, z: float, speed: float = ARM_SPEED) -> None:
+        self._move({0: (-half, y, z), 1: (half, y, z)}, speed)
+
+    def _sag(self) -> float:
+        sim = self.sim
+        front = self.cams.front(sim.positions(0), sim.triangles(0), self.asset.color)
+        grips = [sim.gripper_position(0, g) for g in range(2)]
+        return top_edge_sag(front.mask, grips, self.cams.config.side_extent)
+
+    def _close_grippers(self, points: Points) -> str:
         """Close both grippers on these points (left = smaller x); "" or why not."""
-        why = self._reach(points)
-        if why:
-            return why
         a, b = self._left_right(points)
         held = [self.sim.grasp(0, k, p, radius=GRASP_RADIUS) for k, p in enumerate((a, b))]
         if min(held) == 0:
             for k in range(2):
                 self.sim.release(0, k)
             return "a gripper closed on no cloth"
-        self.holding = True
-        self._sides = (0, 1)
         return ""
 
-    def fling(
-        self, pixel: tuple[float, float], angle: float, width: float | None = None
-    ) -> GraspResult:
-        """FlingBot's primitive: a dual-arm grasp with an explicit ``width`` (m, FlingBot's
-        center / angle / width) or edge-coincident when ``width`` is None (FlingBot+); lift to
-        0.3 m, stretch up to 0.7 m, lift until the cloth clears the table (or as high as the
-        arms reach), fling 0.2 m forward at 0.6 m/s, lay down: back and down to 4 cm at
-        0.6 m/s, moving back 5 cm more than it lowers; release."""
-        if self.holding:
-            raise RuntimeError("fling: the cloth is already held; place it first")
-        points, why = self.grasp_targets(pixel, angle, width)
-        if points is None:
-            return GraspResult(False, why)
-        why = self._grasp_points(points)
+    def _stretch(self, half: float, y: float, max_width: float) -> float:
+        """Widen 1 cm a side at a time until the front camera sees the top edge straight."""
+        while half < 0.5 * max_width and self._sag() > STRAIGHT:
+            half = min(half + 0.01, 0.5 * max_width)
+            self._hold_at(half, y, LIFT_HEIGHT, 0.2)
+        return half
+
+    def _grasp(self, action: Grasp) -> dict:
+        """Edge-coincident dual-arm grasp, lift to 0.3 m onto the grippers' line, stretch with
+        the front camera up to MAX_WIDTH, hold 10 cm above the table."""
+        points, _ = self.grasp_targets(action.pixel, action.angle)
+        why = self._close_grippers(points)
         if why:
-            return GraspResult(False, why)
+            return {"missed": why}
+        # Straight up to the lift height, then onto the grippers' line, symmetric about x = 0.
+        self._move({k: (*points[k][:2], LIFT_HEIGHT) for k in range(2)}, ARM_SPEED)
+        half = 0.5 * min(float(np.linalg.norm(points[1][:2] - points[0][:2])), MAX_WIDTH)
+        self._hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT)
+        half = self._stretch(half, GRIPPER_LINE_Y, MAX_WIDTH)
+        self._frames(20)
+        self._hold_at(half, GRIPPER_LINE_Y, HOLD_HEIGHT)
+        self.half_width = half
+        self._holding = True
+        return {"points": points, "width": 2 * half}
+
+    def _fling(self, action: Fling) -> dict:
+        """FlingBot's primitive: a dual-arm grasp (edge-coincident, or FlingBot's with an
+        explicit width); lift to 0.3 m, stretch up to 0.7 m, lift until the cloth clears the
+        table (or as high as the arms reach), fling 0.2 m forward at 0.6 m/s, lay down: back
+        and down to 4 cm at 0.6 m/s, moving back 5 cm more than it lowers; release."""
+        points, _ = self.grasp_targets(action.pixel, action.angle, action.width)
+        why = self._close_grippers(points)
+        if why:
+            return {"missed": why}
         gp = [self.sim.gripper_position(0, k) for k in range(2)]
         self._move({k: (*gp[k][:2], LIFT_HEIGHT) for k in range(2)}, ARM_SPEED)
         span = float(np.linalg.norm(gp[1][:2] - gp[0][:2]))
         half = 0.5 * min(span, FLING_MAX_WIDTH)
         self._hold_at(half, FLING_LINE_Y, LIFT_HEIGHT)
-        while half < 0.5 * FLING_MAX_WIDTH and top_edge_sag(self.cams, self.sim) > 0.015:
-            half = min(half + 0.01, 0.5 * FLING_MAX_WIDTH)
-            self._hold_at(half, FLING_LINE_Y, LIFT_HEIGHT, 0.2)
+        half = self._stretch(half, FLING_LINE_Y, FLING_MAX_WIDTH)
         # Lift until the lowest point clears the table (as high as the arms reach).
         z = LIFT_HEIGHT
         while float(self.sim.positions(0)[:, 2].min()) < 0.02 and z < 0.7:
@@ -321,90 +419,59 @@ class UnfoldEnv:
         self._hold_at(half, y_end, FLING_RELEASE_Z, FLING_SPEED)
         for k in range(2):
             self.sim.release(0, k)
-        self.holding = False
         self._settle()
-        self._log("fling")
-        return GraspResult(True, points=points, width=2 * half)
+        return {"points": points, "width": 2 * half}
 
-    def pick_place(self, pick: tuple[float, float], place: tuple[float, float]) -> GraspResult:
-        """Quasi-static single-arm pick and place between two top-down pixels: pick, lift
-        10 cm, carry, lower to 2 cm, release, settle."""
-        if self.holding:
-            raise RuntimeError("pick_place: the cloth is already held; place it first")
-        check_finite("pick pixel", pick)
-        check_finite("place pixel", place)
-        obs = self.observe()
-        r = self.cams.config.resolution
-        u, v = (int(math.floor(a)) for a in pick)
-        pu, pv = (int(math.floor(a)) for a in place)
-        for name, (a, b) in (("pick", (u, v)), ("place", (pu, pv))):
-            if not (0 <= a < r and 0 <= b < r):
-                raise ValueError(f"{name} pixel = ({a}, {b}): expected inside the {r} x {r} image")
-        if not obs.mask[v, u]:
-            return GraspResult(False, f"pick pixel ({u}, {v}) is not on the cloth")
-        p_from = self.cams.top_pixel_to_point(u, v, obs.depth)
-        to = self.cams.top_pixel_to_world([pu, pv])
-        p_to = np.array([to[0], to[1], 0.02])
+    def _pick_place(self, action: PickPlace) -> dict:
+        """Quasi-static single-arm pick and place: pick, lift 10 cm, carry, lower to 2 cm,
+        release, settle."""
+        (p_from, p_to), _ = self._pick_points(action)
         xy, z = p_from[:2], p_from[2]
-        why = self.cell.check_pick(p_from) or self.cell.check_pick(p_to)
-        if why:
-            return GraspResult(False, why)
         if self.sim.grasp(0, 0, p_from, radius=GRASP_RADIUS) == 0:
             self.sim.release(0, 0)
-            return GraspResult(False, "the gripper closed on no cloth")
+            return {"missed": "the gripper closed on no cloth"}
         lift = max(z + 0.1, 0.1)
         self._move({0: (xy[0], xy[1], lift)}, PICK_SPEED)
-        self._move({0: (to[0], to[1], lift)}, PICK_SPEED)
-        self._move({0: (to[0], to[1], 0.02)}, PICK_SPEED)
+        self._move({0: (p_to[0], p_to[1], lift)}, PICK_SPEED)
+        self._move({0: (p_to[0], p_to[1], 0.02)}, PICK_SPEED)
         self.sim.release(0, 0)
         self._settle()
-        self._log("pick-place")
-        return GraspResult(True, points=(p_from, p_to))
+        return {"points": (p_from, p_to)}
 
     def _settle(self, max_frames: int = 300) -> None:
         for _ in range(max_frames):
-            self.sim.step()
+            self._frames(1)
             if self.sim.kinetic_speed(0) < 0.01:
                 break
 
-    def blow(self, px: float, rz: float) -> Observation:
-        """One blow step: nozzle at the paper's pose offset by ``px`` (m, [-0.1, 0.1]) and
-        turned by ``rz`` (rad, [-30, 30] deg), air on for 1.5 s; the nozzle moves smoothly
-        from where it was and the blower stays on until ``place``."""
-        check_finite("blow px", px)
-        check_finite("blow rz", rz)
-        if abs(px) > BLOW_PX + 1e-12:
-            raise ValueError(f"blow px = {px}: expected within [-{BLOW_PX}, {BLOW_PX}] m")
-        if abs(rz) > BLOW_RZ + 1e-12:
-            raise ValueError(
-                f"blow rz = {rz} rad ({math.degrees(rz):.1f} deg): expected within [-30, 30] deg"
-            )
-        if not self.holding:
-            raise RuntimeError("blow: no cloth is held; grasp first")
-        why = self.cell.check_blower(px, rz)
-        if why:
-            raise RuntimeError(why)
+    def _blow(self, action: Blow) -> dict:
+        """One blow step: nozzle at the paper's pose offset by ``px`` and turned by ``rz``, air
+        on for 1.5 s; the nozzle moves smoothly from where it was and the blower stays on until
+        ``Place``."""
         first = not bool(self.sim.blower_on[0])
+        pose = blower_pose(action.px, action.rz)
         self.sim.set_blower(
             0,
             on=True,
-            position=tuple(blower_pose(px, rz)[0]),
-            yaw=rz,
+            position=tuple(pose[0]),
+            yaw=action.rz,
             pitch=scenes.NOZZLE_PITCH,
             snap=first,
         )
-        self.sim.step(BLOW_FRAMES)
+        self._frames(BLOW_FRAMES)
         self.robot_seconds += BLOW_FRAMES * self.sim.config.dt
-        return self._log("blow")
+        return {"pose": pose}
 
-    def place(self) -> Observation:
+    def _place(self) -> None:
         """Blower off; lower to 2 cm while moving 5 cm forward; release; settle."""
-        if not self.holding:
-            raise RuntimeError("place: no cloth is held")
         self.sim.set_blower(0, on=False)
         self._hold_at(self.half_width, GRIPPER_LINE_Y + 0.05, 0.02)
         for k in range(2):
             self.sim.release(0, k)
-        self.holding = False
+        self._holding = False
         self._settle()
-        return self._log("place")
+
+    def _log(self, name: str) -> Observation:
+        obs = self.observe()
+        self.coverage_log.append((name, obs.coverage))
+        return obs

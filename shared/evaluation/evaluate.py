@@ -4,17 +4,18 @@ as the paper's Table I (final and delta coverage) and Fig. 7 (coverage vs steps)
 Usage::
 
     report = run_eval(EvalConfig(methods=("dextairity-fixed", "flingbot-plus"),
-                                 task="xlarge-rect", episodes=50, workers=2, out="eval_out"))
+                                 env=EnvConfig(task="xlarge-rect"), episodes=50, out="eval_out"))
 
-Writes ``out/results.json`` (one entry per method: ``method``, ``task``, ``final_coverage`` and
-``delta_coverage`` each with ``mean`` and the 95% interval ``ci95`` (mean +- 1.96 standard
-errors), the mean coverage after every interaction step and every blow step, and every
-episode), ``out/coverage.png`` (coverage vs steps per method) and prints a table. Episodes use
-the held-out test seeds ``seed, seed + 1, ...`` (default: methods.TEST_SEED0); every method
-sees the same cloths. Each row names its ``policy``: ``heuristic``, ``learned`` (``checkpoint``:
-the method it trained acts with its networks) or ``learned grasp`` (``grasp_checkpoint``:
-dextairity-fixed and flingbot-plus grasp with a trained grasp network, as in the paper's
-Table I, and keep their fixed blow or fling).
+Writes ``out/results.json`` (the config, and one entry per method: ``method``, ``task``,
+``final_coverage`` and ``delta_coverage`` each with ``mean`` and the 95% interval ``ci95``
+(mean +- 1.96 standard errors), the mean coverage after every interaction step and every blow
+step, and every episode), ``out/coverage.png`` (coverage vs steps per method) and prints a
+table. Episodes use the validation seeds ``seed, seed + 1, ...`` (default: the first, 1,000,000;
+``shared.seeds``: training seeds are refused, the test seeds are the tables' command's); every
+method sees the same cloths. Each row names its ``policy``: ``heuristic``, ``learned``
+(``checkpoint``: the method it trained acts with its networks) or ``learned grasp``
+(``grasp_checkpoint``: dextairity-fixed and flingbot-plus grasp with a trained grasp network,
+as in the paper's Table I, and keep their fixed blow or fling).
 """
 
 from __future__ import annotations
@@ -23,47 +24,53 @@ import json
 import math
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from shared.envs.episode import MAX_STEPS, TEST_SEED0, check_method, run_episode
-from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
-from shared.sim.config import SimConfig
+from shared.envs.config import MAX_STEPS, EnvConfig
+from shared.envs.episode import METHODS, check_method
+from shared.options import config_dict, nested, opt
+from shared.seeds import VALIDATION, check_eval_seeds
 from shared.validation import check_range
+from shared.viewing.target import RerunTarget, parse_target
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    methods: tuple[str, ...] = ("dextairity-fixed",)
-    task: str = "xlarge-rect"
-    episodes: int = 50
-    seed: int = TEST_SEED0
-    workers: int = 2
-    out: str = "eval_out"
-    resolution: int = 40
-    checkpoint: str | None = None
-    """A training run (or its checkpoint folder): the method it trained acts with its
+    methods: tuple[str, ...] = opt(("dextairity-fixed",), flag="--method", choices=METHODS)
+    """The methods to run, each on the same cloths."""
+    env: EnvConfig = nested(EnvConfig, task="xlarge-rect")
+    episodes: int = opt(50)
+    """Episodes per method."""
+    seed: int = opt(VALIDATION.start)
+    """The first cloth seed (validation seeds: shared.seeds)."""
+    workers: int = opt(2)
+    """Worker processes."""
+    out: str = opt("eval_out")
+    """Output folder."""
+    checkpoint: str | None = opt(None, metavar="RUN")
+    """A training run (or its checkpoint, or an export): the method it trained acts with its
     networks, greedily; the other methods keep their heuristic policies."""
-    max_steps: int = MAX_STEPS
-    """Interaction steps per episode (the paper: 5)."""
-    rerun: object | None = None
-    """A shared.viewing.live.RerunTarget: stream every episode's views (one tab per method)."""
-    contact: str = CONTACT_AUTO
-    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the task's
-    (``task_contact``), stored resolved."""
-    grip: str = "patch"
-    """What a gripper holds (SimConfig.grip): every particle within its radius, or a point."""
-    grasp_checkpoint: str | None = None
+    grasp_checkpoint: str | None = opt(None, metavar="RUN")
     """A run with a learned edge-coincident grasp network (dextairity at stage grasp or both,
     or flingbot-plus): dextairity-fixed and flingbot-plus grasp with it, greedily, instead of
     the heuristic grasp, and keep their own blow or fling (the paper's Table I rows)."""
-    stop: bool = False
+    max_steps: int = opt(MAX_STEPS)
+    """Interaction steps per episode."""
+    stop: bool = opt(False)
     """Learned policies may end an episode when their network predicts the coverage after the
     next step below the current one (the paper's policy stops by choosing a pivot off the
     cloth); heuristic ones never stop."""
+    rerun: RerunTarget | None = opt(None, nargs="+", parse=parse_target, metavar="MODE")
+    """Stream every episode's views to Rerun (one tab per method): spawn (a native viewer),
+    connect [ADDR] (default rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
+    runs_root: str = opt("runs")
+    """Where run ids (--checkpoint RUN) are looked up."""
+    allow_test: bool = opt(False, cli=False)
+    """Seeds from the test split (only the tables' command evaluates there)."""
 
     def learned_method(self) -> str | None:
         """The method the checkpoint trained (None without one)."""
@@ -74,6 +81,12 @@ class EvalConfig:
         return Learner.read_state(self.checkpoint)[1]["config"]["method"]
 
     def __post_init__(self) -> None:
+        for name in ("checkpoint", "grasp_checkpoint"):  # stored as the folders they name
+            if getattr(self, name) is not None:
+                from shared.learning.learner import Learner
+
+                found = Learner.find(getattr(self, name), self.runs_root)
+                object.__setattr__(self, name, str(found))
         if not self.methods:
             raise ValueError("methods is empty: expected at least one method")
         learned = self.learned_method()
@@ -84,14 +97,9 @@ class EvalConfig:
                 f"checkpoint {self.checkpoint!r} trained {learned!r}, which is not among the "
                 f"methods {list(self.methods)}"
             )
-        if self.task not in ASSET_KINDS:
-            raise ValueError(f"task = {self.task!r}: expected one of {list(ASSET_KINDS)}")
-        check_range("episodes", self.episodes, lo=1, hi=100_000)
         check_range("workers", self.workers, lo=1, hi=256)
-        check_range("resolution", self.resolution, lo=16, hi=200)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
-        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
-        SimConfig(grip=self.grip)  # validates the name
+        check_eval_seeds(self.seed, self.episodes, self.allow_test)
         if self.grasp_checkpoint is not None:
             from shared.learning.learner import GRASP_METHODS, grasp_source
 
@@ -103,6 +111,10 @@ class EvalConfig:
                     f"takes a learned grasp: expected one of {list(GRASP_METHODS)} (not the "
                     "checkpoint's own method)"
                 )
+
+    @property
+    def task(self) -> str:
+        return self.env.task
 
     def policy_of(self, method: str) -> str:
         """Who decides for ``method``: 'heuristic', 'learned' (the checkpoint's networks) or
@@ -124,48 +136,60 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-_POLICIES: dict[tuple[str, str], object] = {}
+_WORKER: dict[object, object] = {}
+"""Per worker process: its environment (one per EnvConfig) and policies, built once."""
+
+
+def _policy(method: str, checkpoint: str | None, grasp_checkpoint: str | None, stop: bool):
+    from shared.policies.heuristic import HeuristicPolicy
+
+    if checkpoint is None and grasp_checkpoint is None:
+        return HeuristicPolicy(method)
+    from shared.learning.learner import load_grasp_policy, load_policy
+
+    key = ("policy", checkpoint, grasp_checkpoint, method, stop)
+    if key not in _WORKER:
+        _WORKER[key] = (
+            load_policy(checkpoint, method, stop)
+            if checkpoint is not None
+            else load_grasp_policy(grasp_checkpoint, method, stop)
+        )
+    return _WORKER[key]
+
+
+def _env(cfg: EnvConfig):
+    from shared.envs.unfold import UnfoldEnv
+
+    key = ("env", cfg)
+    if key not in _WORKER:
+        _WORKER[key] = UnfoldEnv(cfg)
+    return _WORKER[key]
 
 
 def _job(
     method: str,
-    task: str,
+    env_cfg: EnvConfig,
     seed: int,
-    resolution: int,
+    max_steps: int,
     checkpoint: str | None = None,
-    episode: int | None = None,
-    max_steps: int = MAX_STEPS,
-    contact: str = CONTACT_AUTO,
     grasp_checkpoint: str | None = None,
     stop: bool = False,
-    grip: str = "patch",
+    episode: int | None = None,
 ) -> dict[str, object]:
     """One episode; with ``episode`` (its number in the run), also its step views and end as
     message payloads (keys ``_views``, ``_end``) for a viewer. ``checkpoint``: the method acts
     with its networks; ``grasp_checkpoint``: it grasps with that run's grasp network."""
-    policy = None
-    if checkpoint is not None or grasp_checkpoint is not None:
-        from shared.learning.learner import load_grasp_policy, load_policy
+    from shared.envs.episode import run_episode
 
-        key = (checkpoint or f"grasp:{grasp_checkpoint}", method, stop)
-        if key not in _POLICIES:  # once per worker process
-            _POLICIES[key] = (
-                load_policy(checkpoint, method, stop)
-                if checkpoint is not None
-                else load_grasp_policy(grasp_checkpoint, method, stop)
-            )
-        policy = _POLICIES[key]
+    policy = _policy(method, checkpoint, grasp_checkpoint, stop)
     steps: list = []
     res = run_episode(
+        _env(env_cfg),
         method,
-        task,
+        policy,
         seed,
-        resolution,
         max_steps,
-        policy=policy,
         on_step=steps.append if episode is not None else None,
-        contact=contact,
-        grip=grip,
     )
     out = res.to_dict()
     if episode is not None:
@@ -277,16 +301,13 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
     jobs = [
         (
             m,
-            cfg.task,
+            cfg.env,
             cfg.seed + k,
-            cfg.resolution,
-            cfg.checkpoint if m == learned else None,
-            k if cfg.rerun else None,
             cfg.max_steps,
-            cfg.contact,
+            cfg.checkpoint if m == learned else None,
             cfg.grasp_checkpoint if cfg.policy_of(m) == "learned grasp" else None,
             cfg.stop,
-            cfg.grip,
+            k if cfg.rerun else None,
         )
         for m in cfg.methods
         for k in range(cfg.episodes)
@@ -323,7 +344,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
         live.close(30.0)
     rows = [summarise(m, cfg.task, done[m], cfg.policy_of(m)) for m in cfg.methods]
     (out / "results.json").write_text(
-        json.dumps({"config": asdict(cfg), "results": rows}, indent=2)
+        json.dumps({"config": config_dict(cfg), "results": rows}, indent=2)
     )
-    plot(rows, out / "coverage.png", cfg.contact, cfg.grip, cfg.stop)
+    plot(rows, out / "coverage.png", cfg.env.contact, cfg.env.grip, cfg.stop)
     return rows

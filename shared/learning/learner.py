@@ -40,10 +40,12 @@ import torch
 import torch.nn.functional as F
 
 from shared.learning.replay import Replay, Spec
-from shared.policies.learned import check_stage, learned_nets, make_nets
-from shared.policies.nets import BlowNet
+from shared.options import opt as option
+from shared.policies.learned import LEARNED_METHODS, STAGES, check_stage, learned_nets, make_nets
+from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH, BlowNet
+from shared.runs import DEFAULT_ROOT, is_path
 from shared.schema.messages import Sample
-from shared.validation import check_range
+from shared.validation import ConfigError, check_range
 
 FORMAT = 1
 """Checkpoint format version."""
@@ -52,22 +54,31 @@ FILES = ("nets.safetensors", "optim.safetensors", "replay.safetensors", "state.j
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    method: str = "dextairity"
-    stage: str = "both"
-    capacity: int = 30_000
-    """Entries per replay (FIFO)."""
-    lr: float = 1e-4
-    weight_decay: float = 1e-6
-    grasp_batch: int = 16
+    method: str = option("dextairity", choices=LEARNED_METHODS)
+    """The method whose networks are trained."""
+    stage: str = option("both", choices=STAGES)
+    """dextairity: grasp (with the fixed blow), blow (with the heuristic grasp) or both."""
+    capacity: int = option(30_000)
+    """Entries per replay (FIFO; a blow entry is 49 kB, a grasp entry 197 kB)."""
+    lr: float = option(1e-4)
+    """Adam's learning rate."""
+    weight_decay: float = option(1e-6)
+    """Adam's weight decay."""
+    grasp_batch: int = option(16)
     """Batch of the grasp, fling and pick-and-place networks."""
-    blow_batch: int = 128
-    updates_per_episode: float = 2.0
-    min_replay: int = 32
+    blow_batch: int = option(128)
+    """Batch of the blow network."""
+    updates_per_episode: float = option(2.0)
+    """Updates per network per collected episode (2: the paper's 64 per 32; more trains a
+    short run harder on the same data)."""
+    min_replay: int = option(32)
     """Entries a replay needs before its network trains."""
-    width: int = 32
+    width: int = option(DEFAULT_WIDTH)
     """Channels of the rotated value nets' FCN."""
-    blocks: int = 2
-    seed: int = 0
+    blocks: int = option(DEFAULT_BLOCKS)
+    """Dilated residual blocks of the rotated value nets' FCN."""
+    seed: int = option(0, flag="--learner-seed")
+    """Seed of the networks' initial weights and of the replay sampler."""
 
     def __post_init__(self) -> None:
         check_stage(self.method, self.stage)
@@ -241,34 +252,39 @@ class Learner:
         return final
 
     @staticmethod
-    def find(path: str | os.PathLike[str]) -> Path:
-        """The checkpoint folder at ``path`` (a checkpoint, or a run folder holding one)."""
-        p = Path(path)
-        for cand in (p, p / "checkpoint", p.with_name(p.name + ".old"), p / "checkpoint.old"):
-            if (cand / "state.json").is_file():
-                return cand
-        raise ValueError(
-            f"checkpoint {str(p)!r}: no state.json there (expected a checkpoint "
-            "folder or a run folder with checkpoint/ in it)"
+    def find(path: str | os.PathLike[str], runs_root: str = DEFAULT_ROOT) -> Path:
+        """The checkpoint folder of ``path``: a checkpoint or an export folder, a run folder
+        holding one, or a run id (``runs_root/ID``; shared.runs)."""
+        bases = [Path(path)] if is_path(str(path)) else [Path(runs_root) / path, Path(path)]
+        for p in bases:
+            for cand in (p, p / "checkpoint", p.with_name(p.name + ".old"), p / "checkpoint.old"):
+                if (cand / "state.json").is_file():
+                    return cand
+        raise ConfigError(
+            f"checkpoint {str(path)!r}: no state.json at {' or '.join(map(str, bases))} "
+            "(expected a checkpoint or export folder, a run folder with checkpoint/ in it, or "
+            "a run id)"
         )
 
     @staticmethod
-    def read_state(path: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
-        ck = Learner.find(path)
+    def read_state(
+        path: str | os.PathLike[str], runs_root: str = DEFAULT_ROOT
+    ) -> tuple[Path, dict[str, Any]]:
+        ck = Learner.find(path, runs_root)
         try:
             state = json.loads((ck / "state.json").read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ValueError(f"checkpoint {ck}/state.json is corrupted: {e}") from None
+            raise ConfigError(f"checkpoint {ck}/state.json is corrupted: {e}") from None
         if state.get("format") != FORMAT:
-            raise ValueError(
+            raise ConfigError(
                 f"checkpoint {ck}: format = {state.get('format')!r}: expected {FORMAT}"
             )
         for f, digest in state.get("sha256", {}).items():
             fp = ck / f
             if not fp.is_file():
-                raise ValueError(f"checkpoint {ck}: {f} is missing")
+                raise ConfigError(f"checkpoint {ck}: {f} is missing")
             if _sha256(fp) != digest:
-                raise ValueError(
+                raise ConfigError(
                     f"checkpoint {ck}: {f} is corrupted (its SHA-256 does not match state.json)"
                 )
         return ck, state
@@ -283,7 +299,7 @@ class Learner:
         held = state.get("nets", list(nets))
         for n in only:
             if n not in held:
-                raise ValueError(f"checkpoint {ck} holds no {n!r} network (it holds {held})")
+                raise ConfigError(f"checkpoint {ck} holds no {n!r} network (it holds {held})")
         wanted = only or held
         tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
         for n, net in nets.items():
@@ -296,7 +312,7 @@ class Learner:
         """Resume from a checkpoint. With ``expect``, its method and stage must match."""
         ck, state = cls.read_state(path)
         if state.get("weights_only"):
-            raise ValueError(
+            raise ConfigError(
                 f"checkpoint {ck} holds networks only (written by `dextairity export`): it "
                 f"cannot be resumed; start a run from its networks with --init {ck}"
             )
@@ -305,7 +321,7 @@ class Learner:
         if expect is not None:
             for key in ("method", "stage"):
                 if getattr(expect, key) != getattr(cfg, key):
-                    raise ValueError(
+                    raise ConfigError(
                         f"checkpoint {ck}: {key} = {getattr(cfg, key)!r}: expected "
                         f"{getattr(expect, key)!r} (use another --run folder)"
                     )
@@ -323,13 +339,15 @@ class Learner:
             try:
                 opt.load_state_dict({"state": st, "param_groups": state["optim_groups"][n]})
             except (ValueError, KeyError, RuntimeError) as e:
-                raise ValueError(f"checkpoint {ck}: optimiser of {n!r} does not fit: {e}") from None
+                raise ConfigError(
+                    f"checkpoint {ck}: optimiser of {n!r} does not fit: {e}"
+                ) from None
         arrays = safetensors.numpy.load_file(str(ck / "replay.safetensors"))
         for n, rb in self.replays.items():
             try:
                 rb.load_state(_prefixed(arrays, n), state["replay_added"][n])
             except (ValueError, KeyError) as e:
-                raise ValueError(f"checkpoint {ck}: replay of {n!r}: {e}") from None
+                raise ConfigError(f"checkpoint {ck}: replay of {n!r}: {e}") from None
         self.episodes = int(state["episodes"])
         self.updates = {n: int(state["updates"][n]) for n in self.active}
         self.started = {n: int(state["started"][n]) for n in self.active}
@@ -351,7 +369,7 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
-        raise ValueError(f"export: {str(out)!r} already holds a checkpoint; choose another --out")
+        raise ConfigError(f"export: {str(out)!r} already holds a checkpoint; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     cfg = state["config"]
     learned = sorted(learned_nets(cfg["method"], cfg["stage"]))
@@ -385,10 +403,10 @@ def _load_state(net: torch.nn.Module, sd: dict[str, torch.Tensor], where: str) -
     missing = sorted(set(own) - set(sd))
     extra = sorted(set(sd) - set(own))
     if missing or extra:
-        raise ValueError(f"{where}: missing tensors {missing[:3]}, unexpected {extra[:3]}")
+        raise ConfigError(f"{where}: missing tensors {missing[:3]}, unexpected {extra[:3]}")
     for k, v in sd.items():
         if tuple(v.shape) != tuple(own[k].shape):
-            raise ValueError(
+            raise ConfigError(
                 f"{where}: tensor {k!r} has shape {tuple(v.shape)}: expected "
                 f"{tuple(own[k].shape)} (a network of another size?)"
             )
@@ -409,7 +427,7 @@ def load_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
     _, state = Learner.read_state(path)
     cfg = state["config"]
     if cfg["method"] != method:
-        raise ValueError(
+        raise ConfigError(
             f"checkpoint {str(path)!r} holds networks of method {cfg['method']!r}: "
             f"expected {method!r}"
         )
@@ -423,15 +441,15 @@ GRASP_METHODS = ("dextairity-fixed", "flingbot-plus")
 network while they keep their own follow-up (the fixed blow, the fling)."""
 
 
-def grasp_source(path: str | os.PathLike[str]) -> dict[str, Any]:
+def grasp_source(path: str | os.PathLike[str], runs_root: str = DEFAULT_ROOT) -> dict[str, Any]:
     """The config of a checkpoint with a learned edge-coincident grasp network (a dextairity
     run at stage grasp or both, or a flingbot-plus run); a ValueError naming what it holds
     otherwise."""
-    _, state = Learner.read_state(path)
+    _, state = Learner.read_state(path, runs_root)
     cfg = state["config"]
     method, stage = cfg["method"], cfg["stage"]
     if method not in ("dextairity", "flingbot-plus") or "grasp" not in learned_nets(method, stage):
-        raise ValueError(
+        raise ConfigError(
             f"grasp checkpoint {str(path)!r} trained method {method!r} at stage {stage!r}, "
             "which learns no edge-coincident grasp: expected a dextairity run at stage "
             "'grasp' or 'both', or a flingbot-plus run"
@@ -452,7 +470,7 @@ def init_nets(
         return Learner.load_nets(nets, path)
     if (theirs, method) != ("dextairity", "flingbot-plus"):
         also = " or a dextairity run that learned its grasp" if method == "flingbot-plus" else ""
-        raise ValueError(
+        raise ConfigError(
             f"init = {str(path)!r} holds networks of method {theirs!r}: expected {method!r}{also}"
         )
     grasp_source(path)  # it learned the grasp (stage grasp or both)
@@ -468,7 +486,7 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = Fa
     from shared.policies.learned import LearnedPolicy
 
     if method not in GRASP_METHODS:
-        raise ValueError(
+        raise ConfigError(
             f"method = {method!r} has no edge-coincident grasp to learn: expected one of "
             f"{list(GRASP_METHODS)}"
         )
@@ -480,3 +498,30 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = Fa
         return LearnedPolicy("flingbot-plus", grasp, stop=stop)
     # dextairity at stage grasp: the blow is the heuristic's, the fixed blow.
     return LearnedPolicy("dextairity", grasp, stage="grasp", stop=stop)
+
+
+def check_start(
+    ckpt: Path, resume: bool, init: str | None, explore_from: int, runs_root: str = DEFAULT_ROOT
+) -> str | None:
+    """Refuse a run start that cannot work, before anything starts (``dextairity learner``
+    and ``launch`` both ask): resuming without a checkpoint at ``ckpt``, starting anew over
+    one, ``init`` or ``explore_from`` with ``resume``, an ``init`` that names no readable
+    checkpoint. Returns ``init`` as the checkpoint folder it names."""
+    check_range("explore_from", explore_from, lo=0)
+    if explore_from and resume:
+        raise ConfigError(
+            f"explore_from = {explore_from} with resume: a resumed run keeps the schedule it "
+            "started with"
+        )
+    if init is not None and resume:
+        raise ConfigError(
+            f"init = {init!r} with resume: a resumed run keeps its own networks; pass one of them"
+        )
+    if not resume and (ckpt / "state.json").exists():
+        raise ConfigError(
+            f"run {str(ckpt.parent)!r} has a checkpoint: pass --resume to continue it, or "
+            "choose another --run"
+        )
+    if resume:
+        Learner.read_state(ckpt)  # names a missing or corrupted checkpoint now
+    return None if init is None else str(Learner.read_state(init, runs_root)[0])

@@ -23,3 +23,9 @@ def epsilon(episodes: int, horizon: int, floor: float = FLOOR) -> float:
     check_range("episodes", episodes, lo=0)
     check_range("horizon", horizon, lo=1)
     return max(floor, 1.0 - (episodes / EPISODES_PER_EPOCH) / horizon)
+
+
+def exploration(episodes: int) -> dict[str, float]:
+    """eps per network after ``episodes`` collected episodes (the paper's schedules)."""
+    g = epsilon(episodes, GRASP_HORIZON)
+    return {"grasp": g, "fling": g, "pick": g, "blow": epsilon(episodes, BLOW_HORIZON)}

@@ -6,7 +6,7 @@ Usage::
     nets = make_nets("dextairity")                          # {"grasp": GraspNet, "blow": BlowNet}
     policy = LearnedPolicy("dextairity", nets, stage="both", eps={"grasp": 0.5, "blow": 0.3})
     samples = []
-    run_episode("dextairity", "normal-rect", seed, policy=policy,
+    run_episode(env, "dextairity", policy, seed,
                 on_transition=lambda *t: samples.extend(policy.samples(*t)))
     # samples: [Sample("blow", {...}), ..., Sample("grasp", {...})] for Learner.insert
 
@@ -22,7 +22,8 @@ Which networks act and learn, per method and stage:
 | pick-place | - | pick (point, drag direction) | - | pick |
 
 Decoding masks invalid actions before the argmax: pixels off the cloth, then candidates the
-cell rejects (unreachable grasp points), best first.
+environment refuses (``env.check``: no grasp there, unreachable points), best first. Blow
+candidates are sampled in [-1, 1]^2 and scaled by the environment's action spec.
 """
 
 from __future__ import annotations
@@ -35,9 +36,12 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from shared.envs.episode import Decision, HeuristicPolicy
-from shared.envs.unfold import BLOW_PX, BLOW_RZ, Observation, UnfoldEnv
+from shared.envs.contract import Environment, Fling, Grasp, Observation, PickPlace
+from shared.envs.episode import Decision
+from shared.policies.heuristic import HeuristicPolicy
 from shared.policies.nets import (
+    DEFAULT_BLOCKS,
+    DEFAULT_WIDTH,
     FLING_WIDTHS,
     PICK_DISTANCE,
     BlowNet,
@@ -73,7 +77,9 @@ def learned_nets(method: str, stage: str = "both") -> tuple[str, ...]:
     return {"flingbot-plus": ("grasp",), "flingbot": ("fling",), "pick-place": ("pick",)}[method]
 
 
-def make_nets(method: str, width: int = 32, blocks: int = 2) -> dict[str, torch.nn.Module]:
+def make_nets(
+    method: str, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS
+) -> dict[str, torch.nn.Module]:
     """Every network ``method`` has (all stages)."""
     check_stage(method, "both")
     if method == "dextairity":
@@ -83,6 +89,16 @@ def make_nets(method: str, width: int = 32, blocks: int = 2) -> dict[str, torch.
     if method == "flingbot":
         return {"fling": FlingNet(width, blocks)}
     return {"pick": PickPlaceNet(width, blocks)}
+
+
+def arch_of(nets: dict[str, torch.nn.Module], width: int, blocks: int) -> dict:
+    """The architecture a Weights message carries: the FCN's ``width`` and ``blocks`` and
+    each network's input image side."""
+    images = {
+        n: int(net.image if isinstance(net, BlowNet) else net.config.image)
+        for n, net in nets.items()
+    }
+    return {"width": int(width), "blocks": int(blocks), "images": dict(sorted(images.items()))}
 
 
 def image_tensor(rgb: npt.NDArray[np.uint8], side: int | None = None) -> torch.Tensor:
@@ -110,15 +126,15 @@ def best_first(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], n:
 
 
 def decode_grasp(
-    values: npt.NDArray[np.float32], obs: Observation, env: UnfoldEnv, angles: npt.NDArray
+    values: npt.NDArray[np.float32], obs: Observation, env: Environment, angles: npt.NDArray
 ) -> Decision | None:
     """The best (rotation, pixel) of a (R, H, W) value map whose edge-coincident grasp exists
     and which the cell can reach; None when no candidate qualifies."""
     valid = np.broadcast_to(obs.mask, values.shape)
     for k, v, u in best_first(values, valid, MAX_DECODE_TRIES):
-        angle = float(angles[k])
-        if not env.check_grasp((u, v), angle, obs=obs):
-            return Decision(((float(u), float(v)), angle), {"k": int(k), "u": int(u), "v": int(v)})
+        action = Grasp((float(u), float(v)), float(angles[k]))
+        if env.check(action) is None:
+            return Decision(action, {"k": int(k), "u": int(u), "v": int(v)})
     return None
 
 
@@ -159,7 +175,9 @@ class LearnedPolicy(HeuristicPolicy):
         return float(rng.random()) < self.eps[net]
 
     # ---------------------------------------------------------------- primitives
-    def grasp(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
+    def grasp(
+        self, env: Environment, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None:
         if "grasp" not in self.active:
             return super().grasp(env, obs, rng)
         net: GraspNet = self.nets["grasp"]
@@ -178,7 +196,7 @@ class LearnedPolicy(HeuristicPolicy):
         d = decode_grasp(values, obs, env, angles)
         return None if d is None else replace(d, info=_map_info(values, d.record, explore))
 
-    def blow(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision:
+    def blow(self, env: Environment, obs: Observation, rng: np.random.Generator) -> Decision:
         if "blow" not in self.active:
             return super().blow(env, obs, rng)
         net: BlowNet = self.nets["blow"]
@@ -196,13 +214,16 @@ class LearnedPolicy(HeuristicPolicy):
                 "scores": scores.astype(np.float32),
                 "predicted": float(scores[best]),
             }
-        action = (float(a[0]) * BLOW_PX, float(a[1]) * BLOW_RZ)
-        return Decision(action, {"a": a.copy()}, info)
+        return Decision(env.action_spec().blow(a), {"a": a.copy()}, info)
 
-    def fling(self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator) -> Decision | None:
+    def fling(
+        self, env: Environment, obs: Observation, rng: np.random.Generator
+    ) -> Decision | None:
         if self.method == "flingbot-plus":
             d = self.grasp(env, obs, rng)
-            return None if d is None else Decision((*d.action, None), d.record, d.info)
+            if d is None:
+                return None
+            return Decision(Fling(d.action.pixel, d.action.angle), d.record, d.info)
         if "fling" not in self.active:
             return super().fling(env, obs, rng)
         net: FlingNet = self.nets["fling"]
@@ -219,14 +240,14 @@ class LearnedPolicy(HeuristicPolicy):
         scale = full / side
         for k, s, v, u in cands:
             centre = ((u + 0.5) * scale, (v + 0.5) * scale)
-            angle, width = float(angles[k]), FLING_WIDTHS[int(s)]
-            if not env.check_grasp(centre, angle, width, obs=obs):
+            action = Fling(centre, float(angles[k]), FLING_WIDTHS[int(s)])
+            if env.check(action) is None:
                 rec = {"k": int(k), "s": int(s), "u": int(u), "v": int(v)}
-                return Decision((centre, angle, width), rec, _map_info(values, rec, explore))
+                return Decision(action, rec, _map_info(values, rec, explore))
         return None
 
     def pick_place(
-        self, env: UnfoldEnv, obs: Observation, rng: np.random.Generator
+        self, env: Environment, obs: Observation, rng: np.random.Generator
     ) -> Decision | None:
         if "pick" not in self.active:
             return super().pick_place(env, obs, rng)
@@ -240,19 +261,15 @@ class LearnedPolicy(HeuristicPolicy):
                 values = net(image_tensor(obs.rgb, net.config.image))[0].numpy()
         cands = best_first(values, np.broadcast_to(obs.mask, values.shape), MAX_DECODE_TRIES)
         r = obs.mask.shape[0]
-        step = PICK_DISTANCE / env.cams.top_pixel_size
+        step = PICK_DISTANCE / env.camera.top_pixel_size
         for k, v, u in cands:
             a = float(angles[k])
             pu = float(np.clip(u + 0.5 + step * math.cos(a), 0, r - 1))
             pv = float(np.clip(v + 0.5 + step * math.sin(a), 0, r - 1))
-            p_from = env.cams.top_pixel_to_point(int(u), int(v), obs.depth)
-            to = env.cams.top_pixel_to_world([pu, pv])
-            p_to = np.array([to[0], to[1], 0.02])
-            ok = not (env.cell.check_pick(p_from) or env.cell.check_pick(p_to))
-            if ok:
+            action = PickPlace((float(u), float(v)), (pu, pv))
+            if env.check(action) is None:
                 rec = {"k": int(k), "u": int(u), "v": int(v)}
-                info = _map_info(values, rec, explore)
-                return Decision(((float(u), float(v)), (pu, pv)), rec, info)
+                return Decision(action, rec, _map_info(values, rec, explore))
         return None
 
     # ---------------------------------------------------------------- transitions

@@ -32,6 +32,11 @@ from torch import nn
 
 from shared.validation import check_range
 
+DEFAULT_WIDTH = 32
+"""Channels of the rotated value nets' FCN (every shipped network: 32)."""
+DEFAULT_BLOCKS = 2
+"""Dilated residual blocks of the FCN (every shipped network: 2)."""
+
 
 def _norm(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(min(8, c), c)
@@ -85,8 +90,8 @@ class ValueFCN(nn.Module):
         self,
         cin: int = 3,
         cout: int = 1,
-        width: int = 32,
-        blocks: int = 2,
+        width: int = DEFAULT_WIDTH,
+        blocks: int = DEFAULT_BLOCKS,
         rates: tuple[int, ...] = (2, 4, 6),
     ) -> None:
         super().__init__()
@@ -127,8 +132,8 @@ class NetConfig:
     """Values per pixel and rotation (FlingBot: one per grasp width)."""
     span: float = math.pi
     """Angles k * span / rotations, k < rotations (pi: a grasp line; 2 pi: a drag direction)."""
-    width: int = 32
-    blocks: int = 2
+    width: int = DEFAULT_WIDTH
+    blocks: int = DEFAULT_BLOCKS
     image: int = 256
     """Side of the square input image in pixels."""
 
@@ -179,7 +184,9 @@ class GraspNet(RotatedValueNet):
     the place), per pixel C and angle theta of the edge-coincident grasp (8 rotations over
     [0, pi))."""
 
-    def __init__(self, width: int = 32, blocks: int = 2, image: int = 256) -> None:
+    def __init__(
+        self, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS, image: int = 256
+    ) -> None:
         super().__init__(NetConfig(8, 1, math.pi, width, blocks, image))
 
 
@@ -191,7 +198,9 @@ class FlingNet(RotatedValueNet):
     """FlingBot's grasp value: per pixel (the grasp centre), 12 rotations over [0, pi) and 8
     scales (the scale sets the grasp width: FLING_WIDTHS), on a 64 x 64 image."""
 
-    def __init__(self, width: int = 32, blocks: int = 2, image: int = 64) -> None:
+    def __init__(
+        self, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS, image: int = 64
+    ) -> None:
         super().__init__(NetConfig(12, len(FLING_WIDTHS), math.pi, width, blocks, image))
 
 
@@ -203,7 +212,9 @@ class PickPlaceNet(RotatedValueNet):
     """Pick-and-place value (Lee et al. 2020): per pick pixel and 8 drag directions over
     [0, 2 pi); the place point is PICK_DISTANCE away along the direction."""
 
-    def __init__(self, width: int = 32, blocks: int = 2, image: int = 256) -> None:
+    def __init__(
+        self, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS, image: int = 256
+    ) -> None:
         super().__init__(NetConfig(8, 1, 2 * math.pi, width, blocks, image))
 
 

@@ -45,7 +45,8 @@ from mcap.writer import Writer as McapWriter
 from mcap_protobuf.schema import register_schema
 
 from shared.schema import dextairity_pb2 as pb
-from shared.schema.messages import check_id, decode_transition
+from shared.schema.messages import decode_transition
+from shared.validation import check_id
 
 CHUNK_BYTES = 64 << 10
 

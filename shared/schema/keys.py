@@ -18,7 +18,7 @@ whose header names another source.
 
 from __future__ import annotations
 
-from shared.schema.messages import check_id
+from shared.validation import check_id
 
 ROOT = "dextairity"
 ROLES = ("actor", "learner", "bridge")
@@ -68,3 +68,11 @@ def alive(run: str, role: str, source: str) -> str:
 def source_of(key: str) -> str:
     """The sender chunk of a transitions, episodes or alive key."""
     return str(key).rsplit("/", 1)[-1]
+
+
+def role_of(key: str) -> str:
+    """The role chunk of an alive key (``.../alive/<role>/<source>``)."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[-3] != "alive":
+        raise ValueError(f"key {key!r}: expected .../alive/<role>/<source>")
+    return parts[-2]

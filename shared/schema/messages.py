@@ -15,7 +15,6 @@ the field, the value and what was expected.
 from __future__ import annotations
 
 import math
-import re
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -23,23 +22,17 @@ from typing import Any
 import numpy as np
 
 from shared.schema import dextairity_pb2 as pb
+from shared.validation import check_id
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: Weights carry their networks' architecture (NetArch); metrics count quarantined files
+and name every source's role."""
 NETS = ("grasp", "blow", "fling", "pick")
 MAX_TRANSITION_BYTES = 4 << 20
 """A transition carries one image of at most 512 x 512 x 3 (0.75 MiB); 4 MiB is generous."""
 MAX_WEIGHTS_BYTES = 256 << 20
 MAX_SMALL_BYTES = 1 << 20
 """Episode ends, acks, metrics."""
-_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
-
-
-def check_id(field_name: str, value: str) -> None:
-    """Run and source ids become key-expression chunks: letters, digits, '_', '.', '-'."""
-    if not isinstance(value, str) or not _ID.match(value):
-        raise ValueError(
-            f"{field_name} = {value!r}: expected 1-64 characters of letters, digits, '_', '.', '-'"
-        )
 
 
 @dataclass(frozen=True)
@@ -266,10 +259,15 @@ def encode_weights(
     method: str,
     stage: str,
     episodes: int = 0,
+    arch: dict[str, Any] | None = None,
 ) -> bytes:
+    """``arch``: {"width", "blocks", "images": {net: side}} (shared.policies.learned.arch_of)."""
     msg = pb.Weights(header=header, version=version, method=method, stage=stage, episodes=episodes)
     for name, blob in blobs.items():
         msg.nets[name] = blob
+    if arch is not None:
+        msg.arch.width, msg.arch.blocks = int(arch["width"]), int(arch["blocks"])
+        msg.arch.images.update({k: int(v) for k, v in arch["images"].items()})
     return msg.SerializeToString()
 
 
@@ -278,11 +276,32 @@ def decode_weights(payload: bytes) -> pb.Weights:
     unknown = sorted(set(m.nets) - set(NETS))
     if unknown or not m.nets:
         raise ValueError(f"weights nets = {sorted(m.nets)}: expected some of {list(NETS)}")
+    if not m.HasField("arch"):
+        raise ValueError("weights arch is missing: expected the networks' width, blocks, images")
+    missing = sorted(set(m.nets) - set(m.arch.images))
+    if missing:
+        raise ValueError(f"weights arch.images has no size for {missing}")
+    for name, side in m.arch.images.items():
+        if not 16 <= side <= 2048:
+            raise ValueError(f"weights arch.images[{name!r}] = {side}: expected 16-2048 px")
     return m
 
 
+def weights_arch(m: pb.Weights) -> dict[str, Any]:
+    """A decoded Weights message's architecture as a plain dict (compare with arch_of)."""
+    return {
+        "width": int(m.arch.width),
+        "blocks": int(m.arch.blocks),
+        "images": {k: int(v) for k, v in sorted(m.arch.images.items())},
+    }
+
+
 def encode_metrics(header: pb.Header, **kw: Any) -> bytes:
-    maps = {k: kw.pop(k) for k in ("replay_sizes", "losses", "updates", "eps") if k in kw}
+    maps = {
+        k: kw.pop(k)
+        for k in ("replay_sizes", "losses", "updates", "eps", "source_roles")
+        if k in kw
+    }
     msg = pb.LearnerMetrics(header=header, **kw)
     for k, d in maps.items():
         getattr(msg, k).update(d)

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.sim.cloth import ClothAsset
+from shared.sim.config import DEFAULT_RESOLUTION
 from shared.sim.mesh import ClothMesh, grid_mesh
 
 MIN_RESOLUTION, MAX_RESOLUTION = 16, 200
@@ -100,7 +101,7 @@ def _check_color(color: Any) -> tuple[int, int, int]:
 def rectangle(
     width: float,
     height: float,
-    resolution: int = 40,
+    resolution: int = DEFAULT_RESOLUTION,
     areal_density: float = 0.2,
     color: Sequence[int] = (200, 60, 60),
 ) -> ClothAsset:
@@ -557,7 +558,7 @@ def random_color(rng: np.random.Generator) -> tuple[int, int, int]:
 
 def tshirt(
     seed: int,
-    resolution: int = 40,
+    resolution: int = DEFAULT_RESOLUTION,
     areal_density: float | None = None,
     color: Sequence[int] | None = None,
 ) -> ClothAsset:
@@ -576,7 +577,7 @@ def tshirt(
 
 def dress(
     seed: int,
-    resolution: int = 40,
+    resolution: int = DEFAULT_RESOLUTION,
     areal_density: float | None = None,
     color: Sequence[int] | None = None,
 ) -> ClothAsset:
@@ -593,7 +594,9 @@ def dress(
     return _garment("dress", seg, sewn, res, area, rho, rgb)
 
 
-def make_asset(kind: str, seed: int, resolution: int = 40, **kwargs: Any) -> ClothAsset:
+def make_asset(
+    kind: str, seed: int, resolution: int = DEFAULT_RESOLUTION, **kwargs: Any
+) -> ClothAsset:
     """The asset of a kind: 'rect' (needs ``width`` and ``height``; the seed is unused),
     'tshirt' or 'dress'; other keyword arguments go to the builder."""
     if kind == "rect":

@@ -16,7 +16,7 @@ import numpy as np
 from shared.sim.assets import DENSITY_RANGE, random_color, rectangle, tshirt
 from shared.sim.assets import dress as make_dress
 from shared.sim.cloth import ClothAsset
-from shared.sim.config import CONTACT_MODELS
+from shared.sim.config import CONTACT_MODELS, DEFAULT_RESOLUTION
 
 ASSET_KINDS = ("normal-rect", "large-rect", "xlarge-rect", "shirt", "dress")
 GARMENT_KINDS = ("shirt", "dress")
@@ -55,7 +55,7 @@ def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:
     raise ValueError(f"rectangle kind = {kind!r}: expected one of {list(ASSET_KINDS[:3])}")
 
 
-def named_asset(kind: str, seed: int, resolution: int = 40) -> ClothAsset:
+def named_asset(kind: str, seed: int, resolution: int = DEFAULT_RESOLUTION) -> ClothAsset:
     """A cloth of one of ASSET_KINDS; every property drawn from ``seed``."""
     if kind not in ASSET_KINDS:
         raise ValueError(f"asset = {kind!r}: expected one of {list(ASSET_KINDS)}")

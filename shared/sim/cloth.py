@@ -197,6 +197,9 @@ class ClothSim:
         self._nozzle_target = np.zeros((nc, 5))
         self._seed = np.array([np.uint64(s % (1 << 63)) for s in seeds], dtype=np.uint64)
         self.frame = np.zeros(nc, np.int64)
+        self.revision = 0
+        """Counts changes of the particles' state (frames stepped, positions set): a cached
+        view of the state is current while it is unchanged."""
 
         self._fp = np.zeros(K.NUM_FP)
         self._fp[K.FP_DT] = cfg.dt
@@ -286,6 +289,7 @@ class ClothSim:
         self.x[sl] = x
         self.v[sl] = vel
         self._rebuild[c] = True
+        self.revision += 1
 
     def relax(self, c: int, frames: int = 10) -> None:
         """Let cloth c's constraints and contacts settle without gaining speed.
@@ -523,6 +527,7 @@ class ClothSim:
                 self.stats,
             )
             self._grip_from[self.active] = self._grip_to[self.active]
+            self.revision += 1
             self._check_diverged()
 
     def _check_diverged(self) -> None:

@@ -39,6 +39,9 @@ from dataclasses import dataclass
 from shared.validation import check_range
 
 ALPHA_REF = 1e-3
+DEFAULT_RESOLUTION = 40
+"""Particles along a cloth's longest edge: a 40 x 40 xlarge cloth has 23 mm between
+particles. Everything shipped was trained and measured at 40."""
 CONTACT_MODELS = {"triangle": 1, "particle": 2}
 GRIP_MODELS = ("patch", "point")
 """Self-collision models and their codes in the kernels' ``IP_SELF_COLLISION``."""

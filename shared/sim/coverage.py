@@ -1,9 +1,18 @@
-"""Coverage: the cloth's top-down projection on a fixed world grid over its flat area.
+"""Coverage: the cloth's area on the table, seen from above, over its flat area.
 
 Usage::
 
-    meter = CoverageMeter()                                  # 2 m x 2 m grid of 4 mm cells
-    cov = meter.coverage(sim.positions(0), sim.triangles(0), asset.flat_area)   # 1.0 = flat
+    mask = cams.table(sim.positions(0), sim.triangles(0))       # the top camera's table image
+    cov = coverage_from_mask(mask, cams.table_cell**2, asset.flat_area)   # 1.0 = flat
+    check = CoverageMeter(CoverageConfig(cell=0.002)).coverage(x, tri, asset.flat_area)
+
+``coverage_from_mask`` is the one definition, for the simulator and the robot alike: cloth
+cells of the top camera's image of the table plane (a fixed world grid, ``CoverageConfig``:
+2 m x 2 m of 4 mm cells, the real robot's heightmap resolution), times a cell's area, over the
+cloth's flat area. The simulator's top camera draws that image by rasterising the mesh
+(``Cameras.table``); a robot projects its top camera's cloth pixels onto the table plane.
+``CoverageMeter`` measures the same from the mesh on a grid of its own, a check of the image
+(at 2 mm cells the two agree within the 4 mm cells' edge quantisation, tested).
 
 The grid is fixed in the world (unlike the original code's grid over the cloth's own bounding
 box, whose resolution changed as the cloth spread), and triangles are rasterised, not particles
@@ -16,12 +25,19 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.sim.config import CoverageConfig
-from shared.sim.render import rasterize_mask
+from shared.sim.render import table_mask
 from shared.validation import check_range
 
 
+def coverage_from_mask(mask: npt.NDArray[np.bool_], cell_area: float, flat_area: float) -> float:
+    """Cloth cells x ``cell_area`` (m^2) / ``flat_area`` (m^2): the normalised coverage."""
+    check_range("cell_area", cell_area, lo=0.0, lo_open=True)
+    check_range("flat_area", flat_area, lo=0.0, lo_open=True)
+    return float(np.count_nonzero(mask)) * cell_area / flat_area
+
+
 class CoverageMeter:
-    """Measures projected area on a fixed grid (see CoverageConfig)."""
+    """Coverage measured from the mesh on a grid of its own (see the module docstring)."""
 
     def __init__(self, config: CoverageConfig | None = None) -> None:
         self.config = config or CoverageConfig()
@@ -29,17 +45,7 @@ class CoverageMeter:
 
     def mask(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
         """(cells, cells) occupancy of the top-down projection; row 0 is the far edge (+y)."""
-        half, s = 0.5 * self.config.extent, self.config.cell
-        uv = np.stack([(x[:, 0] + half) / s, (half - x[:, 1]) / s], axis=1)
-        out = np.zeros((self.cells, self.cells), np.bool_)
-        rasterize_mask(
-            np.ascontiguousarray(uv),
-            np.ascontiguousarray(tri, dtype=np.int64),
-            self.cells,
-            self.cells,
-            out,
-        )
-        return out
+        return table_mask(x, tri, self.config)
 
     def area(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64]) -> float:
         """Projected area in m^2."""
@@ -49,5 +55,4 @@ class CoverageMeter:
         self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], flat_area: float
     ) -> float:
         """Projected area divided by the cloth's flat area (1.0 = fully unfolded)."""
-        check_range("flat_area", flat_area, lo=0.0, lo_open=True)
-        return self.area(x, tri) / flat_area
+        return coverage_from_mask(self.mask(x, tri), self.config.cell**2, flat_area)

@@ -24,7 +24,7 @@ import numba as nb
 import numpy as np
 import numpy.typing as npt
 
-from shared.sim.config import RenderConfig
+from shared.sim.config import CoverageConfig, RenderConfig
 
 # Light from above, a little from the front-left, so folds read as shading.
 _LIGHT = np.array([-0.3, -0.4, 0.866])
@@ -93,6 +93,21 @@ def rasterize_mask(uv, tri, width, height, mask_out):
                     mask_out[py, px] = True
 
 
+def table_mask(
+    x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], config: CoverageConfig
+) -> npt.NDArray[np.bool_]:
+    """(cells, cells) occupancy of the mesh's top-down projection on ``config``'s fixed world
+    grid; row 0 is the far edge (+y)."""
+    cells = int(round(config.extent / config.cell))
+    half, s = 0.5 * config.extent, config.cell
+    uv = np.stack([(x[:, 0] + half) / s, (half - x[:, 1]) / s], axis=1)
+    out = np.zeros((cells, cells), np.bool_)
+    rasterize_mask(
+        np.ascontiguousarray(uv), np.ascontiguousarray(tri, dtype=np.int64), cells, cells, out
+    )
+    return out
+
+
 def shade(
     x: npt.NDArray[np.float64],
     tri: npt.NDArray[np.int64],
@@ -129,8 +144,22 @@ class View:
 class Cameras:
     """The cell's three orthographic cameras (see the module docstring for their frames)."""
 
-    def __init__(self, config: RenderConfig | None = None) -> None:
+    def __init__(
+        self, config: RenderConfig | None = None, table: CoverageConfig | None = None
+    ) -> None:
         self.config = config or RenderConfig()
+        self.table_config = table or CoverageConfig()
+        """The top camera's image of the whole table plane (for coverage)."""
+
+    @property
+    def table_cell(self) -> float:
+        """Metres per cell of the top camera's table image."""
+        return self.table_config.cell
+
+    def table(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64]) -> npt.NDArray:
+        """The top camera's cloth mask of the whole table plane (``CoverageConfig``'s grid,
+        wider than the workspace image: a cloth past the workspace's edge still counts)."""
+        return table_mask(x, tri, self.table_config)
 
     @property
     def top_pixel_size(self) -> float:

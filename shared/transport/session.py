@@ -57,6 +57,15 @@ def zenoh_config(
     return conf
 
 
+def free_port() -> int:
+    """A TCP port free on loopback now (for a one-host run's learner)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def open_session(**kw) -> zenoh.Session:
     return zenoh.open(zenoh_config(**kw))
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.recording.episodes import read_episode_end
+from shared.validation import ConfigError
 from shared.viewing.view import episode_files, run_metrics, training_order
 
 WINDOW = 64
@@ -108,7 +109,7 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
     """Plot ``run_dir``'s training curves to ``out`` (default RUN/curves.png); the summary."""
     lines, skipped, title = training_lines(run_dir)
     if not lines:
-        raise ValueError(
+        raise ConfigError(
             f"run {str(run_dir)!r} has no finished episode to plot (episodes/SOURCE/N.mcap"
             + (f"; skipped {len(skipped)}: {skipped[0]}" if skipped else "")
             + ")"

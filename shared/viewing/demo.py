@@ -2,70 +2,52 @@
 
 Usage::
 
-    result = run_demo(DemoConfig(asset="xlarge-rect", seed=3, out="demo_out"), progress=True)
-    result.coverage          # {"crumpled": 0.41, "lifted": ..., "blow 1": ..., "placed": 0.9}
+    result = run_demo(DemoConfig(env=EnvConfig(task="xlarge-rect"), seed=3, out="demo_out"))
+    result.coverage          # {"crumpled": 0.41, "grasped": ..., "blow 1": ..., "placed": 0.9}
 
-Writes ``out/frames/NNNNN.png`` (top-down view with the air particles, beside the front view)
+One interaction step of ``dextairity-fixed`` on the simulated cell (``UnfoldEnv``), filmed:
+writes ``out/frames/NNNNN.png`` (top-down view with the air particles, beside the front view)
 every ``frame_every`` physics frames, ``out/demo.gif``, and ``out/coverage.json``. The grasp is
-the paper's heuristic (the farthest of 100 random pairs of cloth pixels); stretching uses only
-the front camera (widen until the held edge is straight), as the real robot does; the blower
-stays in the middle facing forward (the paper's fixed blow).
+the paper's heuristic (the farthest of 100 random pairs of cloth pixels that the arms can
+reach); stretching uses only the front camera (widen until the held edge is straight), as the
+real robot does; the blower stays in the middle facing forward (the paper's fixed blow).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from PIL import Image, ImageDraw
 from tqdm import tqdm
 
-from shared.envs.cell import GRIPPER_LINE_Y
-from shared.envs.episode import NUM_BLOWS
-from shared.envs.sensing import heuristic_grasp_points, top_edge_sag
-from shared.envs.unfold import ARM_SPEED, BLOW_FRAMES, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH
-from shared.sim import scenes
-from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, named_asset, task_contact
+from shared.envs.config import NUM_BLOWS, EnvConfig
+from shared.envs.contract import Blow, Place
+from shared.options import Command, config_dict, nested, opt, quiet_flag
 from shared.sim.cloth import ClothSim
-from shared.sim.config import AirConfig, SimConfig
-from shared.sim.coverage import CoverageMeter
-from shared.sim.crumple import crumple
 from shared.sim.render import Cameras
-from shared.validation import check_range
+from shared.validation import ConfigError, check_range
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     """What the demo runs."""
 
-    asset: str = "xlarge-rect"
-    """One of ASSET_KINDS."""
-    seed: int = 0
+    env: EnvConfig = nested(EnvConfig, task="xlarge-rect")
+    seed: int = opt(0)
     """Seed of the cloth's size, fabric and colour and of its crumpling."""
-    out: str = "demo_out"
+    out: str = opt("demo_out")
     """Output folder."""
-    resolution: int = 40
-    """Particles along the cloth's longest edge."""
-    thrust_n: float | None = None
-    """Jet thrust in N (None: AirConfig's default)."""
-    gif: bool = True
+    gif: bool = opt(True)
     """Also write demo.gif."""
-    frame_every: int = 5
+    frame_every: int = opt(5)
     """Physics frames between written images (5 = 20 images per simulated second)."""
-    contact: str = CONTACT_AUTO
-    """The simulator's self-collision model (SimConfig.contact); ``"auto"``: the asset's
-    (``task_contact``), stored resolved."""
 
     def __post_init__(self) -> None:
-        if self.asset not in ASSET_KINDS:
-            raise ValueError(f"asset = {self.asset!r}: expected one of {list(ASSET_KINDS)}")
-        check_range("resolution", self.resolution, lo=16, hi=200)
+        check_range("seed", self.seed, lo=0)
         check_range("frame_every", self.frame_every, lo=1, hi=1000)
-        if self.thrust_n is not None:
-            check_range("thrust_n", self.thrust_n, lo=0.0, hi=1000.0)
-        object.__setattr__(self, "contact", task_contact(self.asset, self.contact))
 
 
 @dataclass
@@ -82,7 +64,7 @@ class DemoResult:
 
     def summary(self) -> dict[str, object]:
         return {
-            "asset": self.config.asset,
+            "task": self.config.env.task,
             "seed": self.config.seed,
             "out": self.out,
             "frames": self.frames,
@@ -139,101 +121,81 @@ class _Film:
 
 def run_demo(cfg: DemoConfig, progress: bool = True) -> DemoResult:
     """Run the demo (see the module docstring); returns the coverage after each phase."""
+    from shared.envs.unfold import UnfoldEnv
+    from shared.policies.heuristic import HeuristicPolicy
+
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    asset = named_asset(cfg.asset, cfg.seed, cfg.resolution)
-    air = AirConfig() if cfg.thrust_n is None else AirConfig(thrust_n=cfg.thrust_n)
-    sim = ClothSim([asset], SimConfig(contact=cfg.contact), air, seeds=[cfg.seed])
-    film = _Film(sim, out, cfg.frame_every, cfg.gif)
-    meter = CoverageMeter()
+    env = UnfoldEnv(cfg.env)
+    film: _Film | None = None
     result = DemoResult(config=cfg, out=str(out))
-    rng = np.random.default_rng(cfg.seed + 1)
-    steps = (
-        ["crumple", "grasp", "lift", "stretch", "lower"]
-        + [f"blow {k + 1}" for k in range(NUM_BLOWS)]
-        + ["place"]
-    )
-    bar = tqdm(steps, desc="demo", unit="phase", disable=not progress)
+    phases = ["crumpled", "grasped"] + [f"blow {k + 1}" for k in range(NUM_BLOWS)] + ["placed"]
+    bar = tqdm(phases, desc="demo", unit="phase", disable=not progress)
 
-    def mark(name: str) -> None:
-        cov = meter.coverage(sim.positions(0), sim.triangles(0), asset.flat_area)
+    def mark(name: str, cov: float) -> None:
         result.coverage[name] = cov
-        film.caption = f"{asset.name} seed {cfg.seed} | {name}: coverage {cov:.2f}"
+        film.caption = f"{cfg.env.task} seed {cfg.seed} | {name}: coverage {cov:.2f}"
         film.shoot()
         bar.set_postfix_str(f"{name} {cov:.2f}")
         bar.update(1)
 
     try:
-        crumple(sim, [cfg.seed])
-        mark("crumpled")
-        pts = heuristic_grasp_points(film.cams, sim, rng)
-        held = [sim.grasp(0, g, p, radius=0.03) for g, p in enumerate(pts or [])]
-        if pts is None or min(held, default=0) == 0:
-            raise RuntimeError("demo: the grasp missed the cloth")
-        mark("grasped")
-        # Lift both points straight up, then carry them onto the grippers' line.
-        up = {
-            g: sim.gripper_position(0, g) + (0, 0, LIFT_HEIGHT - sim.gripper_position(0, g)[2])
-            for g in range(2)
-        }
-        scenes.move_grippers(sim, 0, up, ARM_SPEED, film)
-        p0, p1 = sim.gripper_position(0, 0), sim.gripper_position(0, 1)
-        half = 0.5 * min(float(np.linalg.norm((p1 - p0)[:2])), MAX_WIDTH)
-        left, right = (0, 1) if p0[0] <= p1[0] else (1, 0)
-
-        def hold_at(half: float, y: float, z: float, speed: float) -> None:
-            """Both grippers to (+-half, y, z), symmetric about x = 0."""
-            scenes.move_grippers(sim, 0, {left: (-half, y, z), right: (half, y, z)}, speed, film)
-
-        hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, ARM_SPEED)
-        mark("lifted")
-        # Stretch with the front camera: widen 2 cm at a time until the top edge is straight.
-        while half < 0.5 * MAX_WIDTH and top_edge_sag(film.cams, sim) > 0.015:
-            half = min(half + 0.01, 0.5 * MAX_WIDTH)
-            hold_at(half, GRIPPER_LINE_Y, LIFT_HEIGHT, 0.2)
-        sim.step(20)
-        mark("stretched")
-        hold_at(half, GRIPPER_LINE_Y, HOLD_HEIGHT, ARM_SPEED)
-        mark("lowered")
-        scenes.aim_blower(sim, 0, x=0.0, yaw=0.0)
+        obs = env.reset(cfg.seed)
+        film = _Film(env.sim, out, cfg.frame_every, cfg.gif)
+        env.on_frame = film
+        mark("crumpled", obs.coverage)
+        d = HeuristicPolicy("dextairity-fixed").grasp(env, obs, np.random.default_rng(cfg.seed + 1))
+        if d is None:
+            raise ConfigError(f"demo: no grasp the arms can reach on seed {cfg.seed}; try another")
+        film.caption = f"{cfg.env.task} seed {cfg.seed} | grasp, lift, stretch"
+        res = env.step(d.action)
+        if not res.ok:
+            raise ConfigError(f"demo: the grasp was refused ({res.refused}); try another seed")
+        mark("grasped", res.coverage)
         for k in range(NUM_BLOWS):
-            for _ in range(BLOW_FRAMES):
-                sim.step()
-                film()
-            mark(f"blow {k + 1}")
-        sim.set_blower(0, on=False)
-        # Place: lower to 2 cm while moving 5 cm forward, release, settle.
-        hold_at(half, GRIPPER_LINE_Y + 0.05, 0.02, ARM_SPEED)
-        for g in range(2):
-            sim.release(0, g)
-        for _ in range(300):
-            sim.step()
-            film()
-            if sim.kinetic_speed(0) < 0.01:
-                break
-        mark("placed")
+            mark(f"blow {k + 1}", env.step(Blow(0.0, 0.0)).coverage)
+        mark("placed", env.step(Place()).coverage)
+        result.sim_seconds = float(env.sim.frame[0]) * env.sim.config.dt
+        flat_area, mass = env.asset.flat_area, env.asset.mass
     finally:
         bar.close()
+        env.close()
     result.frames = film.count
-    result.sim_seconds = float(sim.frame[0]) * sim.config.dt
     if cfg.gif and film.gif:
         film.gif[0].save(
             out / "demo.gif",
             save_all=True,
             append_images=film.gif[1:],
-            duration=int(1000 * cfg.frame_every * 2 * sim.config.dt),
+            duration=int(1000 * cfg.frame_every * 2 * 0.01),
             loop=0,
         )
     (out / "coverage.json").write_text(
         json.dumps(
             {
-                "config": asdict(cfg),
+                "config": config_dict(cfg),
                 "coverage": result.coverage,
-                "flat_area_m2": asset.flat_area,
-                "mass_kg": asset.mass,
+                "flat_area_m2": flat_area,
+                "mass_kg": mass,
                 "sim_seconds": result.sim_seconds,
             },
             indent=2,
         )
     )
     return result
+
+
+def main(cfg: DemoConfig, args) -> int:
+    result = run_demo(cfg, progress=not args.quiet)
+    print(json.dumps(result.summary(), indent=2))
+    return 0
+
+
+COMMAND = Command(
+    "demo",
+    "crumple a cloth, grasp it, blow it flat, place it; writes frames and coverage",
+    DemoConfig,
+    main,
+    description="Crumple a cloth, grasp two points, lift and stretch it, blow at it, place it; "
+    "write top-down PNG frames, a GIF and the coverage after each phase.",
+    extra=quiet_flag,
+)

@@ -18,94 +18,17 @@ recorded as. Every process of a run logs to the recording id ``run``, so a viewe
 
 from __future__ import annotations
 
-import os
 import queue
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import rerun as rr
 
 from shared.schema.messages import decode_episode_end, decode_metrics, decode_view
 from shared.viewing.rerun_log import APP, RunLogger, blueprint
+from shared.viewing.target import DEFAULT_VIEWER, RerunTarget, check_display, parse_target
 
-DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
-MODES = ("spawn", "connect", "save")
-
-
-@dataclass(frozen=True)
-class RerunTarget:
-    mode: str
-    """"spawn" (start a native viewer), "connect" (to a viewer or server) or "save"."""
-    arg: str = ""
-    """The address to connect to, or the .rrd file to save."""
-
-    def for_process(self, name: str) -> RerunTarget:
-        """The target a child process ``name`` of ``dextairity launch`` gets: the same viewer,
-        or its own file beside FILE (FILE.NAME.rrd)."""
-        if self.mode == "save":
-            p = Path(self.arg)
-            return RerunTarget("save", str(p.with_name(f"{p.stem}.{name}{p.suffix or '.rrd'}")))
-        return self
-
-    def argv(self) -> list[str]:
-        return ["--rerun", self.mode] + ([self.arg] if self.arg else [])
-
-    def attach(self, rec: rr.RecordingStream, bp) -> None:
-        if self.mode == "spawn":
-            check_display()
-            rec.spawn(default_blueprint=bp)
-        elif self.mode == "connect":
-            rec.connect_grpc(self.arg, default_blueprint=bp)
-        else:
-            Path(self.arg).parent.mkdir(parents=True, exist_ok=True)
-            rec.save(self.arg, default_blueprint=bp)
-
-
-def check_display(what: str = "--rerun spawn") -> None:
-    """A native viewer needs a screen: refuse ``what`` clearly where there is none."""
-    if os.name == "posix" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        instead = (
-            "use `--rerun save FILE.rrd` (open it elsewhere with `rerun FILE.rrd`), `--rerun "
-            "connect ADDR` to a viewer on another machine, or `dextairity view RUN --web` "
-            "afterwards"
-            if what.startswith("--rerun")
-            else "use --web (a web viewer on localhost; --screenshot PNG photographs it) or "
-            "--save FILE.rrd (open it elsewhere with `rerun FILE.rrd`)"
-        )
-        raise ValueError(
-            f"{what}: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no native "
-            f"viewer can open; {instead}"
-        )
-
-
-def parse_target(values: list[str] | None) -> RerunTarget | None:
-    """``--rerun`` values: [spawn] | [connect] | [connect, ADDR] | [save, FILE]; None: off."""
-    if not values:
-        return None
-    mode, rest = values[0], values[1:]
-    if mode not in MODES:
-        raise ValueError(f"--rerun = {values}: expected spawn, connect [ADDR] or save FILE")
-    if mode == "spawn" and rest:
-        raise ValueError(f"--rerun spawn takes no argument: got {rest}")
-    if mode == "connect":
-        if len(rest) > 1:
-            raise ValueError(f"--rerun connect takes one address: got {rest}")
-        addr = rest[0] if rest else DEFAULT_VIEWER
-        if not addr.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-            raise ValueError(
-                f"--rerun connect address = {addr!r}: expected a Rerun gRPC URL like "
-                f"{DEFAULT_VIEWER!r}"
-            )
-        return RerunTarget("connect", addr)
-    if mode == "save":
-        if len(rest) != 1:
-            raise ValueError(f"--rerun save takes one FILE.rrd: got {rest}")
-        if not rest[0].endswith(".rrd"):
-            raise ValueError(f"--rerun save file = {rest[0]!r}: expected a name ending in .rrd")
-        return RerunTarget("save", rest[0])
-    return RerunTarget("spawn")
+__all__ = ["DEFAULT_VIEWER", "LiveRerun", "RerunTarget", "check_display", "parse_target"]
 
 
 class LiveRerun:
@@ -182,8 +105,10 @@ class LiveRerun:
                     break
         self._thread.join(max(0.0, deadline - time.monotonic()))
         try:
-            self.rec.flush()
-        except Exception:  # a viewer that went away
+            # Bounded: rerun's flush waits forever for a viewer that is not there (seen with
+            # rerun-sdk 0.41: a connect target nobody listens on, after views were logged).
+            self.rec.flush(timeout_sec=max(0.5, deadline - time.monotonic()))
+        except Exception:  # a viewer that went away, or the wait ran out
             pass
         self.rec.disconnect()
 

@@ -30,7 +30,9 @@ import rerun as rr
 from tqdm import tqdm
 
 from shared.recording.episodes import read_episode, read_metrics
+from shared.runs import existing_run
 from shared.schema import dextairity_pb2 as pb
+from shared.validation import ConfigError
 from shared.viewing.live import check_display
 from shared.viewing.rerun_log import APP, RunLogger, blueprint
 
@@ -38,14 +40,9 @@ _EPISODE_ID = re.compile(r"^(?:([A-Za-z0-9_.\-]{1,64})/)?(\d+)$")
 
 
 def find_run(run: str, runs_root: str = "runs") -> Path:
-    """A run folder: ``run`` itself, or ``runs_root/run``."""
-    for p in (Path(run), Path(runs_root) / run):
-        if (p / "episodes").is_dir() or (p / "metrics.jsonl").exists() or (p / "learner").is_dir():
-            return p
-    raise FileNotFoundError(
-        f"run = {run!r}: no run folder at {run!r} or {str(Path(runs_root) / run)!r} (expected "
-        "episodes/, learner/ or metrics.jsonl inside)"
-    )
+    """A run's folder: ``runs_root/RUN`` for an id, or the path given (shared.runs); it must
+    hold a run (ConfigError naming where it looked otherwise)."""
+    return existing_run(run, runs_root).dir
 
 
 def episode_files(run_dir: Path) -> list[tuple[str, int, Path]]:
@@ -64,12 +61,12 @@ def select(files: list[tuple[str, int, Path]], ids: list[str] | None):
     for ident in ids:
         m = _EPISODE_ID.match(ident)
         if not m:
-            raise ValueError(f"--episode {ident!r}: expected SOURCE/N (e.g. actor-0/3) or N")
+            raise ConfigError(f"--episode {ident!r}: expected SOURCE/N (e.g. actor-0/3) or N")
         src, n = m.group(1), int(m.group(2))
         hits = [f for f in files if f[1] == n and (src is None or f[0] == src)]
         if not hits:
             have = ", ".join(f"{s}/{e}" for s, e, _ in files[:12]) or "none"
-            raise ValueError(f"--episode {ident!r}: no such episode in the run (have: {have})")
+            raise ConfigError(f"--episode {ident!r}: no such episode in the run (have: {have})")
         keep += [h for h in hits if h not in keep]
     return keep
 
@@ -219,7 +216,7 @@ def _serve(rrd, bind, web_port, grpc_port, screenshot, wait_s, serve_s) -> dict:
         while not _listening(web_port):
             if proc.poll() is not None or time.monotonic() > deadline:
                 err = proc.stderr.read()[-2000:] if proc.poll() is not None else ""
-                raise ValueError(
+                raise ConfigError(
                     f"the Rerun web viewer did not start on port {web_port} (is it in use? "
                     f"choose another with --web-port): {err.strip()}"
                 )

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from shared.envs.contract import Grasp, PickPlace
 from shared.envs.episode import Step
-from shared.envs.unfold import BLOW_PX, BLOW_RZ
 from shared.schema import dextairity_pb2 as pb
 from shared.schema.messages import encode_view
 
@@ -63,18 +63,21 @@ def encode_step(
     value_png = None
     if "values" in info:
         value_png, fields["value_lo"], fields["value_hi"] = quantised_png(info["values"])
+    a = d.action
     if step.kind == "blow":
-        px, rz = d.action
-        fields["blow_action"] = [px / BLOW_PX, rz / BLOW_RZ]
+        if step.blow_action is None:
+            raise ValueError("a blow step view needs its normalised action (Step.blow_action)")
+        fields["blow_action"] = [float(x) for x in step.blow_action]
         if "scores" in info:
             fields["scores"] = [float(x) for x in info["scores"]]
+    elif isinstance(a, PickPlace):
+        (u0, v0), (u1, v1) = a.pick, a.place
+        fields["pixel"] = [float(u0), float(v0)]
+        fields["angle"] = math.atan2(v1 - v0, u1 - u0)
     else:
-        fields["pixel"] = [float(x) for x in d.action[0]]
-        if step.kind == "pick":
-            (u0, v0), (u1, v1) = d.action
-            fields["angle"] = math.atan2(v1 - v0, u1 - u0)
-        else:
-            fields["angle"] = float(d.action[1])
+        g: Grasp = a  # a grasp or a fling: a pixel and an angle
+        fields["pixel"] = [float(x) for x in g.pixel]
+        fields["angle"] = float(g.angle)
     if step.points is not None:
         fields["points"] = [float(x) for x in np.asarray(step.points).ravel()]
     if step.blower is not None:

@@ -27,7 +27,7 @@ def test_demo_writes_frames_gif_and_coverage(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     res = run(
         "demo",
-        "--asset",
+        "--task",
         "normal-rect",
         "--seed",
         "2",
@@ -41,7 +41,7 @@ def test_demo_writes_frames_gif_and_coverage(tmp_path: Path) -> None:
     summary = json.loads(res.stdout)
     cov = summary["coverage"]
     assert list(cov)[0] == "crumpled" and list(cov)[-1] == "placed"
-    assert {"lifted", "stretched", "lowered", "blow 1", "blow 4"} <= set(cov)
+    assert list(cov) == ["crumpled", "grasped", "blow 1", "blow 2", "blow 3", "blow 4", "placed"]
     assert all(0.05 < v < 1.1 for v in cov.values())
     frames = sorted((out / "frames").glob("*.png"))
     assert len(frames) == summary["frames"] > 50
@@ -56,7 +56,7 @@ def test_demo_writes_frames_gif_and_coverage(tmp_path: Path) -> None:
 
 
 def test_demo_rejects_unknown_asset(tmp_path: Path) -> None:
-    res = run("demo", "--asset", "towel", "--out", str(tmp_path))
+    res = run("demo", "--task", "towel", "--out", str(tmp_path))
     assert res.returncode == 2 and "towel" in res.stderr
 
 
@@ -153,7 +153,7 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
         assert res.returncode == 0, res.stderr
         data = json.loads((out / "results.json").read_text())
         # Without --contact a rectangle runs with the particle model, and says so.
-        assert data["config"]["contact"] == (contact or "particle")
+        assert data["config"]["env"]["contact"] == (contact or "particle")
         starts[contact] = data["results"][0]["per_episode"][0]["coverage"][0]
     assert starts["triangle"] != starts["particle"]
     assert starts[None] == starts["particle"]

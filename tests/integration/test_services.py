@@ -14,16 +14,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.launch.launch import free_port
 from shared.recording.episodes import read_episode
 from shared.schema.messages import (
+    SCHEMA_VERSION,
     Headers,
     Sample,
     decode_episode_end,
     decode_transition,
+    encode_episode_end,
     encode_transition,
 )
 from shared.transport.outbox import TRANSITION, VIEW, Outbox
+from shared.transport.session import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -73,8 +75,8 @@ def test_two_actors_and_a_learner(tmp_path: Path) -> None:
                 ep,
                 "--id",
                 f"a{k}",
-                "--seed",
-                str(1000 * k),
+                "--slot",
+                str(k),
                 "--keep-sent",
                 *SMALL,
                 *NETS,
@@ -152,7 +154,7 @@ def test_bad_messages_are_rejected_counted_and_survived(tmp_path: Path) -> None:
     )
     _put(ep, key, b"\x08\x96\x01 not a transition")  # malformed
     wrong = bytearray(encode_transition(Headers("t2", "intruder").next(), good, 0, 0))
-    wrong[wrong.index(b"\x08\x01") + 1] = 9  # header.schema_version = 9
+    wrong[wrong.index(bytes([8, SCHEMA_VERSION])) + 1] = 9  # header.schema_version = 9
     _put(ep, key, bytes(wrong))
     _put(ep, key, b"\x00" * (5 << 20))  # oversize
     _put(ep, key, encode_transition(Headers("t2", "someone-else").next(), good, 0, 0))
@@ -370,3 +372,84 @@ def test_bench_transport_json() -> None:
     r = json.loads(res.stdout)
     assert r["lost"] == 0 and r["ours"]["received"] == r["ours"]["sent"] == 200
     assert r["ratio_vs_raw"] > 0 and r["weights_to_all_actors_s"] > 0
+
+
+def test_a_second_environment_joins_a_run_as_a_bridge(tmp_path: Path) -> None:
+    """A scripted cloth (recorded observations, no simulator) through the shared source loop
+    with role "bridge": the learner, unchanged, follows it, stores its episode and trains on
+    it; a source whose networks are another size is refused at the first weights."""
+    from shared.acting.source import SourceConfig, run_source
+    from shared.envs.cell import Cell
+    from shared.transport.follower import ArchitectureMismatch
+    from tests.support.scripted import ScriptedCloth, synthetic_frames
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "learner.log"
+    common = ["--run", "b1", "--runs-root", str(tmp_path)]
+    learner = start(
+        ["learner", *common, "--listen", ep, "--episodes", "1", "--min-replay", "1", *NETS], log
+    )
+    wait_for(lambda: "listening" in log.read_text(), 120, "the learner")
+    base = SourceConfig(run="b1", runs_root=str(tmp_path), connect=(ep,), source_id="bridge-0",
+                        episodes=1, max_steps=1, width=8, blocks=0)  # fmt: skip
+    with ScriptedCloth(synthetic_frames(), cell=Cell(), task="cloth-unfold") as cell:
+        stats = run_source(base, cell, role="bridge", log=lambda s: None)
+    assert learner.wait(300) == 0, log.read_text()[-3000:]
+    assert stats["episodes"] == 1 and stats["transitions"] == 5 and stats["unacked"] == 0
+    text = log.read_text()
+    assert "learner: bridge bridge-0 joined" in text
+    m = progress(log)
+    assert m["episodes"] == 1 and m["rejected"] == 0 and m["updates"]["blow"] > 0
+    (path,) = stored_files(tmp_path / "b1")
+    assert path.parent.name == "bridge-0"
+    got = read_episode(path)
+    assert got["end"].task == "cloth-unfold" and len(got["transitions"]) == 5
+    assert got["end"].seed == 0  # training slot 0, episode 0
+    # Networks of another size: refused with both sizes named, at the first weights.
+    log2 = tmp_path / "learner2.log"
+    learner = start(["learner", "--run", "b2", "--runs-root", str(tmp_path), "--listen", ep,
+                     "--episodes", "1", *NETS], log2)  # fmt: skip
+    wait_for(lambda: "listening" in log2.read_text(), 120, "the second learner")
+    wide = SourceConfig(run="b2", runs_root=str(tmp_path), connect=(ep,), source_id="b-9",
+                        episodes=1, max_steps=1)  # fmt: skip
+    try:
+        with ScriptedCloth(synthetic_frames(), task="cloth-unfold") as cell:
+            with pytest.raises(ArchitectureMismatch, match=r"width 8, blocks 0.*--width 8"):
+                run_source(wide, cell, role="bridge", log=lambda s: None)
+    finally:
+        learner.send_signal(signal.SIGTERM)
+        learner.wait(120)
+
+
+def test_a_restarted_learner_quarantines_an_unreadable_episode_file(tmp_path: Path) -> None:
+    """On --resume the learner stores again the episode files its checkpoint does not hold;
+    one it cannot read (cut by a crash while written) is moved aside, said and counted, never
+    deleted."""
+    from services.learner.service import LearnerService, LearnerServiceConfig
+    from shared.learning.learner import Learner, LearnerConfig
+    from shared.recording.episodes import EpisodeWriter
+
+    lc = LearnerConfig(width=8, blocks=0)
+    run = tmp_path / "q1"
+    Learner(lc).save(run / "checkpoint")
+    h = Headers("q1", "a0")
+    sample = Sample("blow", {"image": np.zeros((128, 128, 3), np.uint8),
+                             "a": np.zeros(2, np.float32), "target": np.float32(0.4)})  # fmt: skip
+    w = EpisodeWriter(run / "episodes", "a0", 2)
+    w.transition(encode_transition(h.next(), sample, 2, 0))
+    w.finish(decode_episode_end(encode_episode_end(
+        h.next(), episode=2, transitions=1, coverage=[0.3, 0.4], complete=True)))  # fmt: skip
+    cut = run / "episodes" / "a0" / "000003.mcap"
+    cut.write_bytes((run / "episodes" / "a0" / "000002.mcap").read_bytes()[:300])
+    said: list[str] = []
+    svc = LearnerService(
+        LearnerServiceConfig(run="q1", runs_root=str(tmp_path), resume=True, learner=lc),
+        log=said.append,
+    )
+    svc._rebuild_from_disk()
+    assert svc.learner.episodes == 1 and ("a0", 2) in svc.stored
+    assert not cut.exists()
+    kept = run / "quarantine" / "a0" / "000003.mcap"
+    assert kept.read_bytes() == (run / "episodes" / "a0" / "000002.mcap").read_bytes()[:300]
+    assert svc.counts["quarantined"] == 1 and svc.metrics()["quarantined"] == 1
+    assert any("unreadable" in s and str(kept) in s for s in said)

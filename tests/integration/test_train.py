@@ -15,25 +15,37 @@ import safetensors.torch
 import torch
 
 from services.learner.inprocess import TrainConfig, train_in_process
+from shared.envs.config import EnvConfig
+from shared.envs.contract import Blow, Fling, Grasp
+from shared.envs.episode import run_episode
+from shared.envs.unfold import UnfoldEnv
 from shared.learning.learner import Learner, LearnerConfig
 from shared.policies.learned import image_tensor
+from shared.seeds import VALIDATION
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+SMALL = EnvConfig(task="normal-rect", resolution=16)
+V0 = VALIDATION.start
 
 
 def _cfg(run: Path, episodes: int, stage: str = "both") -> TrainConfig:
     return TrainConfig(
-        method="dextairity",
-        stage=stage,
-        task="normal-rect",
+        learner=LearnerConfig(
+            stage=stage, min_replay=2, grasp_batch=2, blow_batch=4, width=8, blocks=0, seed=11
+        ),
+        env=SMALL,
         episodes=episodes,
         run=str(run),
-        seed=11,
-        resolution=16,
+        slot=3,
         max_steps=1,
         checkpoint_every=2,
-        learner=LearnerConfig(min_replay=2, grasp_batch=2, blow_batch=4, width=8, blocks=0),
     )
+
+
+def _episode(method: str, policy, max_steps: int = 1, **kw):
+    with UnfoldEnv(SMALL) as env:
+        return run_episode(env, method, policy, V0, max_steps, **kw)
 
 
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path: Path) -> None:
@@ -73,8 +85,8 @@ def run(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_train_then_eval_the_checkpoint_from_the_command_line(tmp_path: Path) -> None:
-    res = run("train", "--method", "dextairity", "--episodes", "1", "--run", str(tmp_path))
-    assert res.returncode == 2 and "--in-process" in res.stderr
+    res = run("train", "--method", "dextairity", "--episodes", "0", "--run", str(tmp_path))
+    assert res.returncode == 2 and "episodes = 0" in res.stderr
     run_dir = tmp_path / "run"
     res = run(
         "train",
@@ -140,13 +152,11 @@ def test_train_then_eval_the_checkpoint_from_the_command_line(tmp_path: Path) ->
 )
 def test_every_baseline_trains_its_network(tmp_path: Path, method: str, net: str) -> None:
     cfg = TrainConfig(
-        method=method,
-        task="normal-rect",
+        learner=LearnerConfig(method=method, min_replay=1, grasp_batch=2, width=8, blocks=0),
+        env=SMALL,
         episodes=1,
         run=str(tmp_path),
-        resolution=16,
         max_steps=2,
-        learner=LearnerConfig(min_replay=1, grasp_batch=2, width=8, blocks=0),
     )
     summary = train_in_process(cfg, progress=False)
     learner = Learner.load(tmp_path)
@@ -160,18 +170,15 @@ def test_every_baseline_trains_its_network(tmp_path: Path, method: str, net: str
 def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
     """--grasp-checkpoint: dextairity-fixed and flingbot-plus grasp with a grasp-stage run's
     network (greedy, the value map's best executable action) and keep their blow or fling."""
-    from shared.envs.episode import TEST_SEED0, run_episode
-    from shared.envs.unfold import UnfoldEnv
     from shared.learning.learner import load_grasp_policy
 
     cfg = replace(_cfg(tmp_path / "g", 1, stage="grasp"), max_steps=2)
     train_in_process(cfg, progress=False)
     run_dir = str(tmp_path / "g")
+    env = UnfoldEnv(SMALL)
     for method in ("dextairity-fixed", "flingbot-plus"):
         policy = load_grasp_policy(run_dir, method)
-        env = UnfoldEnv("normal-rect", seed=TEST_SEED0, resolution=16)
-        env.reset()
-        obs = env.observe()
+        obs = env.reset(V0)
         rng = np.random.default_rng(0)
         decide = policy.fling if method == "flingbot-plus" else policy.grasp
         d = decide(env, obs, rng)
@@ -185,11 +192,12 @@ def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
         angles = net.angles().numpy()
         better = np.argwhere((values > values[k, v, u]) & obs.mask[None])
         for kb, vb, ub in better:  # every better entry is one the cell would not execute
-            assert env.check_grasp((int(ub), int(vb)), float(angles[kb]), obs=obs)
-        assert policy.blow(env, obs, rng).action == (0.0, 0.0)  # the fixed blow is kept
-        res = run_episode(method, "normal-rect", TEST_SEED0, 16, 1, policy=policy)
+            assert env.check(Grasp((float(ub), float(vb)), float(angles[kb])))
+        assert policy.blow(env, obs, rng).action == Blow(0.0, 0.0)  # the fixed blow is kept
+        res = run_episode(env, method, policy, V0, 1)
         assert len(res.coverage) == 2 and not res.ended
         assert (len(res.blows) == 1) == (method == "dextairity-fixed")
+    env.close()
     out = tmp_path / "eval"
     res = run(
         "eval", "--method", "dextairity-fixed", "--method", "flingbot-plus", "--method",
@@ -199,7 +207,7 @@ def test_eval_grasps_with_a_trained_grasp_network(tmp_path: Path) -> None:
     )  # fmt: skip
     assert res.returncode == 0, res.stderr
     results = json.loads((out / "results.json").read_text())
-    assert results["config"]["grip"] == "point" and results["config"]["stop"] is True
+    assert results["config"]["env"]["grip"] == "point" and results["config"]["stop"] is True
     rows = {r["method"]: r for r in results["results"]}
     for r in rows.values():  # an episode that stopped is not counted as ended early
         stopped = [e for e in r["per_episode"] if e["stopped"]]
@@ -227,7 +235,6 @@ def test_a_stopping_policy_ends_the_episode_when_no_grasp_is_predicted_to_help(
     """stop=True: the episode ends before a grasp whose predicted coverage after the step is
     below the current coverage (the paper's policy stops by choosing a pivot off the cloth);
     the grasp's label is the coverage after the whole step (blows and place)."""
-    from shared.envs.episode import TEST_SEED0, run_episode
     from shared.policies.learned import LearnedPolicy
     from shared.policies.nets import GraspNet
 
@@ -237,10 +244,9 @@ def test_a_stopping_policy_ends_the_episode_when_no_grasp_is_predicted_to_help(
     for stop in (False, True):
         policy = LearnedPolicy("dextairity", {"grasp": net}, stage="grasp", stop=stop)
         seen: list[tuple] = []
-        res = run_episode(
-            "dextairity-fixed", "normal-rect", TEST_SEED0, 16, 2, policy=policy,
-            on_transition=lambda *t, seen=seen: seen.append(t),
-        )  # fmt: skip
+        res = _episode(
+            "dextairity-fixed", policy, 2, on_transition=lambda *t, seen=seen: seen.append(t)
+        )
         labels = [t[3] for t in seen if t[0] == "grasp"]
         if stop and value < res.coverage[0]:
             assert res.stopped and len(res.coverage) == 1 and not labels
@@ -260,7 +266,6 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     or replay; eval reads it as it reads the run (the same episodes), a new run starts from it
     (--init), and resuming it is refused with what to do instead."""
     from services.learner.service import LearnerService, LearnerServiceConfig
-    from shared.envs.episode import TEST_SEED0, run_episode
     from shared.learning.learner import load_grasp_policy
 
     run_dir = tmp_path / "g"
@@ -284,12 +289,8 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     )  # fmt: skip
     # Evaluation: the same greedy grasps and the same episode from the export as from the run.
     for method in ("dextairity-fixed", "flingbot-plus"):
-        a = run_episode(
-            method, "normal-rect", TEST_SEED0, 16, 1, policy=load_grasp_policy(run_dir, method)
-        )
-        b = run_episode(
-            method, "normal-rect", TEST_SEED0, 16, 1, policy=load_grasp_policy(out, method)
-        )
+        a = _episode(method, load_grasp_policy(run_dir, method))
+        b = _episode(method, load_grasp_policy(out, method))
         assert (a.coverage, a.blows, a.robot_s) == (b.coverage, b.blows, b.robot_s)
     # Not resumable: it says so and names --init.
     with pytest.raises(ValueError, match=r"holds networks only .* --init"):
@@ -298,20 +299,21 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     assert res.returncode == 2 and "already holds a checkpoint" in res.stderr
     # A new learner service starts from it: the weights it publishes are the export's.
     cfg = LearnerServiceConfig(
-        run="n", runs_root=str(tmp_path), init=str(out), learner=_cfg(run_dir, 1).learner_config()
+        run="n", runs_root=str(tmp_path), init=str(out), learner=_cfg(run_dir, 1).learner
     )
     svc = LearnerService(cfg, log=lambda s: None)
     version, blobs = svc.learner.weights()
     published = safetensors.torch.load(blobs["grasp"])
     assert version == 0 and all(torch.equal(published[k[6:]], v) for k, v in mine.items())
     assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2, "episodes_total": 2}
+    assert cfg.init == str(out)  # --init names the export's folder
     assert svc.schedule_episodes == 0
     ahead = LearnerService(replace(cfg, explore_from=700), log=lambda s: None)
     assert ahead.schedule_episodes == 700 and ahead.learner.extra["explore_from"] == 700
     with pytest.raises(ValueError, match="explore_from = 700 with resume"):
-        LearnerServiceConfig(run="n", explore_from=700, resume=True)
+        LearnerServiceConfig(run="n", runs_root=str(tmp_path), explore_from=700, resume=True)
     with pytest.raises(ValueError, match=r"init = .* with resume"):
-        LearnerServiceConfig(run="n", init=str(out), resume=True)
+        LearnerServiceConfig(run="n", runs_root=str(tmp_path), init=str(out), resume=True)
     # FlingBot+ starts from the dextairity grasp (the same network); FlingBot (its own) cannot.
     fp = LearnerService(
         replace(cfg, run="fp", learner=replace(cfg.learner, method="flingbot-plus")),
@@ -343,8 +345,6 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
     """weights/FOLDER: a grasp export (DextAIRity's with the fixed blow, FlingBot+'s with the
     fling) that loads for both methods that take a learned grasp, and whose values are
     coverages (an untrained net's are ~0)."""
-    from shared.envs.episode import TEST_SEED0
-    from shared.envs.unfold import UnfoldEnv
     from shared.learning.learner import GRASP_METHODS, load_grasp_policy
 
     path = Path(__file__).resolve().parents[2] / "weights" / folder
@@ -353,11 +353,13 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
     assert (state["config"]["method"], state["config"]["stage"]) == trained
     assert state["episodes"] >= 500 and state["updates"]["grasp"] >= 2 * state["episodes"]
     assert state["episodes_total"] >= state["episodes"]  # with the runs it continued
-    env = UnfoldEnv("large-rect", seed=TEST_SEED0, resolution=16)
-    obs = env.reset()
+    env = UnfoldEnv(EnvConfig(task="large-rect", resolution=16))
+    obs = env.reset(V0)
     for method in GRASP_METHODS:
         policy = load_grasp_policy(path, method)
         decide = policy.fling if method == "flingbot-plus" else policy.grasp
         d = decide(env, obs, np.random.default_rng(0))
         assert d.info["policy"] == "learned" and 0.3 <= d.info["predicted"] <= 1.1
-        assert env.check_grasp(*d.action[:2], obs=obs) == ""  # an executable grasp
+        assert isinstance(d.action, Fling if method == "flingbot-plus" else Grasp)
+        assert env.check(d.action) is None  # an executable grasp
+    env.close()

@@ -105,7 +105,7 @@ def test_view_selects_episodes_and_refuses_unknown_ones(trained: Path, tmp_path:
     assert res.returncode == 2 and "--episode 'actor-3/7': no such episode" in res.stderr
     assert "inprocess/0" in res.stderr  # what there is
     res = run("view", str(tmp_path / "nothing"), "--save", str(out))
-    assert res.returncode == 2 and "no run folder" in res.stderr
+    assert res.returncode == 2 and "no run at" in res.stderr
     res = run("view", str(trained), "--screenshot", "x.png")
     assert res.returncode == 2 and "--screenshot needs --web" in res.stderr
 

@@ -8,9 +8,10 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from shared.envs.contract import Observation
 from shared.envs.grasp import edge_coincident_grasp
-from shared.envs.sensing import heuristic_grasp_points
 from shared.envs.ur5 import MAX_REACH, UR5Kinematics, dh_forward
+from shared.policies.heuristic import heuristic_grasp_points
 from shared.sim.render import Cameras
 
 
@@ -66,7 +67,7 @@ def test_grasp_rejections() -> None:
 
 
 class _FlatCloth:
-    """What heuristic_grasp_points reads of a ClothSim: one flat cloth, 0.5 x 0.35 m."""
+    """One flat cloth, 0.5 x 0.35 m, as the top camera sees it (``obs``)."""
 
     def __init__(self) -> None:
         gx, gy = np.meshgrid(np.linspace(-0.3, 0.2, 11), np.linspace(-0.1, 0.25, 8))
@@ -77,19 +78,17 @@ class _FlatCloth:
                 k = j * 11 + i
                 tri += [(k, k + 1, k + 12), (k, k + 12, k + 11)]
         self.tri = np.array(tri, np.int64)
-        self.assets = [type("Asset", (), {"color": (200, 60, 60)})()]
 
-    def positions(self, c: int):
-        return self.x
-
-    def triangles(self, c: int):
-        return self.tri
+    def obs(self, cams: Cameras) -> Observation:
+        v = cams.top(self.x, self.tri, (200, 60, 60))
+        return Observation(v.rgb, v.depth, v.mask, 0.5)
 
 
 def test_heuristic_pair_is_the_farthest_sampled_pair_accepted() -> None:
     cams, sim = Cameras(), _FlatCloth()
+    obs = sim.obs(cams)
     tried: list = []
-    assert heuristic_grasp_points(cams, sim, np.random.default_rng(4), accept=tried.append) is None
+    assert heuristic_grasp_points(obs, cams, np.random.default_rng(4), accept=tried.append) is None
     assert len(tried) == 100
     # The sampled pairs, drawn as the heuristic draws them: tried farthest first.
     view = cams.top(sim.x, sim.tri, (200, 60, 60))
@@ -101,7 +100,7 @@ def test_heuristic_pair_is_the_farthest_sampled_pair_accepted() -> None:
         round(float(np.sum((p[:2] - q[:2]) ** 2)) / cams.top_pixel_size**2) for p, q in tried
     ]
     # Without a test it is the paper's pick, the farthest pair.
-    far = heuristic_grasp_points(cams, sim, np.random.default_rng(4))
+    far = heuristic_grasp_points(obs, cams, np.random.default_rng(4))
     k = int(np.argmax(d2))
     assert np.array_equal(far[0], tried[0][0]) and np.array_equal(far[1], tried[0][1])
     assert np.allclose(far[0][:2], cams.top_pixel_to_world([us[a[k]], vs[a[k]]]))
@@ -110,7 +109,7 @@ def test_heuristic_pair_is_the_farthest_sampled_pair_accepted() -> None:
     def left(pts) -> bool:
         return pts[0][0] < 0 and pts[1][0] < 0
 
-    got = heuristic_grasp_points(cams, sim, np.random.default_rng(4), accept=left)
+    got = heuristic_grasp_points(obs, cams, np.random.default_rng(4), accept=left)
     ok = [p for p in tried if left(p)]
     assert ok and not left(tried[0])
     assert np.array_equal(got[0], ok[0][0]) and np.array_equal(got[1], ok[0][1])

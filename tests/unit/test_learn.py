@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from shared.envs.unfold import Observation, UnfoldEnv
+from shared.envs.cell import Cell
+from shared.envs.contract import Grasp, Observation
 from shared.learning.learner import Learner, LearnerConfig, load_weights, predict
 from shared.learning.replay import Replay
 from shared.learning.schedule import BLOW_HORIZON, GRASP_HORIZON, epsilon
@@ -17,6 +18,7 @@ from shared.policies.learned import decode_grasp, make_nets
 from shared.policies.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
 from shared.schema.messages import Sample
 from shared.sim.render import Cameras
+from tests.support.scripted import ScriptedCloth
 
 
 # ------------------------------------------------------------------------------ networks
@@ -68,10 +70,18 @@ def _rect_obs(cams: Cameras, x0: float, x1: float, y0: float, y1: float) -> Obse
     return Observation(np.zeros((r, r, 3), np.uint8), depth, mask, 0.0)
 
 
+def _seeing(obs: Observation, cell: Cell) -> ScriptedCloth:
+    """A cell whose top camera sees ``obs`` (its checks read it, as the simulated cell's do)."""
+    env = ScriptedCloth([obs], cell=cell)
+    env.reset(0)
+    return env
+
+
 def test_decoding_skips_off_cloth_and_unreachable_candidates() -> None:
-    env = UnfoldEnv("normal-rect", 0)  # its cameras and cell; the observations are made here
-    cams = env.cams
+    cell = Cell()
+    cams = ScriptedCloth([]).cams
     obs = _rect_obs(cams, -0.3, 0.3, -0.2, 0.1)
+    env = _seeing(obs, cell)
     angles = np.arange(8) * math.pi / 8
     values = np.zeros((8, 256, 256), np.float32)
     off = cams.world_to_top_pixel([0.0, 0.4]).astype(int)  # off the cloth: masked
@@ -82,7 +92,7 @@ def test_decoding_skips_off_cloth_and_unreachable_candidates() -> None:
     d = decode_grasp(values, obs, env, angles)
     assert d is not None
     assert d.record == {"k": 4, "u": int(on[0]), "v": int(on[1])}
-    assert d.action == ((float(on[0]), float(on[1])), float(angles[4]))
+    assert d.action == Grasp((float(on[0]), float(on[1])), float(angles[4]))
     # A strip along x: the best candidate grasps across it at x = 0.45 m, where both points
     # are beyond the left arm; the next one grasps along it and is reachable.
     strip = _rect_obs(cams, -0.3, 0.5, -0.1, 0.1)
@@ -91,12 +101,13 @@ def test_decoding_skips_off_cloth_and_unreachable_candidates() -> None:
     along = cams.world_to_top_pixel([0.0, 0.0]).astype(int)
     values[4, across[1], across[0]] = 5.0
     values[0, along[1], along[0]] = 1.0
-    assert env.cell.check_grasp(np.array([0.45, -0.1, 0.01]), np.array([0.45, 0.1, 0.01]))
-    d = decode_grasp(values, strip, env, angles)
+    assert cell.check_grasp(np.array([0.45, -0.1, 0.01]), np.array([0.45, 0.1, 0.01]))
+    d = decode_grasp(values, strip, _seeing(strip, cell), angles)
     assert d is not None and d.record == {"k": 0, "u": int(along[0]), "v": int(along[1])}
     # Nothing on the cloth at all: no decision.
     empty = Observation(strip.rgb, strip.depth, np.zeros_like(strip.mask), 0.0)
-    assert decode_grasp(values, empty, env, angles) is None
+    assert decode_grasp(values, empty, _seeing(empty, cell), angles) is None
+    cell.close()
 
 
 # ------------------------------------------------------------------------------ replay

@@ -23,6 +23,7 @@ from shared.schema.messages import (
     encode_metrics,
     encode_transition,
     encode_weights,
+    weights_arch,
 )
 
 
@@ -95,7 +96,7 @@ def _transition(**overrides) -> bytes:
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [
-        ({"header.schema_version": 2}, r"schema_version = 2: this program speaks schema version 1"),
+        ({"header.schema_version": 1}, r"schema_version = 1: this program speaks schema version 2"),
         ({"header.source_id": "x y"}, r"header.source_id = 'x y'"),
         ({"net": "kick"}, r"net = 'kick': expected one of"),
         ({"k": 8}, r"k = 8: expected < 8 for net 'grasp'"),
@@ -143,12 +144,23 @@ def test_small_messages_round_trip() -> None:
     assert end.header.seq == 0 and end.complete
     ack = decode_ack(encode_ack(Headers("r", "learner").next(), "actor-2", 9))
     assert (ack.actor_id, ack.episode) == ("actor-2", 9)
+    arch = {"width": 32, "blocks": 2, "images": {"grasp": 256, "blow": 128}}
     w = decode_weights(
-        encode_weights(h.next(), 12, {"grasp": b"abc", "blow": b"de"}, "dextairity", "both")
+        encode_weights(
+            h.next(), 12, {"grasp": b"abc", "blow": b"de"}, "dextairity", "both", 3, arch
+        )
     )
     assert w.version == 12 and dict(w.nets) == {"grasp": b"abc", "blow": b"de"}
+    assert weights_arch(w) == arch and w.episodes == 3
     with pytest.raises(ValueError, match=r"weights nets = \['kick'\]"):
-        decode_weights(encode_weights(h.next(), 1, {"kick": b""}, "dextairity", "both"))
+        decode_weights(encode_weights(h.next(), 1, {"kick": b""}, "dextairity", "both", 0, arch))
+    with pytest.raises(ValueError, match="weights arch is missing"):
+        decode_weights(encode_weights(h.next(), 1, {"grasp": b""}, "dextairity", "both"))
+    small = {"width": 8, "blocks": 0, "images": {"grasp": 256}}
+    with pytest.raises(ValueError, match=r"arch.images has no size for \['blow'\]"):
+        decode_weights(
+            encode_weights(h.next(), 1, {"grasp": b"", "blow": b""}, "d", "both", 0, small)
+        )
     m = decode_metrics(
         encode_metrics(h.next(), episodes=3, replay_sizes={"blow": 60}, losses={"blow": 0.1})
     )

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from shared.envs.contract import Blow, Grasp, Observation
 from shared.envs.episode import Decision, Step
-from shared.envs.unfold import BLOW_PX, BLOW_RZ, Observation
+from shared.envs.unfold import BLOW_PX, BLOW_RZ
 from shared.recording.episodes import EpisodeWriter, MetricsLog, read_episode, read_metrics
 from shared.schema import dextairity_pb2 as pb
 from shared.schema.messages import (
@@ -44,7 +45,7 @@ def _grasp_step(values: np.ndarray | None) -> Step:
     info = None
     if values is not None:
         info = {"policy": "learned", "values": values, "predicted": float(values[30, 20])}
-    d = Decision(((20.0, 30.0), math.radians(30)), {"k": 1, "u": 20, "v": 30}, info)
+    d = Decision(Grasp((20.0, 30.0), math.radians(30)), {"k": 1, "u": 20, "v": 30}, info)
     pts = np.array([[20.0, 30.0], [45.0, 44.0]])
     return Step("grasp", 2, -1, _obs(), d, 0.71, points=pts)
 
@@ -58,9 +59,12 @@ def _blow_step(b: int, learned: bool = True) -> Step:
     info = {"policy": "learned", "candidates": cand, "scores": scores, "predicted": 0.6}
     if not learned:
         a, info = cand[0], {"policy": "explore"}
-    d = Decision((float(a[0]) * BLOW_PX, float(a[1]) * BLOW_RZ), {"a": a}, info)
+    d = Decision(Blow(float(a[0]) * BLOW_PX, float(a[1]) * BLOW_RZ), {"a": a}, info)
     blower = np.array([[32.0, 60.0], [30.0, 40.0]])
-    return Step("blow", 2, b, _obs(b, 0.5 + 0.05 * b), d, 0.55 + 0.05 * b, blower=blower)
+    return Step(
+        "blow", 2, b, _obs(b, 0.5 + 0.05 * b), d, 0.55 + 0.05 * b, blower=blower,
+        blow_action=(float(a[0]), float(a[1])),
+    )  # fmt: skip
 
 
 def _values() -> np.ndarray:
@@ -309,12 +313,15 @@ def test_live_save_writes_a_recording(tmp_path: Path) -> None:
 
 
 def test_actor_envs_get_a_rerun_file_each() -> None:
-    from services.cli.main import _actor_children, build_parser
+    from services.actor.service import COMMAND, child_argv
+    from shared.options import from_args
 
-    argv = ["actor", "--run", "r", "--envs", "2", "--id", "a", "--rerun", "save", "x/live.rrd"]
-    args = build_parser().parse_args(argv)
-    args.argv = argv
-    children = _actor_children(args)
+    argv = ["--run", "r", "--envs", "2", "--id", "a", "--rerun", "save", "x/live.rrd"]
+    cfg = from_args(COMMAND.config, COMMAND.parser().parse_args(argv))
+    children = [child_argv(argv, cfg, k) for k in range(2)]
+    slots = [c[c.index("--slot") + 1] for c in children]
+    assert slots == ["0", "1000"]  # shared.seeds.env_slot: each child its own seed range
+    assert [c[c.index("--id") + 1] for c in children] == ["a-0", "a-1"]
     tails = [c[c.index("--rerun") :] for c in children]
     assert tails == [["--rerun", "save", "x/live.a-0.rrd"], ["--rerun", "save", "x/live.a-1.rrd"]]
     assert all(c.count("--rerun") == 1 for c in children)

@@ -1,0 +1,45 @@
+"""``dextairity curves RUN``: a run's training curves as a PNG (shared.viewing.curves)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+from shared.options import Command, opt
+from shared.runs import DEFAULT_ROOT
+
+
+@dataclass(frozen=True)
+class CurvesConfig:
+    run: str = opt(positional=True)
+    """The run: an id (RUNS_ROOT/RUN) or a run folder."""
+    out: str | None = opt(None, metavar="FILE.png")
+    """Where to write the plot (default RUN/curves.png)."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    """Where run ids live."""
+
+
+def main(cfg: CurvesConfig, args) -> int:
+    from shared.runs import existing_run
+    from shared.viewing.curves import write_curves
+
+    r = write_curves(existing_run(cfg.run, cfg.runs_root).dir, cfg.out)
+    for why in r["skipped"]:
+        print(f"curves: skipped {why}", file=sys.stderr)
+    w = r["window"]
+    print(
+        f"{r['run']}: {r['episodes']} episodes; mean final coverage {r['first_final_mean']:.3f} "
+        f"over the first {w}, {r['last_final_mean']:.3f} over the last {w}; wrote {r['out']}"
+    )
+    return 0
+
+
+COMMAND = Command(
+    "curves",
+    "plot a run's training curves to a PNG",
+    CurvesConfig,
+    main,
+    description="Plot a run's final coverage per stored episode (with its running mean) and "
+    "each network's loss, from its MCAP files, to RUN/curves.png (or --out); print the mean "
+    "final coverage over its first and last 64 episodes.",
+)

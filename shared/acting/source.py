@@ -1,0 +1,218 @@
+"""The loop every episode source runs (a sim actor, the robot bridge): follow the learner's
+weights, run episodes on its environment, send every labelled transition.
+
+Usage::
+
+    stats = run_source(SourceConfig(run="r1", source_id="actor-0", slot=0), env, log=print)
+
+Three parts, the way Acme splits an actor: a ``WeightsFollower`` (the newest weights of the
+run's method and stage, refused when their architecture differs), an ``EpisodeSender``
+(outbox on disk, reliable puts, acks and resends) and the environment loop
+(``shared.envs.episode.run_episode`` with a ``LearnedPolicy`` at the learner's exploration
+rates). A source announces itself with a liveliness token of its ``role`` ("actor" or
+"bridge"); the learner tells sources apart by their id and role only. It never waits for
+weights: it starts from fresh networks (eps = 1 explores at first anyway) or the learner's
+latest (asked once), and loads every newer version between episodes. SIGTERM/SIGINT leave the
+running episode at once; it is reported incomplete at the next start.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from shared.envs.config import MAX_STEPS
+from shared.envs.contract import Environment
+from shared.envs.episode import run_episode
+from shared.learning.schedule import exploration
+from shared.options import opt
+from shared.policies.learned import LEARNED_METHODS, STAGES, LearnedPolicy, arch_of, make_nets
+from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH
+from shared.runs import DEFAULT_ROOT, resolve_run
+from shared.schema import keys
+from shared.schema.messages import Headers, encode_episode_end, encode_transition
+from shared.seeds import MAX_SLOTS, training_seed
+from shared.transport.follower import WeightsFollower
+from shared.transport.outbox import END, TRANSITION, VIEW
+from shared.transport.sender import EpisodeSender
+from shared.transport.session import DEFAULT_ENDPOINT, open_session
+from shared.validation import check_choice, check_id, check_range
+from shared.viewing.target import RerunTarget, parse_target
+
+ROLES = ("actor", "bridge")
+"""What a source is: a sim actor or the robot bridge."""
+
+
+class _Stopped(Exception):
+    """Raised by SIGTERM/SIGINT to leave the running episode at once."""
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    run: str = opt("run")
+    """The run: an id (its folder is RUNS_ROOT/RUN) or a path to its folder."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    """Where run ids live."""
+    connect: tuple[str, ...] = opt((DEFAULT_ENDPOINT,))
+    """Zenoh endpoints to connect to: the learner (one host) or a router."""
+    mode: str = opt("peer", choices=("peer", "client"))
+    """Zenoh mode: peer (one host) or client (through a router)."""
+    source_id: str = opt("actor-0", flag="--id")
+    """This source's id: names its outbox, its keys and its tab in the viewer."""
+    slot: int = opt(0)
+    """Its training seed range: episode e uses cloth seed shared.seeds.training_seed(slot, e);
+    every source of a run needs its own slot."""
+    method: str = opt("dextairity", choices=LEARNED_METHODS)
+    """The method whose networks the learner trains."""
+    stage: str = opt("both", choices=STAGES)
+    """dextairity: grasp (with the fixed blow), blow (with the heuristic grasp) or both."""
+    episodes: int | None = opt(None)
+    """Stop after this many episodes (none: until stopped)."""
+    max_steps: int = opt(MAX_STEPS)
+    """Interaction steps per episode."""
+    width: int = opt(DEFAULT_WIDTH)
+    """Channels of the grasp (fling, pick) networks' FCN: must match the learner's."""
+    blocks: int = opt(DEFAULT_BLOCKS)
+    """Dilated residual blocks of that FCN: must match the learner's."""
+    keep_sent: bool = opt(False)
+    """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
+    rerun: RerunTarget | None = opt(None, nargs="+", parse=parse_target, metavar="MODE")
+    """Stream this source's views to Rerun: spawn (a native viewer), connect [ADDR] (default
+    rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
+
+    def __post_init__(self) -> None:
+        resolve_run(self.run, self.runs_root)
+        check_id("source id", self.source_id)
+        check_range("slot", self.slot, lo=0, hi=MAX_SLOTS - 1)
+        from shared.policies.learned import check_stage
+
+        check_stage(self.method, self.stage)
+        check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        if self.episodes is not None:
+            check_range("episodes", self.episodes, lo=1)
+
+    @property
+    def run_id(self) -> str:
+        return resolve_run(self.run, self.runs_root).id
+
+
+def run_source(
+    cfg: SourceConfig,
+    env: Environment,
+    role: str = "actor",
+    log: Callable[[str], None] = print,
+    between_episodes: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Run episodes on ``env`` until ``cfg.episodes`` or a stop signal (see the module
+    docstring); the counts. ``between_episodes(e)`` runs before episode e (the bridge asks its
+    operator to reset the cloth there)."""
+    import numba
+    import torch
+
+    check_choice("role", role, ROLES)
+    numba.set_num_threads(1)
+    torch.set_num_threads(1)
+    run = resolve_run(cfg.run, cfg.runs_root)
+    stop = threading.Event()
+
+    def on_signal(*_: Any) -> None:
+        stop.set()
+        raise _Stopped
+
+    before = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    hdr = Headers(run.id, cfg.source_id)
+    session = open_session(mode=cfg.mode, connect=list(cfg.connect))
+    nets = make_nets(cfg.method, cfg.width, cfg.blocks)
+    sender = EpisodeSender(
+        session, run.id, cfg.source_id, run.dir / "actors" / cfg.source_id, cfg.keep_sent, log
+    )
+    follower = WeightsFollower(
+        session, run.id, cfg.method, cfg.stage, arch_of(nets, cfg.width, cfg.blocks), log
+    )
+    token = session.liveliness().declare_token(keys.alive(run.id, role, cfg.source_id))
+    live = None
+    if cfg.rerun:
+        from shared.viewing.live import LiveRerun
+
+        live = LiveRerun(cfg.rerun, run.id, [cfg.source_id], log=log)
+    stats = {"episodes": 0, "transitions": 0}
+    log(
+        f"{cfg.source_id}: {role}, {cfg.method}/{cfg.stage} on {env.task}, training seeds of "
+        f"slot {cfg.slot}"
+    )
+    try:
+        follower.ask_latest(timeout=1.0)
+        sender.report_abandoned(hdr)
+        # Routes form in a moment: wait (at most 5 s) to see the learner, so that the first
+        # transitions are not put before anyone can receive them (they would wait for a resend).
+        sender.learner_seen.wait(5.0)
+        sender.resend_all()
+        while not stop.is_set() and (cfg.episodes is None or stats["episodes"] < cfg.episodes):
+            sender.pump()
+            version = follower.load_into(nets)
+            policy = LearnedPolicy(cfg.method, nets, cfg.stage, exploration(follower.episodes))
+            e = sender.begin()
+            if between_episodes is not None:
+                between_episodes(e)
+            n = _episode(cfg, env, policy, sender, hdr, e, max(version, 0), live, stats)
+            log(
+                f"{cfg.source_id}: episode {e} seed {n['seed']} coverage {n['start']:.2f} -> "
+                f"{n['final']:.2f}, {n['transitions']} transitions, weights v{version}"
+            )
+        sender.drain(5.0, stop)  # a moment for the last acks (the rest stays on disk)
+    except _Stopped:
+        log(f"{cfg.source_id}: stopped; an episode in progress is reported incomplete next time")
+    finally:
+        for sig in before:  # a second signal must not cut the clean-up short
+            signal.signal(sig, signal.SIG_IGN)
+        token.undeclare()
+        follower.close()
+        sender.close()
+        session.close()
+        if live:
+            live.close()
+            stats["rerun_dropped"] = live.dropped
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
+    stats |= sender.stats
+    stats["unacked"] = sender.pending()
+    return stats
+
+
+def _episode(cfg, env, policy, sender, hdr, e, version, live, stats) -> dict[str, Any]:
+    """One episode, every transition and view sent as it is made, then its end."""
+    from shared.viewing.views import encode_step
+
+    step, views = [0], [0]
+
+    def emit(kind, obs, decision, target) -> None:
+        for s in policy.samples(kind, obs, decision, target):
+            sender.send(e, TRANSITION, encode_transition(hdr.next(), s, e, step[0], version))
+            step[0] += 1
+
+    def show(st) -> None:
+        payload = encode_step(hdr.next(), st, e, views[0], version)
+        sender.send(e, VIEW, payload)
+        views[0] += 1
+        if live:
+            live.view(cfg.source_id, payload)
+
+    seed = training_seed(cfg.slot, e)
+    res = run_episode(env, cfg.method, policy, seed, cfg.max_steps, emit, show)
+    end = encode_episode_end(
+        hdr.next(),
+        episode=e,
+        transitions=step[0],
+        views=views[0],
+        complete=True,
+        **res.end_fields(),
+    )
+    sender.send(e, END, end)
+    if live:
+        live.episode(cfg.source_id, end, version=version)
+    stats["episodes"] += 1
+    stats["transitions"] += step[0]
+    return {"seed": seed, "start": res.coverage[0], "final": res.final, "transitions": step[0]}
