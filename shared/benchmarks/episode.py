@@ -55,7 +55,7 @@ def _one(task: str, contact: str) -> dict[str, object]:
     stats = pstats.Stats(prof)
     split = {"physics": 0.0, "rendering": 0.0, "kinematics": 0.0}
     for (file, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.stats.items():
-        if func == "step" and file.endswith("cloth.py"):
+        if func == "_run" and file.endswith("cloth.py"):
             split["physics"] += ct
         elif func in ("top", "front", "table") and file.endswith("render.py"):
             split["rendering"] += ct

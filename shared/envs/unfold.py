@@ -92,6 +92,8 @@ FLING_END_Y = -0.5
 few cm after the grippers stop, stays in the top camera's view (|y| <= 0.55 m)."""
 PICK_SPEED = 0.3
 """Quasi-static pick-and-place tool speed, m/s."""
+SETTLED = 0.01
+"""A released cloth is at rest when its fastest particle is slower than this, m/s."""
 MESH_CHECK = CoverageConfig(cell=0.002)
 """The grid of ``mesh_coverage``, the check of the image-based coverage."""
 
@@ -439,9 +441,14 @@ class UnfoldEnv(Environment):
         return {"points": (p_from, p_to)}
 
     def _settle(self, max_frames: int = 300) -> None:
+        """Let the released cloth come to rest: until its fastest particle is slower than
+        SETTLED m/s, at most ``max_frames``."""
+        if self.on_frame is None:
+            self.sim.settle(max_frames, SETTLED)
+            return
         for _ in range(max_frames):
             self._frames(1)
-            if self.sim.kinetic_speed(0) < 0.01:
+            if self.sim.kinetic_speed(0) < SETTLED:
                 break
 
     def _blow(self, action: Blow) -> dict:

@@ -39,7 +39,7 @@ class SimulationDiverged(RuntimeError):
     """The solver produced non-finite or runaway positions: the state is unusable."""
 
 
-MAX_EXTENT = 10.0
+MAX_EXTENT = K.MAX_EXTENT
 """A particle this far (m) from the cell's origin has been flung out by a divergence."""
 
 
@@ -168,6 +168,8 @@ class ClothSim:
         self._pin_off = np.zeros_like(self.x)
         self._grip_from = np.zeros((nc, MAX_GRIPPERS, 3))
         self._grip_to = np.zeros((nc, MAX_GRIPPERS, 3))
+        self._grip_start = np.zeros((nc, MAX_GRIPPERS, 3))
+        self._grip_goal = np.zeros((nc, MAX_GRIPPERS, 3))
         self.spacing = np.array([a.mesh.spacing for a in self.assets])
         if cfg.contact == "triangle":
             # Keep the collision distance below half the spacing: neighbouring triangles of one
@@ -185,6 +187,7 @@ class ClothSim:
         self.active = np.ones(nc, np.bool_)
         self.stats = np.zeros((nc, K.NUM_ST), np.int64)
         self._overflow_seen = np.zeros(nc, np.int64)
+        self._status = np.zeros(nc, np.int64)
 
         air = self.air
         acap = air.capacity(cfg.dt)
@@ -227,6 +230,18 @@ class ClothSim:
         self._ip[K.IP_SELF_COLLISION] = CONTACT_MODELS[cfg.contact] if cfg.self_collision else 0
         self._ip[K.IP_AIR_EMIT] = air.particles_per_step
         self._ip[K.IP_AIR_BOUNCES] = air.max_bounces
+        self._state = K.State(
+            self.active, self.x, self.v, self._xp, self._x_build, self.w, self.f_ext,
+            self.f_air, self._f_drag, self._ci, self._cj, self._crest, self._calpha,
+            self.k_range, self.tri, self.t_range, self.p_range, self._excl_off, self._excl,
+            self._pexcl_off, self._pexcl, self.pin_g, self._pin_off, self._grip_from,
+            self._grip_to, self._grip_start, self._grip_goal, self.thickness, self.spacing,
+            self._pair_p, self._pair_t, self._pair_side, self._n_pairs, self._rebuild,
+            self._fp, self._ip, self._air_x, self._air_v, self._air_life, self._air_head,
+            self.blower_on, self._nozzle, self._nozzle_target, self._seed, self.frame,
+            self.stats, self._status, self._overflow_seen,
+        )  # fmt: skip
+        """The arrays the kernels step (views of the attributes above: never rebind them)."""
 
     def _flat_layout(
         self, rest: npt.NDArray[np.float64], spacing: float
@@ -289,6 +304,7 @@ class ClothSim:
         self.x[sl] = x
         self.v[sl] = vel
         self._rebuild[c] = True
+        self._status[c] = K.OK  # a valid state again, whatever the last one was
         self.revision += 1
 
     def relax(self, c: int, frames: int = 10) -> None:
@@ -478,88 +494,62 @@ class ClothSim:
 
     # ---------------------------------------------------------------- stepping
     def step(self, frames: int = 1) -> None:
-        """Advance every active cloth by ``frames`` frames of SimConfig.dt."""
-        for _ in range(int(frames)):
-            K.step_batch(
-                self.active,
-                self.x,
-                self.v,
-                self._xp,
-                self._x_build,
-                self.w,
-                self.f_ext,
-                self.f_air,
-                self._f_drag,
-                self._ci,
-                self._cj,
-                self._crest,
-                self._calpha,
-                self.k_range,
-                self.tri,
-                self.t_range,
-                self.p_range,
-                self._excl_off,
-                self._excl,
-                self._pexcl_off,
-                self._pexcl,
-                self.pin_g,
-                self._pin_off,
-                self._grip_from,
-                self._grip_to,
-                self.thickness,
-                self.spacing,
-                self._pair_p,
-                self._pair_t,
-                self._pair_side,
-                self._n_pairs,
-                self._rebuild,
-                self._fp,
-                self._ip,
-                self._air_x,
-                self._air_v,
-                self._air_life,
-                self._air_head,
-                self.blower_on,
-                self._nozzle,
-                self._nozzle_target,
-                self._seed,
-                self.frame,
-                self.stats,
-            )
-            self._grip_from[self.active] = self._grip_to[self.active]
-            self.revision += 1
-            self._check_diverged()
+        """Advance every active cloth by ``frames`` frames of SimConfig.dt (one compiled call:
+        the grippers stay where ``move_gripper`` put them)."""
+        self._run(int(frames), False, 0.0)
+
+    def move_grippers_linear(self, c: int, targets: dict[int, npt.ArrayLike], frames: int) -> None:
+        """Move grippers of cloth c in straight lines to ``targets`` ({gripper: xyz}) over
+        ``frames`` frames (frame f's target: start + f / frames x (target - start)); the other
+        grippers stay. Steps every active cloth (one compiled call)."""
+        self._cloth(c)
+        check_range("frames", frames, lo=1)
+        self._grip_start[:] = self._grip_from
+        self._grip_goal[:] = self._grip_from
+        for g, t in targets.items():
+            g = self._gripper(g)
+            p = np.asarray(t, np.float64)
+            check_shape("target", p, (3,))
+            check_finite("target", p)
+            self._grip_goal[c, g] = p
+        self._run(int(frames), True, 0.0)
+
+    def settle(self, max_frames: int, speed: float) -> int:
+        """Step until every active cloth's fastest particle is slower than ``speed`` m/s, at
+        most ``max_frames`` frames (each cloth stops on its own); the frames cloth 0 ran."""
+        check_range("speed", speed, lo=0.0, lo_open=True)
+        self._run(int(max_frames), False, float(speed))
+        return int(self.stats[0, K.ST_FRAMES])
+
+    def _run(self, frames: int, moving: bool, stop_speed: float) -> None:
+        if frames <= 0:
+            return
+        K.step_batch(self._state, frames, moving, stop_speed)
+        self.revision += 1
+        self._check_diverged()
 
     def _check_diverged(self) -> None:
-        """Raise SimulationDiverged as soon as a frame leaves a cloth non-finite or flung
-        out (so no observation, coverage or label is ever computed from such a state)."""
-        ov = self.stats[:, K.ST_OVERFLOW].copy()
-        overflow = ov > self._overflow_seen
-        self._overflow_seen[:] = ov  # (a caller may zero the stats)
-        bad = ~np.isfinite(self.x).all(axis=1) | (np.abs(self.x).max(axis=1) > MAX_EXTENT)
-        if overflow.any():
-            # Contacts beyond the pair list's capacity are dropped: only a cloth in runaway
-            # motion packs that many layers that close (the step before NaN, in practice).
-            c = int(np.argmax(overflow))
-            if self.active[c]:
-                self.active[c] = False
+        """Raise SimulationDiverged for a cloth the last step stopped (its pair list
+        overflowed, or a particle went non-finite or flung out), and freeze it: no
+        observation, coverage or label is ever computed from such a state."""
+        for c in np.nonzero(self._status)[0]:
+            c = int(c)
+            if not self.active[c]:
+                continue
+            self.active[c] = False
+            if self._status[c] == K.OVERFLOWED:
                 raise SimulationDiverged(
                     f"cloth {c} diverged at frame {int(self.frame[c])}: its self-collision "
                     f"pairs overflowed the list ({self._pair_p.shape[1]} = "
                     f"{PAIRS_PER_PARTICLE} per particle) in runaway motion; the cloth is frozen"
                 )
-        if not bad.any():
-            return
-        for c in range(len(self.assets)):
             lo, hi = (int(i) for i in self.p_range[c])
-            n = int(bad[lo:hi].sum())
-            if n and self.active[c]:
-                self.active[c] = False
-                raise SimulationDiverged(
-                    f"cloth {c} diverged at frame {int(self.frame[c])}: {n} of {hi - lo} "
-                    f"particles non-finite or beyond {MAX_EXTENT} m (blower "
-                    f"{'on' if self.blower_on[c] else 'off'}); the cloth is frozen"
-                )
+            raise SimulationDiverged(
+                f"cloth {c} diverged at frame {int(self.frame[c])}: "
+                f"{int(self.stats[c, K.ST_BAD])} of {hi - lo} particles non-finite or beyond "
+                f"{MAX_EXTENT} m (blower {'on' if self.blower_on[c] else 'off'}); the cloth is "
+                "frozen"
+            )
 
     @staticmethod
     def set_threads(n: int) -> None:

@@ -18,6 +18,7 @@ Coulomb friction, velocity update.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba as nb
 import numpy as np
@@ -35,7 +36,23 @@ NUM_IP = 5
 
 # Per-cloth statistics written by step_batch (``stats[c, k]``).
 ST_REBUILDS, ST_PAIRS, ST_OVERFLOW, ST_AIR_ALIVE, ST_AIR_HITS = 0, 1, 2, 3, 4
-NUM_ST = 5
+ST_FRAMES, ST_BAD = 5, 6
+"""ST_FRAMES: frames the last step_batch call ran for the cloth; ST_BAD: particles non-finite
+or beyond MAX_EXTENT after its last frame."""
+NUM_ST = 7
+# What stopped a cloth in step_batch (``status[c]``).
+OK, DIVERGED, OVERFLOWED = 0, 1, 2
+MAX_EXTENT = 10.0
+"""A particle this far (m) from the cell's origin has been flung out by a divergence."""
+
+State = namedtuple(
+    "State",
+    "active x v xp x_build w f_ext f_air f_drag ci cj crest calpha k_range tri t_range p_range "
+    "excl_off excl pexcl_off pexcl pin_g pin_off grip_from grip_to grip_start grip_goal "
+    "thickness spacing pair_p pair_t pair_side n_pairs rebuild fp ip air_x air_v air_life "
+    "air_head blower_on nozzle nozzle_target seed frame stats status overflow_seen",
+)
+"""Every array of a batch's state, passed to step_batch as one value (ClothSim owns them)."""
 
 _HASH_X, _HASH_Y, _HASH_Z = 73856093, 19349663, 83492791
 
@@ -159,6 +176,48 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
                     entries[fill[h]] = t
                     fill[h] += 1
     return start, entries, mask
+
+
+@nb.njit(cache=True)
+def _tri_grid(x, tri, t0, t1, inflate, cell):
+    """Triangles t0:t1 counting-sorted into a dense grid of cells of ``cell`` (absolute cell
+    coordinates floor(x / cell), as the hash uses) spanning their boxes inflated by
+    ``inflate``: the triangles of cell (i0, i1, i2) are entries[start[k]:start[k + 1]] with
+    k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 + (i2 - lo2). Returns (start, entries, lo0, lo1,
+    lo2, n0, n1, n2); n0 = 0 when the grid would be too large (then use the hash)."""
+    inv = 1.0 / cell
+    lo0 = lo1 = lo2 = 1 << 40
+    hi0 = hi1 = hi2 = -(1 << 40)
+    n_ins = 0
+    for t in range(t0, t1):
+        a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        lo0, lo1, lo2 = min(lo0, a0), min(lo1, a1), min(lo2, a2)
+        hi0, hi1, hi2 = max(hi0, b0), max(hi1, b1), max(hi2, b2)
+        n_ins += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
+    n0, n1, n2 = hi0 - lo0 + 1, hi1 - lo1 + 1, hi2 - lo2 + 1
+    if t1 <= t0 or n0 * n1 * n2 > 16 * n_ins + 4096:
+        return np.zeros(1, np.int64), np.zeros(0, np.int32), 0, 0, 0, 0, 0, 0
+    start = np.zeros(n0 * n1 * n2 + 1, np.int64)
+    for t in range(t0, t1):
+        a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        for i0 in range(a0, b0 + 1):
+            for i1 in range(a1, b1 + 1):
+                k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 - lo2
+                for i2 in range(a2, b2 + 1):
+                    start[k + i2 + 1] += 1
+    for k in range(n0 * n1 * n2):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    entries = np.empty(n_ins, np.int32)
+    for t in range(t0, t1):
+        a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        for i0 in range(a0, b0 + 1):
+            for i1 in range(a1, b1 + 1):
+                k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 - lo2
+                for i2 in range(a2, b2 + 1):
+                    entries[fill[k + i2]] = t
+                    fill[k + i2] += 1
+    return start, entries, lo0, lo1, lo2, n0, n1, n2
 
 
 # --------------------------------------------------------------------------------------------
@@ -666,7 +725,12 @@ def _air_frame(
     t0, t1 = t_range[c, 0], t_range[c, 1]
     cell = max(2.0 * spacing, 0.03)
     inv = 1.0 / cell
-    start, entries, mask = _tri_hash(x, tri, t0, t1, 1e-6, cell)
+    # A dense grid of the triangles (no hash collisions to test), or the hash for a cloth
+    # spread over a box too large for one.
+    start, entries, g0, g1, g2, gn0, gn1, gn2 = _tri_grid(x, tri, t0, t1, 1e-6, cell)
+    mask = 0
+    if gn0 == 0:
+        start, entries, mask = _tri_hash(x, tri, t0, t1, 1e-6, cell)
     stamp = np.full(t1 - t0, -1, np.int64)
     e_cloth = fp[FP_AIR_E_CLOTH]
     keep_t = fp[FP_AIR_KEEP_T]
@@ -705,10 +769,17 @@ def _air_frame(
                 hi1 = int(math.floor((o1 + max(ta * d1, tb * d1)) * inv))
                 lo2 = int(math.floor((o2 + min(ta * d2, tb * d2)) * inv))
                 hi2 = int(math.floor((o2 + max(ta * d2, tb * d2)) * inv))
+                if gn0 > 0:  # the dense grid covers cells g.. g + gn - 1 only
+                    lo0, hi0 = max(lo0, g0), min(hi0, g0 + gn0 - 1)
+                    lo1, hi1 = max(lo1, g1), min(hi1, g1 + gn1 - 1)
+                    lo2, hi2 = max(lo2, g2), min(hi2, g2 + gn2 - 1)
                 for i0 in range(lo0, hi0 + 1):
                     for i1 in range(lo1, hi1 + 1):
                         for i2 in range(lo2, hi2 + 1):
-                            h = _hash(i0, i1, i2, mask)
+                            if gn0 > 0:
+                                h = ((i0 - g0) * gn1 + (i1 - g1)) * gn2 + (i2 - g2)
+                            else:
+                                h = _hash(i0, i1, i2, mask)
                             for e in range(start[h], start[h + 1]):
                                 t = entries[e]
                                 if stamp[t - t0] == query:
@@ -797,52 +868,26 @@ def _air_frame(
 # The cloth step.
 # --------------------------------------------------------------------------------------------
 @nb.njit(cache=True)
-def _step_cloth(
-    c,
-    x,
-    v,
-    xp,
-    x_build,
-    w,
-    f_ext,
-    f_air,
-    f_drag,
-    ci,
-    cj,
-    crest,
-    calpha,
-    k_range,
-    tri,
-    t_range,
-    p_range,
-    excl_off,
-    excl,
-    pexcl_off,
-    pexcl,
-    pin_g,
-    pin_off,
-    grip_from,
-    grip_to,
-    thickness,
-    spacing,
-    pair_p,
-    pair_t,
-    pair_side,
-    n_pairs,
-    rebuild,
-    fp,
-    ip,
-    air_x,
-    air_v,
-    air_life,
-    air_head,
-    blower_on,
-    nozzle,
-    nozzle_target,
-    seed,
-    frame,
-    stats,
-):
+def _step_cloth(c, s):
+    """One frame of cloth c of the batch state ``s`` (see the module docstring)."""
+    x, v, xp, x_build, w = s.x, s.v, s.xp, s.x_build, s.w
+    f_ext, f_air, f_drag = s.f_ext, s.f_air, s.f_drag
+    ci, cj, crest, calpha, k_range = s.ci, s.cj, s.crest, s.calpha, s.k_range
+    tri, t_range, p_range = s.tri, s.t_range, s.p_range
+    excl_off, excl, pexcl_off, pexcl = s.excl_off, s.excl, s.pexcl_off, s.pexcl
+    pin_g, pin_off, grip_from, grip_to = s.pin_g, s.pin_off, s.grip_from, s.grip_to
+    thickness, spacing = s.thickness, s.spacing
+    pair_p, pair_t, pair_side, n_pairs, rebuild = (
+        s.pair_p,
+        s.pair_t,
+        s.pair_side,
+        s.n_pairs,
+        s.rebuild,
+    )
+    fp, ip = s.fp, s.ip
+    air_x, air_v, air_life, air_head = s.air_x, s.air_v, s.air_life, s.air_head
+    blower_on, nozzle, nozzle_target = s.blower_on, s.nozzle, s.nozzle_target
+    seed, frame, stats = s.seed, s.frame, s.stats
     p0, p1 = p_range[c, 0], p_range[c, 1]
     k0, k1 = k_range[c, 0], k_range[c, 1]
     t0, t1 = t_range[c, 0], t_range[c, 1]
@@ -1048,99 +1093,65 @@ def _step_cloth(
     frame[c] += 1
 
 
+@nb.njit(cache=True)
+def _frame_status(c, s) -> int:
+    """After a frame: OVERFLOWED when its self-collision pairs overflowed the list (only a
+    cloth in runaway motion packs that many layers that close), DIVERGED when a particle is
+    non-finite or beyond MAX_EXTENT, else OK; the count of such particles in ST_BAD."""
+    bad = 0
+    for i in range(s.p_range[c, 0], s.p_range[c, 1]):
+        for k in range(3):
+            xi = s.x[i, k]
+            if not (abs(xi) <= MAX_EXTENT):  # also NaN
+                bad += 1
+                break
+    s.stats[c, ST_BAD] = bad
+    overflowed = s.stats[c, ST_OVERFLOW] > s.overflow_seen[c]
+    s.overflow_seen[c] = s.stats[c, ST_OVERFLOW]  # (a caller may zero the stats)
+    if overflowed:
+        return OVERFLOWED
+    return DIVERGED if bad else OK
+
+
+@nb.njit(cache=True)
+def _max_speed(c, s) -> float:
+    m = 0.0
+    for i in range(s.p_range[c, 0], s.p_range[c, 1]):
+        v2 = s.v[i, 0] * s.v[i, 0] + s.v[i, 1] * s.v[i, 1] + s.v[i, 2] * s.v[i, 2]
+        m = max(m, v2)
+    return math.sqrt(m)
+
+
 @nb.njit(cache=True, parallel=True)
-def step_batch(
-    active,
-    x,
-    v,
-    xp,
-    x_build,
-    w,
-    f_ext,
-    f_air,
-    f_drag,
-    ci,
-    cj,
-    crest,
-    calpha,
-    k_range,
-    tri,
-    t_range,
-    p_range,
-    excl_off,
-    excl,
-    pexcl_off,
-    pexcl,
-    pin_g,
-    pin_off,
-    grip_from,
-    grip_to,
-    thickness,
-    spacing,
-    pair_p,
-    pair_t,
-    pair_side,
-    n_pairs,
-    rebuild,
-    fp,
-    ip,
-    air_x,
-    air_v,
-    air_life,
-    air_head,
-    blower_on,
-    nozzle,
-    nozzle_target,
-    seed,
-    frame,
-    stats,
-):
-    """Advance every active cloth by one frame (fp[FP_DT] seconds)."""
+def step_batch(s, frames, moving, stop_speed):
+    """Advance every active cloth by up to ``frames`` frames (fp[FP_DT] seconds each), each
+    cloth on its own thread. ``moving``: the grippers move in straight lines from
+    ``grip_start`` to ``grip_goal`` over the frames (frame f's target: start + (f + 1) /
+    frames x (goal - start)); else they go to ``grip_to`` in the first frame and stay.
+    ``stop_speed`` > 0: a cloth stops once its fastest particle is slower than it. A cloth
+    that diverges stops there (``status``). ``stats[c, ST_FRAMES]``: the frames it ran."""
+    active, status, stats = s.active, s.status, s.stats
+    grip_from, grip_to, grip_start, grip_goal = s.grip_from, s.grip_to, s.grip_start, s.grip_goal
     for c in nb.prange(active.shape[0]):
-        if active[c]:
-            _step_cloth(
-                c,
-                x,
-                v,
-                xp,
-                x_build,
-                w,
-                f_ext,
-                f_air,
-                f_drag,
-                ci,
-                cj,
-                crest,
-                calpha,
-                k_range,
-                tri,
-                t_range,
-                p_range,
-                excl_off,
-                excl,
-                pexcl_off,
-                pexcl,
-                pin_g,
-                pin_off,
-                grip_from,
-                grip_to,
-                thickness,
-                spacing,
-                pair_p,
-                pair_t,
-                pair_side,
-                n_pairs,
-                rebuild,
-                fp,
-                ip,
-                air_x,
-                air_v,
-                air_life,
-                air_head,
-                blower_on,
-                nozzle,
-                nozzle_target,
-                seed,
-                frame,
-                stats,
-            )
+        stats[c, ST_FRAMES] = 0
+        if not active[c] or status[c] != OK:
+            continue
+        for f in range(frames):
+            if moving:
+                a = (f + 1) / frames
+                for g in range(grip_to.shape[1]):
+                    for k in range(3):
+                        grip_to[c, g, k] = grip_start[c, g, k] + a * (
+                            grip_goal[c, g, k] - grip_start[c, g, k]
+                        )
+            _step_cloth(c, s)
+            for g in range(grip_to.shape[1]):
+                for k in range(3):
+                    grip_from[c, g, k] = grip_to[c, g, k]
+            stats[c, ST_FRAMES] += 1
+            st = _frame_status(c, s)
+            if st != OK:
+                status[c] = st
+                break
+            if stop_speed > 0.0 and _max_speed(c, s) < stop_speed:
+                break

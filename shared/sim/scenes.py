@@ -76,6 +76,9 @@ def move_grippers(
     goal = {g: np.asarray(t, np.float64) for g, t in targets.items()}
     dist = max(float(np.linalg.norm(goal[g] - start[g])) for g in targets)
     frames = max(1, int(math.ceil(dist / (speed * sim.config.dt))))
+    if on_frame is None:  # the whole move in one compiled call
+        sim.move_grippers_linear(c, goal, frames)
+        return frames
     for f in range(1, frames + 1):
         for g in targets:
             sim.move_gripper(c, g, start[g] + (f / frames) * (goal[g] - start[g]))
