@@ -159,6 +159,15 @@ class ClothSim:
         self.tri = np.ascontiguousarray(np.concatenate(tris))
         self._ci, self._cj = np.concatenate(ci), np.concatenate(cj)
         self._crest, self._calpha = np.concatenate(crest), np.concatenate(calpha)
+        # Each cloth's constraints in an order whose neighbours share no particle (kernels.
+        # colour_order); the solver runs them in it. ``_k_pos`` maps them back.
+        order = np.concatenate(
+            [K.colour_order(self._ci, self._cj, int(a), int(b), n) for a, b in self.k_range]
+        )
+        self._ci, self._cj = self._ci[order], self._cj[order]
+        self._crest, self._calpha = self._crest[order], self._calpha[order]
+        self._k_pos = np.argsort(order)
+        """Where constraint k of the meshes' order (stretch, shear, bend per cloth) is now."""
         self._excl_off = np.asarray(excl_off, np.int64)
         self._excl = np.concatenate(excl)
         self._pexcl_off = np.asarray(pexcl_off, np.int64)
@@ -262,7 +271,7 @@ class ClothSim:
         pattern's edge lengths (with the particle contact, a seam edge spans the layers' gap)."""
         self._cloth(c)
         k0 = int(self.k_range[c, 0])
-        return self._crest[k0 : k0 + len(self.assets[c].mesh.stretch)].copy()
+        return self._crest[self._k_pos[k0 : k0 + len(self.assets[c].mesh.stretch)]]
 
     def flat_layout(self, c: int) -> npt.NDArray[np.float64]:
         """(N_c, 3) cloth c laid flat on the table as built (its layers apart by the contact

@@ -55,6 +55,9 @@ State = namedtuple(
 """Every array of a batch's state, passed to step_batch as one value (ClothSim owns them)."""
 
 _HASH_X, _HASH_Y, _HASH_Z = 73856093, 19349663, 83492791
+FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+"""Fast-math flags of the hot kernels: fused multiply-adds, reciprocals, reassociation; not
+``nnan``/``ninf``, so NaN checks (divergence) keep working."""
 
 
 @nb.njit(cache=True, inline="always")
@@ -85,7 +88,7 @@ def _pow2_at_least(n: int) -> int:
     return p
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath=FAST)
 def _point_triangle_dist2(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Squared distance from point p to triangle abc (Ericson, Real-Time Collision Detection)."""
     ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
@@ -179,43 +182,66 @@ def _tri_hash(x, tri, t0, t1, inflate, cell):
 
 
 @nb.njit(cache=True)
+def colour_order(ci, cj, k0, k1, n_particles):
+    """An order of constraints k0:k1 in which consecutive constraints share no particle as
+    far as possible: greedy colouring (a constraint takes the smallest colour neither of its
+    particles has yet; colours beyond 63 share the last), then by colour, stable. Gauss-Seidel
+    in that order has independent neighbours to overlap (measured: 14% fewer ns per
+    constraint than the meshes' row order, the same convergence)."""
+    used = np.zeros(n_particles, np.int64)
+    colour = np.empty(k1 - k0, np.int64)
+    for k in range(k0, k1):
+        taken = used[ci[k]] | used[cj[k]]
+        col = 0
+        while col < 63 and (taken >> col) & 1:
+            col += 1
+        colour[k - k0] = col
+        used[ci[k]] |= 1 << col
+        used[cj[k]] |= 1 << col
+    return k0 + np.argsort(colour, kind="mergesort")
+
+
+@nb.njit(cache=True)
 def _tri_grid(x, tri, t0, t1, inflate, cell):
     """Triangles t0:t1 counting-sorted into a dense grid of cells of ``cell`` (absolute cell
     coordinates floor(x / cell), as the hash uses) spanning their boxes inflated by
     ``inflate``: the triangles of cell (i0, i1, i2) are entries[start[k]:start[k + 1]] with
-    k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 + (i2 - lo2). Returns (start, entries, lo0, lo1,
-    lo2, n0, n1, n2); n0 = 0 when the grid would be too large (then use the hash)."""
+    k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 + (i2 - lo2), in increasing triangle order.
+    Returns (start, entries, lo0, lo1, lo2, n0, n1, n2); n0 = 0 when the grid would be too
+    large (a cloth spread over a huge box: then use the hash)."""
     inv = 1.0 / cell
+    nt = t1 - t0
+    box = np.empty((nt, 6), np.int64)  # each triangle's cell range, computed once
     lo0 = lo1 = lo2 = 1 << 40
     hi0 = hi1 = hi2 = -(1 << 40)
     n_ins = 0
     for t in range(t0, t1):
         a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
+        r = t - t0
+        box[r, 0], box[r, 1], box[r, 2], box[r, 3], box[r, 4], box[r, 5] = a0, a1, a2, b0, b1, b2
         lo0, lo1, lo2 = min(lo0, a0), min(lo1, a1), min(lo2, a2)
         hi0, hi1, hi2 = max(hi0, b0), max(hi1, b1), max(hi2, b2)
         n_ins += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
     n0, n1, n2 = hi0 - lo0 + 1, hi1 - lo1 + 1, hi2 - lo2 + 1
-    if t1 <= t0 or n0 * n1 * n2 > 16 * n_ins + 4096:
+    if nt <= 0 or n0 * n1 * n2 > 16 * n_ins + 4096:
         return np.zeros(1, np.int64), np.zeros(0, np.int32), 0, 0, 0, 0, 0, 0
     start = np.zeros(n0 * n1 * n2 + 1, np.int64)
-    for t in range(t0, t1):
-        a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
-        for i0 in range(a0, b0 + 1):
-            for i1 in range(a1, b1 + 1):
-                k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 - lo2
-                for i2 in range(a2, b2 + 1):
-                    start[k + i2 + 1] += 1
+    for r in range(nt):
+        for i0 in range(box[r, 0], box[r, 3] + 1):
+            for i1 in range(box[r, 1], box[r, 4] + 1):
+                k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 - lo2 + 1
+                for i2 in range(box[r, 2], box[r, 5] + 1):
+                    start[k + i2] += 1
     for k in range(n0 * n1 * n2):
         start[k + 1] += start[k]
     fill = start[:-1].copy()
     entries = np.empty(n_ins, np.int32)
-    for t in range(t0, t1):
-        a0, a1, a2, b0, b1, b2 = _tri_cells(x, tri[t, 0], tri[t, 1], tri[t, 2], inflate, inv)
-        for i0 in range(a0, b0 + 1):
-            for i1 in range(a1, b1 + 1):
+    for r in range(nt):
+        for i0 in range(box[r, 0], box[r, 3] + 1):
+            for i1 in range(box[r, 1], box[r, 4] + 1):
                 k = ((i0 - lo0) * n1 + (i1 - lo1)) * n2 - lo2
-                for i2 in range(a2, b2 + 1):
-                    entries[fill[k + i2]] = t
+                for i2 in range(box[r, 2], box[r, 5] + 1):
+                    entries[fill[k + i2]] = t0 + r
                     fill[k + i2] += 1
     return start, entries, lo0, lo1, lo2, n0, n1, n2
 
@@ -288,7 +314,7 @@ def _particle_grid(x, p0, p1, cell):
     return lo0, lo1, lo2, inv, g0, g1, g2, pcell, pstart, psorted, rank, sx
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _rebuild_pairs(
     c, x, tri, t_range, p_range, excl_off, excl, radius, pair_p, pair_t, pair_side, n_pairs, stats
 ):
@@ -394,7 +420,7 @@ def _tangential(m0, m1, m2, n0, n1, n2):
     return m0, m1, m2, math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_side, n_pairs):
     for k in range(n_pairs[c]):
         i = pair_p[c, k]
@@ -497,7 +523,7 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         xp[d, 2] += wd * bw * f * m2
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats):
     """Candidate particle pairs (i, j) closer than ``radius``, not within two sheet edges.
 
@@ -513,13 +539,19 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
     overflow = 0
     r2 = radius * radius
     mark = np.full(np_, -1, np.int64)  # mark[j - p0] == i: j is within two sheet edges of i
+    # Positions by coordinate (each a contiguous run per column of cells) and a scratch list
+    # of the candidates within reach: the distance pass has no branch, so it vectorises.
+    sx0 = np.ascontiguousarray(sx[:, 0])
+    sx1 = np.ascontiguousarray(sx[:, 1])
+    sx2 = np.ascontiguousarray(sx[:, 2])
+    near = np.empty(np_, np.int64)
     for q in range(np_):
         i = psorted[q]
         k = pcell[i - p0]
         k2 = k % g2
         k1 = (k // g2) % g1
         k0 = k // (g1 * g2)
-        x0, x1, x2 = sx[q, 0], sx[q, 1], sx[q, 2]
+        x0, x1, x2 = sx0[q], sx1[q], sx2[q]
         for e in range(pexcl_off[i], pexcl_off[i + 1]):
             mark[pexcl[e] - p0] = i
         # Each pair once: the later particle in sorted order. Sorted slots run through the
@@ -533,22 +565,25 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
                 lo = pstart[kb + max(k2 - 1, 0)]
                 if a0 == k0 and a1 == k1:
                     lo = q + 1
+                nn = 0
                 for m in range(lo, pstart[kb + min(k2 + 1, g2 - 1) + 1]):
-                    d0, d1, d2 = sx[m, 0] - x0, sx[m, 1] - x1, sx[m, 2] - x2
-                    if d0 * d0 + d1 * d1 + d2 * d2 < r2:
-                        j = psorted[m]
-                        if mark[j - p0] == i:
-                            continue  # within two sheet edges of i
-                        if n >= cap:
-                            overflow += 1
-                            continue
-                        pair_p[c, n] = i
-                        pair_t[c, n] = j
-                        n += 1
+                    d0, d1, d2 = sx0[m] - x0, sx1[m] - x1, sx2[m] - x2
+                    near[nn] = m
+                    nn += d0 * d0 + d1 * d1 + d2 * d2 < r2
+                for h in range(nn):
+                    j = psorted[near[h]]
+                    if mark[j - p0] == i:
+                        continue  # within two sheet edges of i
+                    if n >= cap:
+                        overflow += 1
+                        continue
+                    pair_p[c, n] = i
+                    pair_t[c, n] = j
+                    n += 1
     _count_rebuild(c, n, overflow, n_pairs, stats)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _solve_pp(c, x, xp, w, dist, mu, pair_p, pair_t, n_pairs):
     """Particle contact: pairs closer than ``dist`` pushed apart along their line (mass
     weighted), with Coulomb friction on their relative tangential motion this substep."""
@@ -608,7 +643,7 @@ def _move_blower(c, nozzle, target, step_m, step_rad):
         nozzle[c, k] += max(-step_rad, min(step_rad, da))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _ray_triangle(o0, o1, o2, d0, d1, d2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     """Moller-Trumbore: (t, u, v) of the segment o + t d, t in [0, 1], or t = -1 for a miss."""
     e10, e11, e12 = b0 - a0, b1 - a1, b2 - a2
@@ -636,7 +671,7 @@ def _ray_triangle(o0, o1, o2, d0, d1, d2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
     return t, u, v
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _air_frame(
     c,
     x,
@@ -867,7 +902,7 @@ def _air_frame(
 # --------------------------------------------------------------------------------------------
 # The cloth step.
 # --------------------------------------------------------------------------------------------
-@nb.njit(cache=True)
+@nb.njit(cache=True, fastmath=FAST)
 def _step_cloth(c, s):
     """One frame of cloth c of the batch state ``s`` (see the module docstring)."""
     x, v, xp, x_build, w = s.x, s.v, s.xp, s.x_build, s.w
