@@ -359,6 +359,8 @@ class ClothSim:
         """Freeze (False) or resume (True) cloth c: a frozen cloth is not stepped at all."""
         self._cloth(c)
         self.active[c] = bool(active)
+        if active:
+            self._status[c] = K.OK  # the caller vouches for its state; the next step checks it
 
     # ---------------------------------------------------------------- grippers
     def _gripper(self, g: int) -> int:
