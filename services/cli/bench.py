@@ -5,31 +5,98 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.sim import BenchConfig
+from shared.benchmarks.training import TrainingBenchConfig
 from shared.options import Command, opt
 
 
 def _json_flag(p) -> None:
     p.add_argument("--json", action="store_true", help="print the report as JSON only")
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="FILE.json",
+        help="also write the report, with the machine, the code's commit and the command",
+    )
+
+
+def _baseline_flag(p) -> None:
+    _json_flag(p)
+    p.add_argument(
+        "--baseline",
+        default=None,
+        metavar="DIR",
+        help="another checkout of the code (e.g. `git worktree add ../old COMMIT`): the same "
+        "benchmark runs there too, side by side, and the report gives the ratios",
+    )
 
 
 def _print(report: dict, args, fmt) -> int:
+    from shared.provenance import commit, machine
+
     print(json.dumps(report, indent=2) if args.json else fmt(report))
+    if args.out:
+        meta = {"machine": machine(), "commit": commit(), "command": ["dextairity", *args.argv]}
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(meta | {"report": report}, indent=2))
     return 0
+
+
+def _with_baseline(report: dict, args, argv: list[str], key: str, pick) -> dict:
+    """Add the baseline tree's report of the same benchmark (``argv``) and ours / theirs."""
+    if not args.baseline:
+        return report
+    from shared.benchmarks.meta import baseline_report
+    from shared.provenance import commit
+
+    theirs = baseline_report(args.baseline, argv)
+    report["baseline"] = {"tree": str(Path(args.baseline).resolve()),
+                          "commit": commit(Path(args.baseline)), "report": theirs}  # fmt: skip
+    report["speedup_vs_baseline"] = {
+        name: pick(theirs, name) / pick(report, name)
+        for name in pick(report, None)
+        if pick(theirs, name) and pick(report, name)
+    }
+    return report
 
 
 def sim_main(cfg: BenchConfig, args) -> int:
     from shared.benchmarks.sim import format_report, run_sim_bench
 
-    return _print(run_sim_bench(cfg, progress=not args.json), args, format_report)
+    report = run_sim_bench(cfg, progress=not args.json)
+    argv = ["bench", "sim", "--json"] + [
+        a for r in cfg.resolutions for a in ("--resolution", str(r))
+    ]
+    argv += [a for c in cfg.contacts for a in ("--contact", c)]
+    argv += (["--quick"] if cfg.quick else []) + ([] if cfg.pybullet else ["--no-pybullet"])
+
+    def cpu(r: dict, name: str | None):
+        if name is None:
+            return list(r["configs"])
+        return r["configs"].get(name, {}).get("cpu_s_per_sim_s")
+
+    return _print(_with_baseline(report, args, argv, "configs", cpu), args, format_report)
 
 
 def episode_main(cfg: EpisodeBenchConfig, args) -> int:
     from shared.benchmarks.episode import format_report, run_episode_bench
 
-    return _print(run_episode_bench(cfg), args, format_report)
+    report = run_episode_bench(cfg)
+    argv = ["bench", "episode", "--json"] + [a for c in cfg.contacts for a in ("--contact", c)]
+
+    def cpu(r: dict, name: str | None):
+        if name is None:
+            return [r["contact"]] + [c for c in r if isinstance(r[c], dict) and "contact" in r[c]]
+        return (
+            r["cpu_s_per_episode"]
+            if r.get("contact") == name
+            else r.get(name, {}).get("cpu_s_per_episode")
+        )
+
+    return _print(_with_baseline(report, args, argv, "episode", cpu), args, format_report)
 
 
 @dataclass(frozen=True)
@@ -59,6 +126,12 @@ def transport_main(cfg: TransportBenchConfig, args) -> int:
     return _print(r, args, format_report)
 
 
+def training_main(cfg: TrainingBenchConfig, args) -> int:
+    from shared.benchmarks.training import format_report, run_training_bench
+
+    return _print(run_training_bench(cfg), args, format_report)
+
+
 def view_main(cfg: QuickConfig, args) -> int:
     from shared.benchmarks.view import format_report, run_view_bench
 
@@ -72,7 +145,7 @@ COMMANDS = {
         "and PyBullet's cloth in the same run",
         BenchConfig,
         sim_main,
-        extra=_json_flag,
+        extra=_baseline_flag,
     ),
     "episode": Command(
         "bench episode",
@@ -80,7 +153,7 @@ COMMANDS = {
         "physics, rendering and kinematics, for each contact model",
         EpisodeBenchConfig,
         episode_main,
-        extra=_json_flag,
+        extra=_baseline_flag,
     ),
     "learner": Command(
         "bench learner",
@@ -94,6 +167,14 @@ COMMANDS = {
         "transitions/s through our code next to raw Zenoh, and weights latency",
         TransportBenchConfig,
         transport_main,
+        extra=_json_flag,
+    ),
+    "training": Command(
+        "bench training",
+        "episodes per wall minute and per CPU-hour of a real launch (learner and actors), "
+        "side by side with another checkout of the code (--baseline DIR)",
+        TrainingBenchConfig,
+        training_main,
         extra=_json_flag,
     ),
     "view": Command(

@@ -36,9 +36,13 @@ class EpisodeBenchConfig:
     """Self-collision models to measure, side by side (the first is the headline)."""
     task: str = opt("xlarge-rect")
     """The cloth family."""
+    repeats: int = opt(1)
+    """Times the timed episode is replayed (the same seed, the same work): its figures are
+    the fastest replay's, ``cpu_s_median`` the median's (a shared machine's spread reaches
+    30%)."""
 
 
-def _one(task: str, contact: str) -> dict[str, object]:
+def _one(task: str, contact: str, repeats: int = 1) -> dict[str, object]:
     from shared.envs.episode import run_episode
     from shared.envs.unfold import UnfoldEnv
     from shared.policies.heuristic import HeuristicPolicy
@@ -46,12 +50,16 @@ def _one(task: str, contact: str) -> dict[str, object]:
     policy = HeuristicPolicy("dextairity-fixed")
     with UnfoldEnv(EnvConfig(task=task, contact=contact)) as env:
         run_episode(env, "dextairity-fixed", policy, VALIDATION.start, max_steps=1)  # warm up
-        prof = cProfile.Profile()
-        c0 = time.process_time()
-        prof.enable()
-        ep = run_episode(env, "dextairity-fixed", policy, VALIDATION.start + 1)
-        prof.disable()
-        cpu = time.process_time() - c0
+        runs = []
+        for _ in range(repeats):
+            prof = cProfile.Profile(time.process_time)
+            c0 = time.process_time()
+            prof.enable()
+            ep = run_episode(env, "dextairity-fixed", policy, VALIDATION.start + 1)
+            prof.disable()
+            runs.append((time.process_time() - c0, prof))
+    cpus = sorted(r[0] for r in runs)
+    cpu, prof = min(runs, key=lambda r: r[0])
     stats = pstats.Stats(prof)
     split = {"physics": 0.0, "rendering": 0.0, "kinematics": 0.0}
     for (file, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.stats.items():
@@ -67,6 +75,8 @@ def _one(task: str, contact: str) -> dict[str, object]:
         "contact": contact,
         "interaction_steps": len(ep.coverage) - 1,
         "cpu_s_per_episode": cpu,
+        "cpu_s_median": cpus[len(cpus) // 2],
+        "repeats": repeats,
         "split_cpu_s": split,
         "other_cpu_s": cpu - sum(split.values()),
         "robot_s_per_episode": ep.robot_s,
@@ -81,7 +91,7 @@ def run_episode_bench(cfg: EpisodeBenchConfig | None = None) -> dict[str, object
 
     cfg = cfg or EpisodeBenchConfig()
     numba.set_num_threads(1)
-    runs = [_one(cfg.task, c) for c in cfg.contacts]
+    runs = [_one(cfg.task, c, cfg.repeats) for c in cfg.contacts]
     r = dict(runs[0])
     for other in runs[1:]:
         r[other["contact"]] = other

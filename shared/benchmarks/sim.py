@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass
 
 import numba
+import numpy as np
 from tqdm import tqdm
 
 from shared.options import opt
@@ -59,6 +60,10 @@ class BenchConfig:
     """Measure the kernels' compile time in fresh processes."""
     quick: bool = opt(False)
     """Shorter runs and no compile timing: noisier numbers, for smoke tests."""
+    repeats: int = opt(3)
+    """Times each blow scene is replayed from the start (the same frames each time): its
+    figures are the fastest replay's (``*_median``: the median's). On a shared machine the
+    spread between replays reaches 30%."""
     contacts: tuple[str, ...] = opt(
         ("triangle", "particle"), flag="--contact", choices=tuple(CONTACT_MODELS)
     )
@@ -120,17 +125,24 @@ def _compile_times() -> dict[str, float]:
     return out
 
 
-def _blow_entry(res: int, contact: str, frames: int, n_batch: int, threads: int, bar) -> dict:
+def _blow_entry(
+    res: int, contact: str, frames: int, n_batch: int, threads: int, bar, repeats: int = 1
+) -> dict:
     numba.set_num_threads(1)
-    sim = _blow_scene(res, contact=contact)
-    sim.stats[:] = 0
-    cpu, _ = _time_frames(sim, frames)
+    cpus = []
+    for _ in range(repeats):
+        sim = _blow_scene(res, contact=contact)
+        sim.stats[:] = 0
+        cpus.append(_time_frames(sim, frames)[0])
+    cpu, median = min(cpus), float(np.median(cpus))
     entry: dict[str, object] = {
         "contact": contact,
         "particles": int(sim.positions(0).shape[0]),
         "collision_distance_m": float(sim.thickness[0]),
+        "repeats": repeats,
         "ms_per_step": 1e3 * cpu / frames,
         "cpu_s_per_sim_s": cpu / (frames * sim.config.dt),
+        "cpu_s_per_sim_s_median": median / (frames * sim.config.dt),
         "collision_rebuilds_per_step": float(sim.stats[0, 0]) / frames,
         "collision_pairs": int(sim.stats[0, 1]),
         "air_particles": int(sim.stats[0, 3]),
@@ -164,7 +176,9 @@ def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict
             name = f"{res}x{res}"
             for contact in cfg.contacts:
                 key = name if contact == cfg.contacts[0] else f"{name}-{contact}"
-                report["configs"][key] = _blow_entry(res, contact, frames, cfg.batch, threads, bar)  # type: ignore[index]
+                report["configs"][key] = _blow_entry(  # type: ignore[index]
+                    res, contact, frames, cfg.batch, threads, bar, 1 if cfg.quick else cfg.repeats
+                )
             numba.set_num_threads(1)
             # Long enough to land: PyBullet's contact costs ~20x its free fall.
             drop_s = min(cfg.drop_seconds, 0.2) if cfg.quick else cfg.drop_seconds
