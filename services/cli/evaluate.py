@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from shared.evaluation.evaluate import EvalConfig, format_table, run_eval
+from shared.evaluation.evaluate import EvalConfig, format_gains, format_table, run_eval
 from shared.options import Command, quiet_flag
 from shared.seeds import split_of
 
@@ -14,6 +14,9 @@ def main(cfg: EvalConfig, args) -> int:
     )
     rows = run_eval(cfg, progress=not args.quiet)
     print(format_table(rows))
+    gains = format_gains(rows)
+    if gains:
+        print(gains)
     print(f"wrote {cfg.out}/results.json, {cfg.out}/coverage.png, {cfg.out}/episodes.jsonl")
     return 0
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 from shared.options import Command, opt
@@ -16,12 +17,22 @@ class ExportConfig:
     """The folder to write (it must hold no checkpoint)."""
     runs_root: str = opt(DEFAULT_ROOT)
     """Where run ids live."""
+    optimiser: bool = opt(False)
+    """Also Adam's state (a few MB more), so that `launch/learner --init DIR --continue` goes
+    on with the training in a later session."""
 
 
 def main(cfg: ExportConfig, args) -> int:
     from shared.learning.learner import Learner, export_weights
+    from shared.provenance import provenance
 
-    out = export_weights(Learner.find(cfg.run, cfg.runs_root), cfg.out)
+    ck = Learner.find(cfg.run, cfg.runs_root)
+    made = {"exported": provenance()}
+    for name in ("launch.json", "train.json"):  # what the run said it was made with
+        for folder in (ck, ck.parent):
+            if (folder / name).is_file():
+                made["run"] = json.loads((folder / name).read_text())
+    out = export_weights(ck, cfg.out, optimiser=cfg.optimiser, made_with=made)
     _, state = Learner.read_state(out)
     c = state["config"]
     size = (out / "nets.safetensors").stat().st_size

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from tqdm import tqdm
 
 from shared.envs.config import MAX_STEPS, EnvConfig
-from shared.learning.learner import LearnerConfig, check_start
+from shared.learning.learner import LearnerConfig, check_continue, check_start
 from shared.options import Command, nested, opt, quiet_flag, to_argv
 from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.seeds import ENV_SLOT_STRIDE
@@ -55,6 +55,12 @@ class LaunchConfig:
     explore_from: int = opt(0, metavar="N")
     """The new run explores as if N episodes had been learned already (continuing an --init
     run's schedule)."""
+    continue_run: bool = opt(False, flag="--continue")
+    """With --init of an export written with --optimiser: go on with that run's optimiser and
+    exploration schedules (a later session, another machine)."""
+    blow_explore_from: int | None = opt(None, metavar="N")
+    """The blow network's schedule from N episodes instead (none: explore_from's): continue a
+    trained grasp and start a new blow network exploring with --blow-explore-from 0."""
     learner: LearnerConfig = nested(LearnerConfig)
     env: EnvConfig = nested(EnvConfig)
     max_steps: int = opt(MAX_STEPS)
@@ -71,9 +77,10 @@ class LaunchConfig:
             check_range("episodes", self.episodes, lo=1)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
         # The learner's own checks of these, before anything starts.
-        check_start(
+        init = check_start(
             run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
         )
+        check_continue(self.continue_run, init, self.explore_from, self.blow_explore_from)
 
 
 def _service(name: str, *args: str) -> list[str]:
@@ -81,11 +88,17 @@ def _service(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"services.{name}", *args]
 
 
-def launch(cfg: LaunchConfig, progress: bool = True) -> int:
+def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = None) -> int:
     run = resolve_run(cfg.run, cfg.runs_root)
     run_dir = run.dir
     logs = run_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
+    from shared.options import config_dict
+    from shared.provenance import provenance
+
+    record = {"command": ["dextairity", "launch", *argv]} if argv else {}
+    record |= {"config": config_dict(cfg), **provenance()}
+    (run_dir / "launch.json").write_text(json.dumps(record, indent=2))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", cfg.run, "--runs-root", cfg.runs_root]
     rerun: list[str] = []
@@ -103,7 +116,18 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
         *common,
         "--listen",
         endpoint,
-        *to_argv(cfg, only=("episodes", "resume", "init", "explore_from", "learner")),
+        *to_argv(
+            cfg,
+            only=(
+                "episodes",
+                "resume",
+                "init",
+                "continue_run",
+                "explore_from",
+                "blow_explore_from",
+                "learner",
+            ),
+        ),
         *rerun,
     )
     learner = subprocess.Popen(
@@ -204,7 +228,7 @@ def launch(cfg: LaunchConfig, progress: bool = True) -> int:
 
 
 def main(cfg: LaunchConfig, args) -> int:
-    return launch(cfg, progress=not args.quiet)
+    return launch(cfg, progress=not args.quiet, argv=list(args.argv))
 
 
 COMMAND = Command(

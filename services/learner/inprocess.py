@@ -30,7 +30,6 @@ from tqdm import tqdm
 from shared.envs.config import MAX_STEPS, EnvConfig
 from shared.envs.episode import run_episode
 from shared.learning.learner import Learner, LearnerConfig, init_nets, load_weights
-from shared.learning.schedule import exploration
 from shared.options import Command, nested, opt, quiet_flag
 from shared.policies.learned import LearnedPolicy, make_nets
 from shared.recording.episodes import EpisodeWriter
@@ -109,9 +108,8 @@ class InProcessActor:
             load_weights(self.nets, blobs)
             self.version = version
 
-    def episode(self, index: int):
+    def episode(self, index: int, eps: dict[str, float]):
         cfg = self.cfg
-        eps = exploration(index)
         policy = LearnedPolicy(cfg.method, self.nets, cfg.stage, eps)
         samples, steps = [], []
         res = run_episode(
@@ -185,6 +183,12 @@ def train_in_process(cfg: TrainConfig, progress: bool = True) -> dict[str, objec
     torch.set_num_threads(1)
     run = resolve_run(cfg.run, cfg.runs_root).dir
     run.mkdir(parents=True, exist_ok=True)
+    from shared.options import config_dict
+    from shared.provenance import provenance
+
+    (run / "train.json").write_text(
+        json.dumps({"config": config_dict(cfg), **provenance()}, indent=2)
+    )
     learner = _start(cfg, run)
     actor = InProcessActor(cfg)
     try:
@@ -206,7 +210,7 @@ def _train(cfg: TrainConfig, run: Path, learner: Learner, actor: InProcessActor,
             if actor.version != learner.version:
                 actor.sync(*learner.weights())
             index = learner.episodes
-            res, samples, eps, steps = actor.episode(index)
+            res, samples, eps, steps = actor.episode(index, learner.eps())
             record_episode(run, cfg, index, res, samples, steps, actor.version)
             for s in samples:
                 learner.insert(s)
@@ -220,6 +224,7 @@ def _train(cfg: TrainConfig, run: Path, learner: Learner, actor: InProcessActor,
                 "final": res.final,
                 "delta": res.delta,
                 "ended": res.ended,
+                "gains": res.blow_gains(),
                 "eps": eps,
                 "samples": len(samples),
                 "updates": dict(learner.updates),

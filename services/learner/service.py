@@ -39,8 +39,14 @@ import numba
 import torch
 import zenoh
 
-from shared.learning.learner import Learner, LearnerConfig, check_start, init_nets
-from shared.learning.schedule import exploration
+from shared.learning.learner import (
+    Learner,
+    LearnerConfig,
+    check_continue,
+    check_start,
+    continue_from,
+    init_nets,
+)
 from shared.options import Command, nested, opt
 from shared.policies.learned import arch_of
 from shared.recording.episodes import EpisodeWriter, MetricsLog, read_episode
@@ -100,13 +106,23 @@ class LearnerServiceConfig:
     """Explore as if N episodes had been learned before this run's first (a run that
     continues another's networks with --init continues its schedule too); a resumed run keeps
     the one it started with."""
+    continue_run: bool = opt(False, flag="--continue")
+    """With --init of an export written with --optimiser: go on where that run stopped, in a
+    later session or on another machine: its networks, Adam's state and its exploration
+    schedules (the replay starts empty and refills)."""
+    blow_explore_from: int | None = opt(None, metavar="N")
+    """The blow network's schedule from N episodes instead (none: explore_from's): a run that
+    continues a trained grasp with a new blow network explores the blow from the start."""
 
     def __post_init__(self) -> None:
         run = resolve_run(self.run, self.runs_root)
         init = check_start(
             run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
         )
+        if self.blow_explore_from is not None:
+            check_start(run.dir / "checkpoint", self.resume, None, self.blow_explore_from)
         object.__setattr__(self, "init", init)
+        check_continue(self.continue_run, init, self.explore_from, self.blow_explore_from)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
@@ -124,8 +140,15 @@ class LearnerService:
             self.learner = Learner(cfg.learner)
             if cfg.init is not None:
                 self._init_from(cfg.init)
+                if cfg.continue_run:
+                    continue_from(self.learner, cfg.init)
+                    self.log(f"learner: continues {cfg.init}'s optimiser and schedules "
+                             f"{self.learner.extra['explore_from']}/"
+                             f"{self.learner.extra['blow_explore_from']}")  # fmt: skip
             if cfg.explore_from:
                 self.learner.extra["explore_from"] = cfg.explore_from  # kept when resumed
+            if cfg.blow_explore_from is not None:
+                self.learner.extra["blow_explore_from"] = cfg.blow_explore_from
         self.stored: set[tuple[str, int]] = {
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
@@ -320,8 +343,8 @@ class LearnerService:
     # ---------------------------------------------------------------- weights & metrics
     @property
     def schedule_episodes(self) -> int:
-        """Where the actors are on the exploration schedule (stored + explore_from)."""
-        return self.learner.episodes + int(self.learner.extra.get("explore_from", 0))
+        """Where the grasp's exploration schedule is (stored + explore_from)."""
+        return self.learner.schedule_episodes[0]
 
     def _publish_weights(self) -> None:
         version, blobs = self.learner.weights()
@@ -334,6 +357,7 @@ class LearnerService:
             c.stage,
             self.schedule_episodes,
             arch_of(self.learner.nets, c.width, c.blocks),
+            self.learner.eps(),
         )
         with self._weights_lock:
             self._weights_payload = payload
@@ -361,11 +385,7 @@ class LearnerService:
             "actor_ids": sorted(self.actors),
             "quarantined": self.counts["quarantined"],
             "source_roles": dict(sorted(self.actors.items())),
-            "eps": {
-                n: v
-                for n, v in exploration(self.schedule_episodes).items()
-                if n in self.learner.replays
-            },
+            "eps": {n: v for n, v in self.learner.eps().items() if n in self.learner.replays},
         }
 
     def _on_alive(self, key: str, kind: str) -> None:

@@ -27,7 +27,6 @@ from typing import Any
 from shared.envs.config import MAX_STEPS
 from shared.envs.contract import Environment
 from shared.envs.episode import run_episode
-from shared.learning.schedule import exploration
 from shared.options import opt
 from shared.policies.learned import LEARNED_METHODS, STAGES, LearnedPolicy, arch_of, make_nets
 from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH
@@ -153,7 +152,7 @@ def run_source(
         while not stop.is_set() and (cfg.episodes is None or stats["episodes"] < cfg.episodes):
             sender.pump()
             version = follower.load_into(nets)
-            policy = LearnedPolicy(cfg.method, nets, cfg.stage, exploration(follower.episodes))
+            policy = LearnedPolicy(cfg.method, nets, cfg.stage, follower.eps)
             e = sender.begin()
             if between_episodes is not None:
                 between_episodes(e)

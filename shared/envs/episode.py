@@ -57,6 +57,8 @@ class EpisodeResult:
     """Coverage at the start and after every interaction step."""
     blows: list[list[float]] = field(default_factory=list)
     """Per interaction step, the coverage after each blow step (blowing methods)."""
+    held: list[float] = field(default_factory=list)
+    """Per interaction step, the held cloth's coverage after the grasp, before its first blow."""
     ended: str = ""
     """Why the episode ended before MAX_STEPS ("" if it did not)."""
     stopped: bool = False
@@ -76,6 +78,13 @@ class EpisodeResult:
     def to_dict(self) -> dict[str, object]:
         return asdict(self) | {"final": self.final, "delta": self.delta}
 
+    def blow_gains(self) -> list[list[float]]:
+        """Per interaction step, each blow step's coverage gain (after it minus before it)."""
+        return [
+            [b - a for a, b in zip([h, *bs[:-1]], bs, strict=True)]
+            for h, bs in zip(self.held, self.blows, strict=True)
+        ]
+
     def end_fields(self) -> dict[str, object]:
         """The EpisodeEnd fields this result fills (shared.schema.messages.encode_episode_end);
         the sender adds the episode number, its counts and ``complete``."""
@@ -85,6 +94,7 @@ class EpisodeResult:
             "seed": self.seed,
             "coverage": self.coverage,
             "blow_coverage": [c for b in self.blows for c in b],
+            "held_coverage": self.held,
             "ended": self.ended,
             "cpu_s": self.cpu_s,
             "robot_s": self.robot_s,
@@ -257,6 +267,7 @@ def _steps(env, method, policy, emit, show, rng, out, max_steps) -> None:
                 emit(*t)
             emit("grasp", obs, d, cov)  # the label: coverage after the whole step
             out.blows.append(blows)
+            out.held.append(res.observation.coverage)
         else:
             cov = res.observation.coverage
             emit(kind, obs, d, cov)

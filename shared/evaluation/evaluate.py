@@ -226,6 +226,12 @@ def summarise(
     eps = sorted(episodes, key=lambda e: e["seed"])
     steps = np.array([_padded(e["coverage"], MAX_STEPS) for e in eps])
     blows = [b for e in eps for b in e["blows"]]
+    gains = [
+        [b - a for a, b in zip([h, *bs[:-1]], bs, strict=True)]
+        for e in eps
+        for h, bs in zip(e.get("held", []), e["blows"], strict=False)
+        if len(bs) == len(blows[0])
+    ]
     return {
         "method": method,
         "task": task,
@@ -235,12 +241,42 @@ def summarise(
         "delta_coverage": _stat([e["delta"] for e in eps]),
         "coverage_per_step": steps.mean(axis=0).tolist(),
         "coverage_per_blow_step": np.mean(blows, axis=0).tolist() if blows else [],
+        "gain_per_blow_step": _gain_stats(gains),
         "cpu_s_per_episode": float(np.mean([e["cpu_s"] for e in eps])),
         "robot_s_per_episode": float(np.mean([e["robot_s"] for e in eps])),
         "ended_early": sum(1 for e in eps if e["ended"] and not e.get("stopped")),
         "stopped": sum(1 for e in eps if e.get("stopped")),
         "per_episode": eps,
     }
+
+
+def _gain_stats(gains: list[list[float]]) -> list[dict[str, float]]:
+    """Mean coverage gain of each blow step (after it minus before it; before the first: the
+    held cloth after its grasp) with its 95% interval, over every grasp of every episode."""
+    if not gains:
+        return []
+    a = np.asarray(gains, np.float64)
+    return [_stat(a[:, k].tolist()) for k in range(a.shape[1])]
+
+
+def format_gains(rows: list[dict[str, object]]) -> str:
+    """The per-blow-step gain table (the paper's section V: +23.0, +13.3, +1.6, +0.3)."""
+    rows = [r for r in rows if r.get("gain_per_blow_step")]
+    if not rows:
+        return ""
+    k = len(rows[0]["gain_per_blow_step"])
+    lines = [
+        f"{'method':<18} {'policy':<14} "
+        + " ".join(f"{'blow ' + str(i + 1):>20}" for i in range(k))
+    ]
+    for r in rows:
+        cells = [
+            f"{100 * g['mean']:+6.1f} [{100 * g['ci95'][0]:+5.1f}, {100 * g['ci95'][1]:+5.1f}]"
+            for g in r["gain_per_blow_step"]
+        ]
+        lines.append(f"{r['method']:<18} {r.get('policy', 'heuristic'):<14} " + " ".join(cells))
+    lines.append("(coverage gain of each blow step in points, mean [95% interval], every grasp)")
+    return "\n".join(lines)
 
 
 def format_table(rows: list[dict[str, object]]) -> str:

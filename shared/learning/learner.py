@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 
 from shared.learning.replay import Replay, Spec
+from shared.learning.schedule import BLOW_HORIZON, FLOOR, GRASP_HORIZON, exploration
 from shared.options import opt as option
 from shared.policies.learned import LEARNED_METHODS, STAGES, check_stage, learned_nets, make_nets
 from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH, BlowNet
@@ -79,6 +80,13 @@ class LearnerConfig:
     """Dilated residual blocks of the rotated value nets' FCN."""
     seed: int = option(0, flag="--learner-seed")
     """Seed of the networks' initial weights and of the replay sampler."""
+    grasp_horizon: int = option(GRASP_HORIZON)
+    """Epochs (of 32 episodes) until the grasp (fling, pick) networks' eps reaches its floor
+    (the paper: 100)."""
+    blow_horizon: int = option(BLOW_HORIZON)
+    """Epochs until the blow network's eps reaches its floor (the paper: 50)."""
+    eps_floor: float = option(FLOOR)
+    """The exploration rate every schedule ends at (the paper: 0.1)."""
 
     def __post_init__(self) -> None:
         check_stage(self.method, self.stage)
@@ -91,6 +99,9 @@ class LearnerConfig:
         check_range("LearnerConfig.min_replay", self.min_replay, lo=1)
         check_range("LearnerConfig.width", self.width, lo=8, hi=512)
         check_range("LearnerConfig.blocks", self.blocks, lo=0, hi=32)
+        check_range("LearnerConfig.grasp_horizon", self.grasp_horizon, lo=1, hi=100_000)
+        check_range("LearnerConfig.blow_horizon", self.blow_horizon, lo=1, hi=100_000)
+        check_range("LearnerConfig.eps_floor", self.eps_floor, lo=0.0, hi=1.0)
 
 
 def replay_spec(name: str, net: torch.nn.Module) -> Spec:
@@ -162,6 +173,23 @@ class Learner:
             if self.started[n] < 0 and len(rb) >= self.config.min_replay:
                 self.started[n] = self.episodes - 1
 
+    @property
+    def schedule_episodes(self) -> tuple[int, int]:
+        """Where the exploration schedules are: (grasp, blow) episodes, the stored ones plus
+        the offsets the run started from (``extra``: ``explore_from``, ``blow_explore_from``)."""
+        g = self.episodes + int(self.extra.get("explore_from", 0))
+        b = self.episodes + int(
+            self.extra.get("blow_explore_from", self.extra.get("explore_from", 0))
+        )
+        return g, b
+
+    def eps(self) -> dict[str, float]:
+        """The exploration rate of each network now (what the actors act with)."""
+        c = self.config
+        g, b = self.schedule_episodes
+        rates = exploration(g, b, c.grasp_horizon, c.blow_horizon, c.eps_floor)
+        return {n: rates[n] for n in self.nets}
+
     def batch_size(self, name: str) -> int:
         return self.config.blow_batch if name == "blow" else self.config.grasp_batch
 
@@ -215,14 +243,7 @@ class Learner:
             for k, v in net.state_dict().items()
         }
         safetensors.torch.save_file(tensors, str(tmp / "nets.safetensors"))
-        optim: dict[str, torch.Tensor] = {}
-        groups = {}
-        for n, opt in self.optims.items():
-            sd = opt.state_dict()
-            groups[n] = sd["param_groups"]
-            for pid, st in sd["state"].items():
-                for key, val in st.items():
-                    optim[f"{n}.{pid}.{key}"] = torch.as_tensor(val).contiguous()
+        optim, groups = self.optimiser_tensors()
         safetensors.torch.save_file(optim, str(tmp / "optim.safetensors"))
         arrays = {f"{n}.{k}": a for n, rb in self.replays.items() for k, a in rb.state().items()}
         safetensors.numpy.save_file(arrays, str(tmp / "replay.safetensors"))
@@ -307,6 +328,39 @@ class Learner:
                 _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
         return state
 
+    def load_optimisers(self, ck: Path, state: dict[str, Any]) -> None:
+        """Adam's moments and steps of the learned networks from checkpoint (or resumable
+        export) ``ck`` whose state.json is ``state``."""
+        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
+        for n, opt in self.optims.items():
+            if n not in state["optim_groups"]:
+                raise ConfigError(f"checkpoint {ck} holds no optimiser of {n!r}")
+            st: dict[int, dict[str, torch.Tensor]] = {}
+            for k, v in optim.items():
+                net, pid, key = k.split(".", 2)
+                if net == n:
+                    st.setdefault(int(pid), {})[key] = v
+            try:
+                opt.load_state_dict({"state": st, "param_groups": state["optim_groups"][n]})
+            except (ValueError, KeyError, RuntimeError) as e:
+                raise ConfigError(
+                    f"checkpoint {ck}: optimiser of {n!r} does not fit: {e}"
+                ) from None
+
+    def optimiser_tensors(self, only: tuple[str, ...] | None = None):
+        """(tensors, param groups) of the optimisers (of ``only`` these networks)."""
+        optim: dict[str, torch.Tensor] = {}
+        groups = {}
+        for n, opt in self.optims.items():
+            if only is not None and n not in only:
+                continue
+            sd = opt.state_dict()
+            groups[n] = sd["param_groups"]
+            for pid, st in sd["state"].items():
+                for key, val in st.items():
+                    optim[f"{n}.{pid}.{key}"] = torch.as_tensor(val).contiguous()
+        return optim, groups
+
     @classmethod
     def load(cls, path: str | os.PathLike[str], expect: LearnerConfig | None = None) -> Learner:
         """Resume from a checkpoint. With ``expect``, its method and stage must match."""
@@ -329,19 +383,7 @@ class Learner:
         tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
         for n, net in self.nets.items():
             _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
-        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
-        for n, opt in self.optims.items():
-            st: dict[int, dict[str, torch.Tensor]] = {}
-            for k, v in optim.items():
-                net, pid, key = k.split(".", 2)
-                if net == n:
-                    st.setdefault(int(pid), {})[key] = v
-            try:
-                opt.load_state_dict({"state": st, "param_groups": state["optim_groups"][n]})
-            except (ValueError, KeyError, RuntimeError) as e:
-                raise ConfigError(
-                    f"checkpoint {ck}: optimiser of {n!r} does not fit: {e}"
-                ) from None
+        self.load_optimisers(ck, state)
         arrays = safetensors.numpy.load_file(str(ck / "replay.safetensors"))
         for n, rb in self.replays.items():
             try:
@@ -358,14 +400,22 @@ class Learner:
         return self
 
 
-def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Path:
+def export_weights(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    optimiser: bool = False,
+    made_with: dict[str, Any] | None = None,
+) -> Path:
     """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
     to, ``episodes_total`` and ``init`` when the run started from another's networks (its
-    ancestry's episodes included) and a SHA-256; no optimiser, no replay; only the networks
-    the run learned): about a MB per network, which evaluation (``--checkpoint``,
-    ``--grasp-checkpoint``) and a new run (``--init``) read like a checkpoint, and which can
-    be shipped. ``dst`` must not hold a checkpoint already."""
+    ancestry's episodes included), ``schedule`` (where its exploration schedules were) and a
+    SHA-256; no replay; only the networks the run learned): about a MB per network, which
+    evaluation (``--checkpoint``, ``--grasp-checkpoint``) and a new run (``--init``) read like
+    a checkpoint, and which can be shipped. ``optimiser``: Adam's state too (``--init X
+    --continue`` goes on with it, in a later session, on another machine). ``made_with``: how
+    the run was made (its command, environment, commit), kept in state.json. ``dst`` must not
+    hold a checkpoint already."""
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
@@ -377,8 +427,11 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
     mine = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
     safetensors.torch.save_file(mine, str(out / "nets.safetensors"))
     keep = ("config", "episodes", "updates", "version", "last_loss")
-    init = state.get("extra", {}).get("init")  # a run started from another's networks
+    extra = state.get("extra", {})
+    init = extra.get("init")  # a run started from another's networks
     before = 0 if init is None else int(init.get("episodes_total", init["episodes"]))
+    g = int(state["episodes"]) + int(extra.get("explore_from", 0))
+    b = int(state["episodes"]) + int(extra.get("blow_explore_from", extra.get("explore_from", 0)))
     meta = {
         "format": FORMAT,
         "weights_only": True,
@@ -386,11 +439,39 @@ def export_weights(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> 
         **{k: state[k] for k in keep},
         "episodes_total": int(state["episodes"]) + before,
         "init": init,
+        "schedule": {"grasp": g, "blow": b},
         "source": str(ck),
         "sha256": {"nets.safetensors": _sha256(out / "nets.safetensors")},
+        "nets_sha256": {n: _tensors_sha256(_prefixed(mine, n)) for n in learned},
     }
+    if made_with is not None:
+        meta["made_with"] = made_with
+    if optimiser:
+        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
+        mine_optim = {k: v for k, v in optim.items() if k.split(".", 1)[0] in learned}
+        safetensors.torch.save_file(mine_optim, str(out / "optim.safetensors"))
+        meta["optim_groups"] = {n: state["optim_groups"][n] for n in learned}
+        meta["sha256"]["optim.safetensors"] = _sha256(out / "optim.safetensors")
     (out / "state.json").write_text(json.dumps(meta, indent=1))
     return out
+
+
+def _tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
+    """A network's SHA-256 over its tensors' names and bytes (the same network hashes the
+    same in a checkpoint, an export and a file written by another version)."""
+    h = hashlib.sha256()
+    for k in sorted(tensors):
+        h.update(k.encode())
+        h.update(tensors[k].contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def net_hashes(path: str | os.PathLike[str]) -> dict[str, str]:
+    """Each network's SHA-256 (``_tensors_sha256``) in a checkpoint or an export."""
+    ck, _ = Learner.read_state(path)
+    tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+    names = sorted({k.split(".", 1)[0] for k in tensors})
+    return {n: _tensors_sha256(_prefixed(tensors, n)) for n in names}
 
 
 def _prefixed(d: dict[str, Any], name: str) -> dict[str, Any]:
@@ -525,3 +606,36 @@ def check_start(
     if resume:
         Learner.read_state(ckpt)  # names a missing or corrupted checkpoint now
     return None if init is None else str(Learner.read_state(init, runs_root)[0])
+
+
+def check_continue(
+    continue_run: bool, init: str | None, explore_from: int, blow_explore_from: int | None
+) -> None:
+    """``--continue`` needs ``--init`` of an export with its optimiser, and takes the
+    schedules from it (so not with --explore-from)."""
+    if not continue_run:
+        return
+    if init is None:
+        raise ConfigError("--continue needs --init EXPORT (an export written with --optimiser)")
+    if explore_from or blow_explore_from is not None:
+        raise ConfigError(
+            "--continue takes the exploration schedules from the export: leave out "
+            "--explore-from and --blow-explore-from"
+        )
+    _, state = Learner.read_state(init)
+    if "optim_groups" not in state:
+        raise ConfigError(
+            f"init = {init!r} holds no optimiser to continue: export the run with "
+            "`dextairity export RUN --out DIR --optimiser`"
+        )
+
+
+def continue_from(learner: Learner, path: str | os.PathLike[str]) -> None:
+    """Go on where an export's run stopped (its networks are loaded already: init_nets): Adam's
+    state of the networks this learner trains, and the exploration schedules where the export
+    left them."""
+    ck, state = Learner.read_state(path)
+    learner.load_optimisers(ck, state)
+    sched = state["schedule"]
+    learner.extra["explore_from"] = int(sched["grasp"])
+    learner.extra["blow_explore_from"] = int(sched["blow"])

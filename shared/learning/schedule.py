@@ -4,6 +4,11 @@ of 32 collected episodes (a distributed run counts episodes, not synchronous rou
 Usage::
 
     eps = epsilon(episodes=640, horizon=GRASP_HORIZON)   # epoch 20 -> 0.8
+    exploration(640)                                     # every network's eps at 640 episodes
+    exploration(2400, blow_episodes=0, blow_horizon=20)  # a trained grasp, a new blow
+
+The learner decides the rates (its episode count, the offsets a run started from, the
+horizons in its config) and sends them with every weights version; actors act with them.
 """
 
 from __future__ import annotations
@@ -25,7 +30,16 @@ def epsilon(episodes: int, horizon: int, floor: float = FLOOR) -> float:
     return max(floor, 1.0 - (episodes / EPISODES_PER_EPOCH) / horizon)
 
 
-def exploration(episodes: int) -> dict[str, float]:
-    """eps per network after ``episodes`` collected episodes (the paper's schedules)."""
-    g = epsilon(episodes, GRASP_HORIZON)
-    return {"grasp": g, "fling": g, "pick": g, "blow": epsilon(episodes, BLOW_HORIZON)}
+def exploration(
+    episodes: int,
+    blow_episodes: int | None = None,
+    grasp_horizon: int = GRASP_HORIZON,
+    blow_horizon: int = BLOW_HORIZON,
+    floor: float = FLOOR,
+) -> dict[str, float]:
+    """eps per network after ``episodes`` collected episodes (the paper's schedules); the
+    blow network's after ``blow_episodes`` (default: the same), so a run that continues a
+    trained grasp can start a new blow network exploring."""
+    g = epsilon(episodes, grasp_horizon, floor)
+    b = epsilon(episodes if blow_episodes is None else blow_episodes, blow_horizon, floor)
+    return {"grasp": g, "fling": g, "pick": g, "blow": b}

@@ -260,9 +260,12 @@ def encode_weights(
     stage: str,
     episodes: int = 0,
     arch: dict[str, Any] | None = None,
+    eps: dict[str, float] | None = None,
 ) -> bytes:
-    """``arch``: {"width", "blocks", "images": {net: side}} (shared.policies.learned.arch_of)."""
+    """``arch``: {"width", "blocks", "images": {net: side}} (shared.policies.learned.arch_of);
+    ``eps``: each network's exploration rate."""
     msg = pb.Weights(header=header, version=version, method=method, stage=stage, episodes=episodes)
+    msg.eps.update({k: float(v) for k, v in (eps or {}).items()})
     for name, blob in blobs.items():
         msg.nets[name] = blob
     if arch is not None:
@@ -284,6 +287,8 @@ def decode_weights(payload: bytes) -> pb.Weights:
     for name, side in m.arch.images.items():
         if not 16 <= side <= 2048:
             raise ValueError(f"weights arch.images[{name!r}] = {side}: expected 16-2048 px")
+    for name, e in m.eps.items():
+        _check_unit(f"weights eps[{name!r}]", e, 0.0, 1.0)
     return m
 
 

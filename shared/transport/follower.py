@@ -6,7 +6,7 @@ Usage::
                                arch=arch_of(nets, 32, 2), log=print)
     follower.ask_latest(timeout=1.0)      # the learner's current weights, if it is up
     version = follower.load_into(nets)    # loads a newer version if one arrived; its number
-    follower.episodes                     # where the learner's exploration schedule is
+    follower.eps                          # each network's exploration rate, the learner's
 
 It subscribes to the run's weights puts and keeps the newest decoded message (decoding,
 validation and the checks happen in Zenoh's callback thread, loading in the caller's). A
@@ -22,6 +22,7 @@ import threading
 from typing import Any
 
 from shared.learning.learner import load_weights
+from shared.learning.schedule import exploration
 from shared.schema import keys
 from shared.schema.messages import decode_weights, weights_arch
 from shared.validation import ConfigError
@@ -44,6 +45,8 @@ class WeightsFollower:
         """The version loaded last (-1: none yet)."""
         self.episodes = 0
         """The learner's position on the exploration schedule at that version."""
+        self.eps: dict[str, float] = exploration(0)
+        """The exploration rates that version came with (before any: every network's 1)."""
         self.ignored = 0
         self._sub = session.declare_subscriber(keys.weights(run), self._on_sample)
         self._session = session
@@ -103,6 +106,7 @@ class WeightsFollower:
         if m is not None and m.version != self.version:
             load_weights(nets, dict(m.nets))
             self.version, self.episodes = int(m.version), int(m.episodes)
+            self.eps = exploration(self.episodes) | dict(m.eps)
         return self.version
 
     def close(self) -> None:

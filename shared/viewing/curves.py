@@ -34,7 +34,10 @@ def plot_curves(lines: list[dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    gains = [ln for ln in lines if ln.get("gains")]
+    panels = 3 if gains else 2
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.8), dpi=110)
+    a, b = axes[0], axes[1]
     ep = np.array([ln["episode"] for ln in lines])
     final = np.array([ln["final"] for ln in lines])
     a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
@@ -63,10 +66,38 @@ def plot_curves(lines: list[dict], path: Path, title: str) -> None:
     b.grid(alpha=0.3)
     if names:
         b.legend()
+    if gains:
+        g = axes[2]
+        ge = np.array([ln["episode"] for ln in gains])
+        per = np.array([np.mean(ln["gains"], axis=0) for ln in gains])  # (E, blows)
+        w = min(32, len(per))
+        for k in range(per.shape[1]):
+            y = np.convolve(per[:, k], np.ones(w) / w, mode="valid") if len(per) >= w else per[:, k]
+            g.plot(ge[len(ge) - len(y) :], 100 * y, label=f"blow {k + 1}")
+        g.axhline(0.0, color="grey", lw=0.8)
+        g.set_xlabel("episode")
+        g.set_ylabel(f"coverage gain (points, mean of {w})")
+        g.set_title("gain per blow step", fontsize=10)
+        g.grid(alpha=0.3)
+        g.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def blow_gains(end) -> list[list[float]]:
+    """Per grasp of an episode, each blow step's coverage gain (from its EpisodeEnd: the held
+    coverage after each grasp and the coverage after each blow); [] without them."""
+    held, blows = list(end.held_coverage), list(end.blow_coverage)
+    if not held or len(blows) % len(held):
+        return []
+    n = len(blows) // len(held)
+    out = []
+    for i, h in enumerate(held):
+        bs = blows[i * n : (i + 1) * n]
+        out.append([b - a for a, b in zip([h, *bs[:-1]], bs, strict=True)])
+    return out
 
 
 def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
@@ -97,6 +128,7 @@ def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
                 "start": float(end.coverage[0]),
                 "final": float(end.coverage[-1]),
                 "loss": dict(metrics[j].losses) if j >= 0 else {},
+                "gains": blow_gains(end),
             }
         )
     title = f"{run_dir.name}: {len(lines)} episodes"

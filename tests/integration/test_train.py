@@ -363,3 +363,46 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
         assert isinstance(d.action, Fling if method == "flingbot-plus" else Grasp)
         assert env.check(d.action) is None  # an executable grasp
     env.close()
+
+
+def test_a_run_continues_from_an_export_with_its_optimiser_and_schedules(tmp_path: Path) -> None:
+    """Training over several sittings: `export --optimiser` keeps Adam's state and where the
+    exploration schedules are; `--init EXPORT --continue` in a new run (another session, a
+    new machine: nothing but the export) goes on with the same networks, the same optimiser
+    state and the same exploration rates."""
+    from services.learner.service import LearnerService, LearnerServiceConfig
+
+    run_dir = tmp_path / "g"
+    train_in_process(_cfg(run_dir, 3, stage="both"), progress=False)
+    out = tmp_path / "w"
+    res = run("export", str(run_dir), "--out", str(out), "--optimiser")
+    assert res.returncode == 0, res.stderr
+    state = json.loads((out / "state.json").read_text())
+    assert state["schedule"] == {"grasp": 3, "blow": 3}
+    assert state["made_with"]["run"]["config"]["env"]["resolution"] == 16  # how it was made
+    assert len(state["made_with"]["exported"]["commit"]) >= 40
+    assert set(state["nets_sha256"]) == {"grasp", "blow"}
+    old = Learner.load(run_dir)
+    cfg = LearnerServiceConfig(
+        run="c", runs_root=str(tmp_path), init=str(out), continue_run=True, learner=old.config
+    )
+    svc = LearnerService(cfg, log=lambda s: None)
+    assert svc.learner.eps() == old.eps()  # the schedules go on
+    assert svc.learner.extra["explore_from"] == 3 and svc.learner.episodes == 0
+    for n in ("grasp", "blow"):
+        a, b = old.optims[n].state_dict()["state"], svc.learner.optims[n].state_dict()["state"]
+        assert a.keys() == b.keys() and all(
+            torch.equal(a[p]["exp_avg"], b[p]["exp_avg"]) and a[p]["step"] == b[p]["step"]
+            for p in a
+        )
+        for (k, v), w in zip(old.nets[n].state_dict().items(),
+                             svc.learner.nets[n].state_dict().values(), strict=True):  # fmt: skip
+            assert torch.equal(v, w), k
+    # An export without its optimiser cannot be continued; --continue takes the schedules.
+    plain = tmp_path / "p"
+    assert run("export", str(run_dir), "--out", str(plain)).returncode == 0
+    with pytest.raises(ValueError, match="holds no optimiser to continue"):
+        LearnerServiceConfig(run="d", runs_root=str(tmp_path), init=str(plain), continue_run=True)
+    with pytest.raises(ValueError, match="leave out --explore-from"):
+        LearnerServiceConfig(run="d", runs_root=str(tmp_path), init=str(out), continue_run=True,
+                             explore_from=5)  # fmt: skip

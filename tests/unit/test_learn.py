@@ -339,3 +339,26 @@ def test_a_stage_can_start_from_another_runs_networks(tmp_path) -> None:
     assert all(torch.equal(got[k], pa[k]) for k in got if k.startswith("grasp."))
     assert all(torch.equal(got[k], pb[k]) for k in got if k.startswith("blow."))
     assert not torch.equal(pa["blow.head.5.weight"], pb["blow.head.5.weight"])
+
+
+def test_each_network_has_its_own_exploration_schedule() -> None:
+    """A run continuing a trained grasp with a new blow network: the grasp goes on from 2,400
+    episodes, the blow explores from the start on a shorter horizon; the rates travel with
+    the weights."""
+    from shared.schema.messages import Headers, decode_weights, encode_weights
+
+    lc = LearnerConfig(method="dextairity", stage="both", blow_horizon=20, width=8, blocks=0)
+    learner = Learner(lc)
+    learner.extra |= {"explore_from": 2400, "blow_explore_from": 0}
+    assert learner.eps() == {"grasp": pytest.approx(0.25), "blow": 1.0}
+    learner.episodes = 320  # ten epochs later
+    assert learner.eps() == {"grasp": pytest.approx(0.15), "blow": pytest.approx(0.5)}
+    w = decode_weights(encode_weights(Headers("r", "learner").next(), 1, {"blow": b""},
+                                      "dextairity", "both", 0,
+                                      {"width": 8, "blocks": 0, "images": {"blow": 128}},
+                                      learner.eps()))  # fmt: skip
+    assert dict(w.eps) == learner.eps()
+    # A learner without offsets keeps the paper's one schedule for all.
+    plain = Learner(LearnerConfig(width=8, blocks=0))
+    plain.episodes = 640
+    assert plain.eps() == {"grasp": pytest.approx(0.8), "blow": pytest.approx(0.6)}

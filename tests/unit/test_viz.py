@@ -325,3 +325,23 @@ def test_actor_envs_get_a_rerun_file_each() -> None:
     tails = [c[c.index("--rerun") :] for c in children]
     assert tails == [["--rerun", "save", "x/live.a-0.rrd"], ["--rerun", "save", "x/live.a-1.rrd"]]
     assert all(c.count("--rerun") == 1 for c in children)
+
+
+def test_blow_gains_come_from_the_held_and_blow_coverage() -> None:
+    """Each blow step's gain: after it minus before it (the first: the held cloth after its
+    grasp); the same from an EpisodeResult, an EpisodeEnd and eval's summary."""
+    from shared.envs.episode import EpisodeResult
+    from shared.evaluation.evaluate import summarise
+    from shared.viewing.curves import blow_gains
+
+    blows = [[0.5, 0.55, 0.5, 0.6], [0.7, 0.8, 0.8, 0.85]]
+    res = EpisodeResult(
+        "dextairity-fixed", "xlarge-rect", 1_000_000, [0.3, 0.6, 0.8], blows, held=[0.4, 0.6]
+    )
+    want = [[0.1, 0.05, -0.05, 0.1], [0.1, 0.1, 0.0, 0.05]]
+    assert np.allclose(res.blow_gains(), want)
+    end = decode_episode_end(encode_episode_end(Headers("r", "a").next(), complete=True,
+                                                **res.end_fields()))  # fmt: skip
+    assert np.allclose(blow_gains(end), want, atol=1e-6)
+    row = summarise("dextairity-fixed", "xlarge-rect", [res.to_dict()])
+    assert [round(g["mean"], 6) for g in row["gain_per_blow_step"]] == [0.1, 0.075, -0.025, 0.075]
