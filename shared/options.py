@@ -173,6 +173,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
             kw["action"] = "store_false" if default is True else "store_true"
             if default is True and not meta.get("flag"):
                 flag = "--no-" + f.name.replace("_", "-")
+                help_ = f"Turn off (on by default): {help_}"
         elif typing.get_origin(base) is tuple:
             kw["action"] = "append"
             kw["type"] = typing.get_args(base)[0]

@@ -7,6 +7,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from shared.benchmarks.ab import AbBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.sim import BenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
@@ -39,7 +40,11 @@ def _print(report: dict, args, fmt) -> int:
 
     print(json.dumps(report, indent=2) if args.json else fmt(report))
     if args.out:
-        meta = {"machine": machine(), "commit": commit(), "command": ["dextairity", *args.argv]}
+        meta = {
+            "machine": machine(),
+            "commit": commit(),
+            "command": ["dextairity", *args._command.name.split(), *args.argv],
+        }
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(meta | {"report": report}, indent=2))
     return 0
@@ -86,6 +91,8 @@ def episode_main(cfg: EpisodeBenchConfig, args) -> int:
 
     report = run_episode_bench(cfg)
     argv = ["bench", "episode", "--json"] + [a for c in cfg.contacts for a in ("--contact", c)]
+    if cfg.task != EpisodeBenchConfig.task:
+        argv += ["--task", cfg.task]
 
     def cpu(r: dict, name: str | None):
         if name is None:
@@ -132,6 +139,12 @@ def training_main(cfg: TrainingBenchConfig, args) -> int:
     return _print(run_training_bench(cfg), args, format_report)
 
 
+def ab_main(cfg: AbBenchConfig, args) -> int:
+    from shared.benchmarks.ab import format_report, run_ab_bench
+
+    return _print(run_ab_bench(cfg, progress=not args.json), args, format_report)
+
+
 def view_main(cfg: QuickConfig, args) -> int:
     from shared.benchmarks.view import format_report, run_view_bench
 
@@ -154,6 +167,14 @@ COMMANDS = {
         EpisodeBenchConfig,
         episode_main,
         extra=_baseline_flag,
+    ),
+    "ab": Command(
+        "bench ab",
+        "the blow scene in this code and in another checkout, in alternating processes "
+        "(both see the same machine): ms per step of each and the ratio",
+        AbBenchConfig,
+        ab_main,
+        extra=_json_flag,
     ),
     "learner": Command(
         "bench learner",

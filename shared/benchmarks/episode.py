@@ -25,7 +25,10 @@ from shared.options import opt
 from shared.seeds import VALIDATION
 from shared.sim.config import CONTACT_MODELS
 
-GOAL_CPU_S_PER_EPISODE = 15.0
+GOAL_CPU_S_PER_EPISODE = {"particle": 5.0, "triangle": 12.0}
+"""The simulator-speed issue's goals per episode (particle: xlarge-rect; triangle: a T-shirt),
+set against 10.1 and 23.2 measured on the machine of the time: on another machine compare the
+ratio to the old code (``--baseline``)."""
 
 
 @dataclass(frozen=True)
@@ -81,8 +84,8 @@ def _one(task: str, contact: str, repeats: int = 1) -> dict[str, object]:
         "other_cpu_s": cpu - sum(split.values()),
         "robot_s_per_episode": ep.robot_s,
         "coverage": ep.coverage,
-        "goal_cpu_s_per_episode": GOAL_CPU_S_PER_EPISODE,
-        "met": cpu <= GOAL_CPU_S_PER_EPISODE,
+        "goal_cpu_s_per_episode": GOAL_CPU_S_PER_EPISODE[contact],
+        "met": cpu <= GOAL_CPU_S_PER_EPISODE[contact],
     }
 
 
@@ -113,7 +116,7 @@ def format_report(r: dict[str, object]) -> str:
             f"{s['physics']:.1f}, rendering {s['rendering']:.1f}, kinematics "
             f"{s['kinematics']:.1f}, other {e['other_cpu_s']:.1f}); robot time "
             f"{e['robot_s_per_episode']:.1f} s; final coverage {e['coverage'][-1]:.2f}; goal "
-            f"<= {GOAL_CPU_S_PER_EPISODE:.0f} CPU-s: {'met' if e['met'] else 'NOT met'}"
+            f"<= {e['goal_cpu_s_per_episode']:.0f} CPU-s: {'met' if e['met'] else 'NOT met'}"
             + "".join(
                 f"; {v:.2f}x the {k.rsplit('_', 1)[1]} model's CPU"
                 for k, v in e.items()

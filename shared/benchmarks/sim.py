@@ -38,7 +38,10 @@ from shared.sim.assets import rectangle
 from shared.sim.cloth import ClothSim
 from shared.sim.config import CONTACT_MODELS, AirConfig, SimConfig
 
-GOAL_CPU_S_PER_SIM_S = 0.25
+GOAL_CPU_S_PER_SIM_S = {"triangle": 0.3, "particle": 0.1}
+"""The simulator-speed issue's goals for the blow scene at 40 x 40, per contact model (set
+against 0.76 and 0.22 measured on the machine of the time: on another machine compare the
+ratio to the old code, ``--baseline``)."""
 GOAL_SPEEDUP = 10.0
 
 
@@ -209,18 +212,18 @@ def run_sim_bench(cfg: BenchConfig | None = None, progress: bool = True) -> dict
         report["speedup_vs_pybullet"] = min(r["speedup_vs_pybullet"] for r in drops.values())  # type: ignore[union-attr]
     configs = report["configs"]
     first = configs.get("40x40")  # type: ignore[union-attr]
+    goal0 = GOAL_CPU_S_PER_SIM_S[cfg.contacts[0]]
     report["goals"] = {
-        "cpu_s_per_sim_s_40x40": GOAL_CPU_S_PER_SIM_S,
-        "met_cpu_s_per_sim_s_40x40": bool(
-            first and first["cpu_s_per_sim_s"] <= GOAL_CPU_S_PER_SIM_S
-        ),
+        "cpu_s_per_sim_s_40x40": goal0,
+        "cpu_s_per_sim_s_40x40_by_contact": dict(GOAL_CPU_S_PER_SIM_S),
+        "met_cpu_s_per_sim_s_40x40": bool(first and first["cpu_s_per_sim_s"] <= goal0),
         "speedup_vs_pybullet": GOAL_SPEEDUP,
         "met_speedup": bool(report.get("speedup_vs_pybullet", 0.0) >= GOAL_SPEEDUP),
     }
     for contact in cfg.contacts[1:]:
         other = configs.get(f"40x40-{contact}")  # type: ignore[union-attr]
         report["goals"][f"met_cpu_s_per_sim_s_40x40_{contact}"] = bool(  # type: ignore[index]
-            other and other["cpu_s_per_sim_s"] <= GOAL_CPU_S_PER_SIM_S
+            other and other["cpu_s_per_sim_s"] <= GOAL_CPU_S_PER_SIM_S[contact]
         )
         for res in cfg.resolutions:
             base, alt = configs.get(f"{res}x{res}"), configs.get(f"{res}x{res}-{contact}")  # type: ignore[union-attr]
@@ -281,7 +284,9 @@ def format_report(report: dict[str, object]) -> str:
     else:
         versus = "not measured (--no-pybullet)"
     lines.append(
-        f"goals: <= {g['cpu_s_per_sim_s_40x40']} CPU-s/sim-s at 40x40: {speed}; "
+        "goals: CPU-s/sim-s at 40x40 <= "
+        + ", ".join(f"{v} {k}" for k, v in g["cpu_s_per_sim_s_40x40_by_contact"].items())
+        + f": {speed}; "
         f">= {g['speedup_vs_pybullet']:.0f}x PyBullet: {versus}"
     )
     return "\n".join(lines)

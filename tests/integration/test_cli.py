@@ -163,6 +163,28 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "spheres" in bad.stderr
 
 
+def test_bench_ab_times_both_trees_in_alternating_processes(tmp_path: Path) -> None:
+    """Against itself as the baseline: both sides timed each round, the ratio of the two
+    fastest rounds, the report written with its provenance."""
+    tree = str(Path(__file__).resolve().parents[2])
+    out = tmp_path / "ab.json"
+    res = run("bench", "ab", "--baseline", tree, "--contact", "particle", "--resolution", "16",
+              "--frames", "10", "--rounds", "2", "--json", "--out", str(out))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    r = json.loads(res.stdout)
+    c = r["configs"]["16x16-particle"]
+    assert len(c["ours"]["rounds_ms"]) == len(c["baseline"]["rounds_ms"]) == 2
+    assert c["ours"]["ms_per_step"] == min(c["ours"]["rounds_ms"]) > 0
+    assert c["speedup_vs_baseline"] == pytest.approx(
+        c["baseline"]["ms_per_step"] / c["ours"]["ms_per_step"]
+    )
+    written = json.loads(out.read_text())
+    assert written["report"] == r and written["command"][:3] == ["dextairity", "bench", "ab"]
+    assert written["machine"]["cores"] >= 1 and written["commit"]
+    bad = run("bench", "ab", "--baseline", str(tmp_path))
+    assert bad.returncode == 2 and "baseline" in bad.stderr and "shared/sim" in bad.stderr
+
+
 def test_bench_episode_json_reports_cpu_and_its_split() -> None:
     """One 5-step dextairity-fixed episode on xlarge-rect: CPU-s, its split, the goal."""
     res = run("bench", "episode", "--json", "--contact", "particle")
@@ -173,5 +195,6 @@ def test_bench_episode_json_reports_cpu_and_its_split() -> None:
     split = r["split_cpu_s"]
     assert split["physics"] > split["rendering"] > 0 and split["kinematics"] > 0
     assert sum(split.values()) + r["other_cpu_s"] == pytest.approx(r["cpu_s_per_episode"])
-    assert r["met"] == (r["cpu_s_per_episode"] <= r["goal_cpu_s_per_episode"] == 15.0)
+    assert r["met"] == (r["cpu_s_per_episode"] <= r["goal_cpu_s_per_episode"])
+    assert r["goal_cpu_s_per_episode"] == {"particle": 5.0, "triangle": 12.0}[r["contact"]]
     assert r["robot_s_per_episode"] > 10  # five grasps, lifts and up to 20 blow steps
