@@ -18,7 +18,7 @@ from shared.policies.learned import decode_grasp, make_nets
 from shared.policies.nets import BlowNet, FlingNet, GraspNet, PickPlaceNet, rotate
 from shared.schema.messages import Sample
 from shared.sim.render import Cameras
-from tests.support.scripted import ScriptedCloth
+from tests.support.scripted import ScriptedCloth, synthetic_frames
 
 
 # ------------------------------------------------------------------------------ networks
@@ -362,3 +362,43 @@ def test_each_network_has_its_own_exploration_schedule() -> None:
     plain = Learner(LearnerConfig(width=8, blocks=0))
     plain.episodes = 640
     assert plain.eps() == {"grasp": pytest.approx(0.8), "blow": pytest.approx(0.6)}
+
+
+class _PeakedBlow(torch.nn.Module):
+    """A stand-in blow network with a known value: highest at (p_x, r_z) = peak."""
+
+    image = 128
+
+    def __init__(self, peak: tuple[float, float]) -> None:
+        super().__init__()
+        self.peak = torch.tensor(peak)
+        self.calls: list[torch.Tensor] = []
+
+    def forward(self, image: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        assert image.shape == (1, 3, 128, 128)
+        self.calls.append(a.clone())
+        return 1.0 - ((a - self.peak) ** 2).sum(-1)
+
+
+def test_the_greedy_blow_is_the_argmax_over_the_candidates_it_scored() -> None:
+    from shared.policies.learned import BLOW_CANDIDATES, LearnedPolicy
+
+    env = ScriptedCloth(synthetic_frames(2))
+    obs = env.reset(seed=0)
+    for peak in ((0.6, -0.4), (-0.9, 0.8)):
+        net = _PeakedBlow(peak)
+        policy = LearnedPolicy("dextairity", {"grasp": None, "blow": net}, stage="both")
+        d = policy.blow(env, obs, np.random.default_rng(3))
+        (cand,) = net.calls  # one batch: every candidate scored against one image
+        assert cand.shape == (BLOW_CANDIDATES, 2)
+        np.testing.assert_allclose(d.info["candidates"], cand.numpy())
+        best = int(torch.argmin(((cand - torch.tensor(peak)) ** 2).sum(-1)))  # the true best
+        np.testing.assert_allclose(d.record["a"], cand[best].numpy())
+        assert d.info["predicted"] == pytest.approx(float(d.info["scores"].max()))
+        assert env.action_spec().blow_normalised(d.action) == pytest.approx(
+            tuple(cand[best].tolist()), abs=1e-6
+        )
+    # Exploring, the blow is a candidate too, and no score is claimed for it.
+    policy = LearnedPolicy("dextairity", {"grasp": None, "blow": net}, eps={"blow": 1.0})
+    d = policy.blow(env, obs, np.random.default_rng(3))
+    assert d.info == {"policy": "explore"} and np.all(np.abs(d.record["a"]) <= 1.0)
