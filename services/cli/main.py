@@ -26,6 +26,7 @@ from collections.abc import Sequence
 COMMANDS: dict[str, str] = {
     "demo": "shared.viewing.demo:COMMAND",
     "eval": "services.cli.evaluate:COMMAND",
+    "results": "services.cli.results:COMMAND",
     "train": "services.learner.inprocess:COMMAND",
     "launch": "services.launch.launch:COMMAND",
     "learner": "services.learner.service:COMMAND",

@@ -1,0 +1,395 @@
+"""``dextairity results``: Table I from nothing but the code and the shipped weights, on the test
+split, one JSON file per cell, and the tables and plots rendered from those files.
+
+Usage::
+
+    run_results(ResultsConfig())                               # the full Table I (test seeds)
+    run_results(ResultsConfig(quick=True, out="results_quick"))  # a smoke run (validation seeds)
+    render(Path("docs/results/table1"))                        # tables and plots from the cells
+
+A *cell* is one row (a method and the networks it acts with) on one column (a cloth). Its file,
+``OUT/cells/TASK__METHOD.json``, holds every episode (``per_episode``: seed, coverage after
+every step, after every blow step, the held coverage before each blow, whether the policy
+stopped or the episode ended early, CPU and robot seconds), the full config (task, method,
+policy, contact model, grip, resolution, thrust, stop, steps, split and seeds, the networks'
+folders), the code's ``commit`` and the SHA-256 of every network used (``nets_sha256``). A cell
+whose file already holds the same config and networks is not run again (the command resumes
+cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and the coverage-vs-step plot
+(``OUT/table1.png``, one panel per cloth, as the paper's Fig. 7) are computed from the cell
+files alone, so what they show is what the episodes say.
+
+Rows without a shipped network (the learned-blow DextAIRity row until its export is in
+weights/) are listed as missing, with the folder they need, not run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from shared.envs.config import MAX_STEPS, EnvConfig
+from shared.options import opt
+from shared.seeds import TEST, VALIDATION
+from shared.validation import check_range
+
+ROOT = Path(__file__).resolve().parents[2]
+"""The code tree: shipped weights are looked up in ROOT/weights."""
+CELL_SCHEMA = "dextairity.results.cell/1"
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    """The paper's row name."""
+    method: str
+    checkpoint: str | None = None
+    """The export the method acts with (relative to the code tree)."""
+    grasp_checkpoint: str | None = None
+    """The export whose grasp network the method grasps with (its own blow or fling kept)."""
+    stop: bool = False
+    """The learned policy may end an episode (every learned row of the paper can)."""
+
+    @property
+    def policy(self) -> str:
+        if self.checkpoint:
+            return "learned"
+        return "learned grasp" if self.grasp_checkpoint else "heuristic"
+
+
+ROWS = (
+    Row("Pick&Place", "pick-place"),
+    Row("FlingBot", "flingbot"),
+    Row("FlingBot+", "flingbot-plus", grasp_checkpoint="weights/grasp-flingbot-plus-normal-rect",
+        stop=True),
+    Row("DextAIRity-fixed", "dextairity-fixed", grasp_checkpoint="weights/grasp-normal-rect",
+        stop=True),
+    Row("DextAIRity", "dextairity", checkpoint="weights/dextairity-xlarge-rect", stop=True),
+)  # fmt: skip
+"""Table I's rows, in the paper's order. Pick&Place and FlingBot act with their heuristic
+policies until trained networks of theirs are shipped."""
+COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")
+"""Table I's columns."""
+ROW_OF = {r.method: r for r in ROWS}
+
+
+@dataclass(frozen=True)
+class ResultsConfig:
+    out: str | None = opt(None, metavar="DIR")
+    """Where the cells, tables and plots go (none: docs/results/table1, or results_quick with
+    --quick)."""
+    episodes: int = opt(50)
+    """Episodes per cell."""
+    split: str = opt("test", choices=("test", "validation"))
+    """The seeds: the test split (only this command evaluates there) or validation."""
+    workers: int = opt(2)
+    """Worker processes."""
+    tasks: tuple[str, ...] = opt(COLUMNS, flag="--task", choices=COLUMNS)
+    """The columns to run."""
+    methods: tuple[str, ...] = opt(tuple(ROW_OF), flag="--method", choices=tuple(ROW_OF))
+    """The rows to run."""
+    quick: bool = opt(False)
+    """A smoke run: 2 episodes of 1 step per cell at resolution 16, on validation seeds."""
+    fresh: bool = opt(False)
+    """Run every chosen cell again, even where its file holds the same config."""
+    render_only: bool = opt(False, flag="--render")
+    """Only render the tables and plots from the cell files already in OUT."""
+
+    def __post_init__(self) -> None:
+        check_range("episodes", self.episodes, lo=2, hi=100_000)
+        check_range("workers", self.workers, lo=1, hi=256)
+        if not self.tasks:
+            raise ValueError("tasks is empty: expected at least one of " + str(list(COLUMNS)))
+        if not self.methods:
+            raise ValueError("methods is empty: expected at least one of " + str(list(ROW_OF)))
+        if self.quick and self.split == "test":
+            object.__setattr__(self, "split", "validation")  # a smoke run never sees test seeds
+
+    @property
+    def folder(self) -> Path:
+        if self.out is not None:
+            return Path(self.out)
+        return Path("results_quick") if self.quick else ROOT / "docs" / "results" / "table1"
+
+    @property
+    def n(self) -> int:
+        return 2 if self.quick else self.episodes
+
+    @property
+    def max_steps(self) -> int:
+        return 1 if self.quick else MAX_STEPS
+
+    def env(self, task: str) -> EnvConfig:
+        return EnvConfig(task=task, resolution=16) if self.quick else EnvConfig(task=task)
+
+    def seeds(self) -> range:
+        start = (TEST if self.split == "test" else VALIDATION).start
+        return range(start, start + self.n)
+
+
+def cell_path(out: Path, task: str, method: str) -> Path:
+    return out / "cells" / f"{task}__{method}.json"
+
+
+def _nets(row: Row) -> dict[str, dict[str, str]]:
+    from shared.learning.learner import net_hashes
+
+    pairs = (("checkpoint", row.checkpoint), ("grasp_checkpoint", row.grasp_checkpoint))
+    return {name: net_hashes(ROOT / path) for name, path in pairs if path}
+
+
+def cell_config(cfg: ResultsConfig, row: Row, task: str) -> dict[str, object]:
+    env = cfg.env(task)
+    seeds = cfg.seeds()
+    return {
+        "task": task, "method": row.method, "row": row.name, "policy": row.policy,
+        "contact": env.contact, "grip": env.grip, "resolution": env.resolution,
+        "thrust": env.thrust, "stop": row.stop, "max_steps": cfg.max_steps,
+        "split": cfg.split, "seeds": [seeds.start, seeds.stop], "episodes": len(seeds),
+        "checkpoint": row.checkpoint, "grasp_checkpoint": row.grasp_checkpoint,
+    }  # fmt: skip
+
+
+def missing_networks(row: Row) -> list[str]:
+    """The shipped folders ``row`` needs that are not in ROOT/weights."""
+    need = [p for p in (row.checkpoint, row.grasp_checkpoint) if p]
+    return [p for p in need if not (ROOT / p / "state.json").is_file()]
+
+
+def _episode_record(ep: dict[str, object]) -> dict[str, object]:
+    keep = ("seed", "coverage", "blows", "held", "stopped", "ended", "cpu_s", "robot_s")
+    rec = {k: ep[k] for k in keep if k in ep}
+    rec["ended_early"] = bool(ep.get("ended")) and not ep.get("stopped")
+    return rec
+
+
+def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> dict[str, object]:
+    """Run one cell's episodes and write its file; returns what it wrote."""
+    from shared.evaluation.evaluate import EvalConfig, run_eval
+    from shared.provenance import commit, machine
+
+    out = cfg.folder
+    work = out / "work" / f"{task}__{row.method}"
+    seeds = cfg.seeds()
+    ecfg = EvalConfig(
+        methods=(row.method,), env=cfg.env(task), episodes=len(seeds), seed=seeds.start,
+        workers=cfg.workers, out=str(work), max_steps=cfg.max_steps, stop=row.stop,
+        checkpoint=str(ROOT / row.checkpoint) if row.checkpoint else None,
+        grasp_checkpoint=str(ROOT / row.grasp_checkpoint) if row.grasp_checkpoint else None,
+        allow_test=cfg.split == "test",
+    )  # fmt: skip
+    t0 = time.time()
+    (result,) = run_eval(ecfg, progress=progress)
+    cell = {
+        "schema": CELL_SCHEMA,
+        "config": cell_config(cfg, row, task),
+        "commit": commit(),
+        "nets_sha256": _nets(row),
+        "machine": machine(),
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "wall_s": time.time() - t0,
+        "per_episode": [_episode_record(e) for e in result["per_episode"]],
+    }
+    path = cell_path(out, task, row.method)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(cell, indent=1))
+    tmp.replace(path)  # a cut-short run never leaves half a cell
+    shutil.rmtree(work, ignore_errors=True)
+    return cell
+
+
+def _up_to_date(cfg: ResultsConfig, row: Row, task: str) -> bool:
+    path = cell_path(cfg.folder, task, row.method)
+    if cfg.fresh or not path.is_file():
+        return False
+    try:
+        cell = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return cell.get("config") == cell_config(cfg, row, task) and cell.get("nets_sha256") == _nets(
+        row
+    )
+
+
+def run_results(cfg: ResultsConfig, progress: bool = True) -> dict[str, object]:
+    """Run the chosen cells that are not up to date, then render. Returns what ran, what was
+    kept, what is missing, and the rendered files."""
+    out = cfg.folder
+    out.mkdir(parents=True, exist_ok=True)
+    ran, kept, missing = [], [], {}
+    if not cfg.render_only:
+        todo = []
+        for task in cfg.tasks:
+            for method in cfg.methods:
+                row = ROW_OF[method]
+                if missing_networks(row):
+                    missing[f"{task}/{method}"] = missing_networks(row)
+                elif _up_to_date(cfg, row, task):
+                    kept.append(f"{task}/{method}")
+                else:
+                    todo.append((row, task))
+        bar = tqdm(todo, desc="results", unit="cell", disable=not progress)
+        for row, task in bar:
+            bar.set_postfix_str(f"{task} {row.name}")
+            run_cell(cfg, row, task, progress=progress)
+            ran.append(f"{task}/{row.method}")
+        bar.close()
+    files = render(out)
+    return {"ran": ran, "kept": kept, "missing": missing, "files": files}
+
+
+# ------------------------------------------------------------------------------ rendering
+def read_cells(out: Path) -> list[dict[str, object]]:
+    """Every cell file in OUT/cells, checked against the schema (a bad file names itself)."""
+    cells = []
+    for p in sorted((out / "cells").glob("*.json")):
+        cell = json.loads(p.read_text())
+        check_cell(cell, str(p))
+        cells.append(cell)
+    return cells
+
+
+def check_cell(cell: dict, where: str = "cell") -> None:
+    """Raise ValueError naming the field when ``cell`` is not a cell file of CELL_SCHEMA."""
+    if cell.get("schema") != CELL_SCHEMA:
+        raise ValueError(f"{where}: schema = {cell.get('schema')!r}: expected {CELL_SCHEMA!r}")
+    for key in ("config", "commit", "nets_sha256", "per_episode"):
+        if key not in cell:
+            raise ValueError(f"{where}: no {key!r}")
+    for key in ("task", "method", "row", "policy", "contact", "grip", "resolution", "stop",
+                "split", "seeds", "max_steps"):  # fmt: skip
+        if key not in cell["config"]:
+            raise ValueError(f"{where}: config has no {key!r}")
+    if not cell["per_episode"]:
+        raise ValueError(f"{where}: per_episode is empty")
+    for i, e in enumerate(cell["per_episode"]):
+        for key in ("seed", "coverage", "blows", "stopped", "ended_early", "cpu_s"):
+            if key not in e:
+                raise ValueError(f"{where}: per_episode[{i}] has no {key!r}")
+        if not e["coverage"] or not all(
+            isinstance(c, int | float) and math.isfinite(c) for c in e["coverage"]
+        ):
+            raise ValueError(f"{where}: per_episode[{i}].coverage = {e['coverage']!r}: "
+                             "expected finite coverages, the start first")  # fmt: skip
+
+
+def cell_summary(cell: dict) -> dict[str, object]:
+    from shared.evaluation.evaluate import summarise
+
+    c = cell["config"]
+    eps = [  # final and delta from the coverages, so the table is what the episodes say
+        e | {"final": e["coverage"][-1], "delta": e["coverage"][-1] - e["coverage"][0],
+             "held": e.get("held", []), "robot_s": e.get("robot_s", 0.0),
+             "ended": e.get("ended", "")}
+        for e in cell["per_episode"]
+    ]  # fmt: skip
+    s = summarise(c["method"], c["task"], eps, c["policy"])
+    start = [e["coverage"][0] for e in eps]
+    s["start_coverage"] = {"mean": float(np.mean(start)), "n": len(start)}
+    return s
+
+
+def _ci(s: dict) -> str:
+    m, (lo, hi) = s["mean"], s["ci95"]
+    if not math.isfinite(lo):
+        return f"{100 * m:.1f}"
+    return f"{100 * m:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def render(out: Path) -> list[str]:
+    """OUT/table1.md and OUT/table1.png from OUT/cells; returns the files written."""
+    cells = read_cells(out)
+    if not cells:
+        return []
+    by = {(c["config"]["task"], c["config"]["method"]): (c, cell_summary(c)) for c in cells}
+    tasks = [t for t in COLUMNS if any(k[0] == t for k in by)]
+    rows = [r for r in ROWS if any(k[1] == r.method for k in by)]
+    lines = ["# Table I (generated by `dextairity results`; do not edit)", ""]
+    splits = sorted({f"{c['config']['split']} seeds {c['config']['seeds'][0]}-"
+                     f"{c['config']['seeds'][1] - 1}" for c in cells})  # fmt: skip
+    commits = sorted({c["commit"] for c in cells})
+    lines += [f"Seeds: {'; '.join(splits)}. Code: {', '.join(commits)}.", ""]
+    for title, key in (("Final coverage", "final_coverage"), ("Delta coverage", "delta_coverage")):
+        lines += [f"## {title} (%, mean [95% interval], episodes per cell in brackets)", ""]
+        lines.append("| method | policy | " + " | ".join(tasks) + " |")
+        lines.append("|---|---|" + "---|" * len(tasks))
+        for r in rows:
+            cellv = []
+            for t in tasks:
+                hit = by.get((t, r.method))
+                cellv.append("—" if hit is None else f"{_ci(hit[1][key])} ({hit[1]['episodes']})")
+            lines.append(f"| {r.name} | {r.policy} | " + " | ".join(cellv) + " |")
+        lines.append("")
+    lines += ["## Start coverage (%, mean: the crumpled piles)", ""]
+    lines.append("| method | " + " | ".join(tasks) + " |")
+    lines.append("|---|" + "---|" * len(tasks))
+    for r in rows:
+        vals = [
+            "—" if (t, r.method) not in by
+            else f"{100 * by[(t, r.method)][1]['start_coverage']['mean']:.1f}"
+            for t in tasks
+        ]  # fmt: skip
+        lines.append(f"| {r.name} | " + " | ".join(vals) + " |")
+    lines.append("")
+    gain_rows = [(r, t) for r in rows for t in tasks
+                 if (t, r.method) in by and by[(t, r.method)][1]["gain_per_blow_step"]]  # fmt: skip
+    if gain_rows:
+        lines += ["## Coverage gain per blow step (points, mean [95% interval], every grasp)", ""]
+        k = len(by[(gain_rows[0][1], gain_rows[0][0].method)][1]["gain_per_blow_step"])
+        lines.append("| method | cloth | " + " | ".join(f"blow {i + 1}" for i in range(k)) + " |")
+        lines.append("|---|---|" + "---|" * k)
+        for r, t in gain_rows:
+            g = by[(t, r.method)][1]["gain_per_blow_step"]
+            lines.append(f"| {r.name} | {t} | " + " | ".join(_ci(x) for x in g) + " |")
+        lines.append("")
+    lines += ["## Cells", "", "| cloth | method | contact | grip | resolution | stop | "
+              "episodes | CPU-s per episode | networks (SHA-256, first 12) |",
+              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for t in tasks:
+        for r in rows:
+            if (t, r.method) not in by:
+                continue
+            c, s = by[(t, r.method)]
+            cc = c["config"]
+            nets = ", ".join(f"{k}: " + "/".join(f"{n} {h[:12]}" for n, h in v.items())
+                             for k, v in c["nets_sha256"].items()) or "none"  # fmt: skip
+            lines.append(f"| {t} | {r.name} | {cc['contact']} | {cc['grip']} | "
+                         f"{cc['resolution']} | {cc['stop']} | {s['episodes']} | "
+                         f"{s['cpu_s_per_episode']:.1f} | {nets} |")  # fmt: skip
+    md = out / "table1.md"
+    md.write_text("\n".join(lines) + "\n")
+    png = out / "table1.png"
+    _plot(by, tasks, rows, png)
+    return [str(md), str(png)]
+
+
+def _plot(by: dict, tasks: list[str], rows: list[Row], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.4), dpi=110,
+                             squeeze=False, sharey=True)  # fmt: skip
+    for ax, t in zip(axes[0], tasks, strict=True):
+        for r in rows:
+            if (t, r.method) in by:
+                c, s = by[(t, r.method)]
+                y = 100 * np.asarray(s["coverage_per_step"])[: c["config"]["max_steps"] + 1]
+                ax.plot(range(len(y)), y, marker="o", label=r.name)
+        ax.set_title(t, fontsize=10)
+        ax.set_xlabel("interaction step")
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0, 105)
+    axes[0][0].set_ylabel("coverage (%)")
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

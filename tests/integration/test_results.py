@@ -1,0 +1,83 @@
+"""`dextairity results` as a user runs it: real episodes into cell files, tables computed from
+them. Only --quick, on validation seeds: no test ever touches the test split."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from shared.evaluation.results import check_cell, read_cells
+from shared.seeds import VALIDATION
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def results(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", "results", "--quiet", *args],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+
+
+def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "t1"
+    flags = ["--quick", "--task", "large-rect", "--method", "flingbot", "--method",
+             "dextairity-fixed", "--method", "dextairity", "--workers", "1",
+             "--out", str(out)]  # fmt: skip
+    res = results(*flags)
+    assert res.returncode == 0, res.stderr
+    assert "missing: large-rect/dextairity needs weights/dextairity-xlarge-rect" in res.stdout
+    cells = read_cells(out)  # each validates against the schema
+    assert {c["config"]["method"] for c in cells} == {"flingbot", "dextairity-fixed"}
+    for c in cells:
+        cfg = c["config"]
+        assert cfg["split"] == "validation" and cfg["seeds"] == [VALIDATION.start,
+                                                                VALIDATION.start + 2]  # fmt: skip
+        assert [e["seed"] for e in c["per_episode"]] == list(range(*cfg["seeds"]))
+        assert all(len(e["coverage"]) <= 2 and e["cpu_s"] > 0 for e in c["per_episode"])
+        assert c["commit"] and c["machine"]["cores"] >= 1
+    fixed = next(c for c in cells if c["config"]["method"] == "dextairity-fixed")
+    assert fixed["config"]["policy"] == "learned grasp" and fixed["config"]["stop"] is True
+    assert len(fixed["nets_sha256"]["grasp_checkpoint"]["grasp"]) == 64
+    table = (out / "table1.md").read_text()
+    assert "| FlingBot | heuristic |" in table and "| DextAIRity-fixed | learned grasp |" in table
+    assert (out / "table1.png").stat().st_size > 10_000
+
+    # The same command again keeps every cell (same config, same networks) and runs nothing.
+    again = results(*flags)
+    assert again.returncode == 0, again.stderr
+    assert "kept (same config and networks): large-rect/flingbot, large-rect/dextairity-fixed" in (
+        again.stdout
+    )
+
+    # The table is computed from the episodes: edit one, re-render, the table moves.
+    path = out / "cells" / "large-rect__flingbot.json"
+    cell = json.loads(path.read_text())
+    before = _final_cell(table, "FlingBot")
+    for e in cell["per_episode"]:
+        e["coverage"][-1] = 0.123
+    path.write_text(json.dumps(cell))
+    assert results("--render", "--out", str(out)).returncode == 0
+    after = _final_cell((out / "table1.md").read_text(), "FlingBot")
+    assert after != before and after.startswith("12.3")
+
+    # A broken cell file is refused, naming the file and the field.
+    del cell["per_episode"][0]["seed"]
+    path.write_text(json.dumps(cell))
+    bad = results("--render", "--out", str(out))
+    assert bad.returncode != 0 and "per_episode[0] has no 'seed'" in bad.stderr
+    with pytest.raises(ValueError, match="schema"):
+        check_cell({"schema": "other"})
+
+
+def _final_cell(table: str, row: str) -> str:
+    """The first data cell of ``row`` in the final-coverage table."""
+    final = table.split("## Final coverage")[1].split("##")[0]
+    line = next(x for x in final.splitlines() if x.startswith(f"| {row} |"))
+    return line.split("|")[3].strip()
