@@ -71,12 +71,15 @@ def plot_curves(lines: list[dict], path: Path, title: str) -> None:
         ge = np.array([ln["episode"] for ln in gains])
         per = np.array([np.mean(ln["gains"], axis=0) for ln in gains])  # (E, blows)
         w = min(32, len(per))
+        c = np.cumsum(np.vstack([np.zeros((1, per.shape[1])), per]), axis=0)
+        n = np.arange(1, len(per) + 1)
+        lo = np.maximum(0, n - w)  # a trailing mean of up to w episodes, from the first on
+        running = (c[n] - c[lo]) / (n - lo)[:, None]
         for k in range(per.shape[1]):
-            y = np.convolve(per[:, k], np.ones(w) / w, mode="valid") if len(per) >= w else per[:, k]
-            g.plot(ge[len(ge) - len(y) :], 100 * y, label=f"blow {k + 1}")
+            g.plot(ge, 100 * running[:, k], label=f"blow {k + 1}")
         g.axhline(0.0, color="grey", lw=0.8)
         g.set_xlabel("episode")
-        g.set_ylabel(f"coverage gain (points, mean of {w})")
+        g.set_ylabel(f"coverage gain (points, mean of last {w})")
         g.set_title("gain per blow step", fontsize=10)
         g.grid(alpha=0.3)
         g.legend(fontsize=8)
