@@ -46,6 +46,7 @@ from shared.learning.learner import (
     check_start,
     continue_from,
     init_nets,
+    net_hashes,
 )
 from shared.options import Command, nested, opt
 from shared.policies.learned import arch_of
@@ -176,6 +177,7 @@ class LearnerService:
             "from": str(path),
             "episodes": own,
             "episodes_total": int(state.get("episodes_total", own)),  # with its own ancestry
+            "nets_sha256": net_hashes(path),  # exactly which networks it started from
         }
         self.log(f"learner: networks from {path} ({state['episodes']} episodes of training)")
 

@@ -429,6 +429,11 @@ def export_weights(
     keep = ("config", "episodes", "updates", "version", "last_loss")
     extra = state.get("extra", {})
     init = extra.get("init")  # a run started from another's networks
+    if init is not None and "nets_sha256" not in init:  # a run started before they were kept
+        try:
+            init = init | {"nets_sha256": net_hashes(init["from"]), "nets_sha256_read": "at export"}
+        except (OSError, ValueError):
+            pass
     before = 0 if init is None else int(init.get("episodes_total", init["episodes"]))
     g = int(state["episodes"]) + int(extra.get("explore_from", 0))
     b = int(state["episodes"]) + int(extra.get("blow_explore_from", extra.get("explore_from", 0)))

@@ -305,7 +305,8 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     version, blobs = svc.learner.weights()
     published = safetensors.torch.load(blobs["grasp"])
     assert version == 0 and all(torch.equal(published[k[6:]], v) for k, v in mine.items())
-    assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2, "episodes_total": 2}
+    assert svc.learner.extra["init"] == {"from": str(out), "episodes": 2, "episodes_total": 2,
+                                         "nets_sha256": state["nets_sha256"]}  # fmt: skip
     assert cfg.init == str(out)  # --init names the export's folder
     assert svc.schedule_episodes == 0
     ahead = LearnerService(replace(cfg, explore_from=700), log=lambda s: None)
@@ -362,6 +363,35 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
         assert d.info["policy"] == "learned" and 0.3 <= d.info["predicted"] <= 1.1
         assert isinstance(d.action, Fling if method == "flingbot-plus" else Grasp)
         assert env.check(d.action) is None  # an executable grasp
+    env.close()
+
+
+def test_the_shipped_dextairity_export_holds_grasp_and_blow_and_can_be_continued() -> None:
+    """weights/dextairity-xlarge-rect: DextAIRity's grasp and blow networks in one export that
+    runs the learned method, gives dextairity-fixed its grasp, says how it was made (the
+    network it started from, the code's commit) and carries what continuing it needs."""
+    from shared.learning.learner import load_grasp_policy, load_policy, net_hashes
+
+    path = Path(__file__).resolve().parents[2] / "weights" / "dextairity-xlarge-rect"
+    _, state = Learner.read_state(path)  # checks the SHA-256
+    assert state["nets"] == ["blow", "grasp"] or sorted(state["nets"]) == ["blow", "grasp"]
+    assert (state["config"]["method"], state["config"]["stage"]) == ("dextairity", "both")
+    assert state["episodes"] >= 100 and state["updates"]["blow"] >= state["episodes"]
+    assert set(state["schedule"]) == {"grasp", "blow"} and (path / "optim.safetensors").is_file()
+    assert state["nets_sha256"] == net_hashes(path)
+    made = state["made_with"]
+    assert made["run"]["config"]["env"]["task"] == "xlarge-rect"
+    assert len(made["exported"]["commit"]) >= 40
+    assert state["init"]["nets_sha256"]["grasp"]  # the grasp network it started from
+    env = UnfoldEnv(EnvConfig(task="xlarge-rect", resolution=16))
+    obs = env.reset(V0)
+    policy = load_policy(path, "dextairity")
+    d = policy.blow(env, obs, np.random.default_rng(0))
+    assert d.info["policy"] == "learned" and len(d.info["scores"]) == 64
+    assert 0.1 <= d.info["predicted"] <= 1.1  # a coverage, not an untrained net's ~0
+    assert isinstance(d.action, Blow) and env.check(d.action) is None
+    g = load_grasp_policy(path, "dextairity-fixed").grasp(env, obs, np.random.default_rng(0))
+    assert g.info["policy"] == "learned" and isinstance(g.action, Grasp)
     env.close()
 
 
