@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "export": "services.cli.export:COMMAND",
     "view": "services.cli.view:COMMAND",
     "curves": "services.cli.curves:COMMAND",
+    "blow-stats": "services.cli.blow_stats:COMMAND",
     "router": "services.cli.router:COMMAND",
 }
 """Command name -> ``module:attribute`` of its Command."""

@@ -402,3 +402,27 @@ def test_the_greedy_blow_is_the_argmax_over_the_candidates_it_scored() -> None:
     policy = LearnedPolicy("dextairity", {"grasp": None, "blow": net}, eps={"blow": 1.0})
     d = policy.blow(env, obs, np.random.default_rng(3))
     assert d.info == {"policy": "explore"} and np.all(np.abs(d.record["a"]) <= 1.0)
+
+
+def test_blow_stats_see_whether_the_action_explains_the_gain() -> None:
+    """Synthetic blow steps: a gain that peaks at r_z = 0 is explained by the action (high
+    r2_action, the middle quarters of r_z best); a gain that is noise is not."""
+    from shared.evaluation.blow_stats import blow_stats
+
+    rng = np.random.default_rng(0)
+    n = 400
+    b = np.repeat(np.arange(2), n // 2)
+    px, rz = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+    before = rng.uniform(0.3, 0.6, n)
+    noise = rng.normal(0, 0.01, n)
+    peaked = before + np.where(b == 0, 0.2 - 0.2 * rz**2, 0.0) + noise
+    greedy = (rng.random(n) < 0.25).astype(float)
+    st = blow_stats(np.stack([b, px, rz, before, peaked, greedy], 1))
+    assert st["blow_steps"] == n and st["greedy"] == int(greedy.sum())
+    first, second = st["per_blow"]
+    assert first["n"] == second["n"] == n // 2
+    assert first["r2_action"] > 0.8 and second["r2_action"] < 0.1
+    q = [x["gain"] for x in first["binned"]["r_z"]]
+    assert min(q[1], q[2]) > max(q[0], q[3])
+    assert first["gain_mean"] == pytest.approx(np.mean(peaked[b == 0] - before[b == 0]))
+    assert first["best_bin_over_mean"] > 0.03
