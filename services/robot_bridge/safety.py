@@ -1,0 +1,281 @@
+"""The safety supervisor: the only way the bridge moves an arm, works a gripper or runs the pump.
+
+Usage::
+
+    sup = Supervisor(cell_file, arms, grippers, blower)          # dry_run=True sends nothing
+    sup.move_linear("left", [(0.3, -0.4, 0.3)], speed=0.3, acc=1.0)
+    sup.move_linear("left", fling_path, speed=1.4, acc=6.0, profile="fling")
+    sup.set_pump(True)        # only with the nozzle in the blow zone; off after max_on_s
+    sup.tick()                # call every control cycle: pump on-time, lost controllers
+    sup.estop("operator")     # latched: every arm stops, pump off, grippers stop
+    sup.reset_estop()         # explicit
+
+The controller's safety configuration is the real safety; these are the bridge's soft guards
+(../shared/reference facts): per arm a workspace box for the tool tip, checked on the target
+and on points sampled every ``limits.path_step`` along the straight segments from where the
+tool is; the table floor; the reach from each base; the clearance between tool tips (each
+sampled point against where the other tools are); speed and acceleration caps with a separate
+fling profile; state older than ``limits.max_state_age`` refuses motion (ur_rtde keeps
+returning the last state after the controller disappears); a latched software e-stop; a
+protective stop during a move stops the other arms and the pump and is raised to the
+caller; a pump interlock (on only with the nozzle in the blow zone, never longer than
+``pump.max_on_s``, and the blower arm may not leave the zone while it runs). A refused command
+raises OutOfLimits naming the limit, the value and the bound, and nothing is sent. ``dry_run``:
+every check runs, nothing is sent; ``log`` lists what would have been.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from services.robot_bridge.cell_file import CellFile
+from services.robot_bridge.devices import (
+    Arm,
+    Blower,
+    DeviceError,
+    EmergencyStop,
+    Gripper,
+    NotConnected,
+    OutOfLimits,
+    ProtectiveStop,
+)
+
+PROFILES = ("normal", "fling")
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the supervisor sent (or, dry, would have sent)."""
+
+    device: str
+    what: str
+    args: tuple
+    sent: bool
+
+
+class Supervisor:
+    def __init__(
+        self,
+        cell: CellFile,
+        arms: dict[str, Arm],
+        grippers: dict[str, Gripper] | None = None,
+        blower: Blower | None = None,
+        dry_run: bool = False,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        missing = [a for a in cell.arms if a not in arms]
+        if missing:
+            raise ValueError(f"arms: {missing} of the cell file have no device")
+        self.cell, self.arms = cell, arms
+        self.grippers = grippers or {}
+        self.blower = blower
+        self.dry_run = dry_run
+        self.clock = clock
+        self.estop_reason: str | None = None
+        self.pump_since: float | None = None
+        self.log: list[Command] = []
+        self.events: list[str] = []
+
+    # ---------------------------------------------------------------- checks
+    @property
+    def estopped(self) -> bool:
+        return self.estop_reason is not None
+
+    def _live(self, name: str):
+        """The arm's state, refusing motion on a latched e-stop, a lost or stale controller,
+        or a stopped arm."""
+        if self.estopped:
+            raise EmergencyStop(f"software e-stop latched ({self.estop_reason}): reset_estop() "
+                                "after the cell is safe")  # fmt: skip
+        st = self.arms[name].state()
+        if not st.connected:
+            raise NotConnected(f"arm {name}: not connected")
+        age = self.clock() - st.received
+        if age > self.cell.limits.max_state_age:
+            raise NotConnected(f"arm {name}: state is {age:.3f} s old (limit "
+                               f"{self.cell.limits.max_state_age} s): the controller may be "
+                               "gone")  # fmt: skip
+        if st.emergency_stop:
+            raise EmergencyStop(f"arm {name}: emergency stop (physical reset needed)")
+        if st.protective_stop:
+            raise ProtectiveStop(f"arm {name}: protective stop: unlock it on the pendant or "
+                                 "the dashboard, then resume")  # fmt: skip
+        return st
+
+    def sampled_path(self, start: npt.ArrayLike, path: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Points every path_step m along the straight segments start -> path[0] -> ...,
+        the path's points included."""
+        pts = [np.asarray(start, np.float64)]
+        step = self.cell.limits.path_step
+        for p in np.asarray(path, np.float64).reshape(-1, 3):
+            a = pts[-1]
+            n = max(1, math.ceil(float(np.linalg.norm(p - a)) / step))
+            pts += [a + (p - a) * (k / n) for k in range(1, n + 1)]
+        return np.asarray(pts[1:])
+
+    def check_move(
+        self, name: str, path: npt.ArrayLike, speed: float, acc: float, profile: str = "normal"
+    ) -> npt.NDArray[np.float64]:
+        """Raise (OutOfLimits, NotConnected, EmergencyStop, ProtectiveStop) unless arm
+        ``name`` may move its tool through ``path``; returns the sampled points checked."""
+        if name not in self.arms:
+            raise OutOfLimits(f"arm = {name!r}: expected one of {list(self.arms)}")
+        if profile not in PROFILES:
+            raise OutOfLimits(f"profile = {profile!r}: expected one of {list(PROFILES)}")
+        pts_in = np.asarray(path, np.float64)
+        if pts_in.size == 0 or pts_in.size % 3 or not np.all(np.isfinite(pts_in)):
+            raise OutOfLimits(f"arm {name}: path {pts_in.tolist()!r}: expected finite (x, y, z) "
+                              "points")  # fmt: skip
+        lim, spec = self.cell.limits, self.cell.arms[name]
+        v_cap, a_cap = ((lim.fling_tcp_speed, lim.fling_tcp_acc) if profile == "fling"
+                        else (lim.max_tcp_speed, lim.max_tcp_acc))  # fmt: skip
+        if not 0 < speed <= v_cap:
+            raise OutOfLimits(f"arm {name}: speed {speed} m/s: expected in (0, {v_cap}] "
+                              f"({profile} profile)")  # fmt: skip
+        if not 0 < acc <= a_cap:
+            raise OutOfLimits(f"arm {name}: acceleration {acc} m/s^2: expected in (0, {a_cap}] "
+                              f"({profile} profile)")  # fmt: skip
+        st = self._live(name)
+        pts = self.sampled_path(st.tcp, pts_in)
+        lo, hi = np.asarray(spec.box_min), np.asarray(spec.box_max)
+        base = np.asarray(spec.base)
+        others = {o: np.asarray(self.arms[o].state().tcp) for o in self.arms if o != name}
+        for p in pts:
+            where = f"arm {name}: path point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})"
+            if p[2] < lim.table_z:
+                raise OutOfLimits(f"{where}: below the table floor z = {lim.table_z} m")
+            out = np.nonzero((p < lo) | (p > hi))[0]
+            if len(out):
+                k = int(out[0])
+                raise OutOfLimits(f"{where}: outside its workspace box on {'xyz'[k]} "
+                                  f"([{lo[k]}, {hi[k]}] m)")  # fmt: skip
+            r = float(np.linalg.norm(p - base))
+            if not lim.reach_min <= r <= lim.reach_max:
+                raise OutOfLimits(f"{where}: {r:.3f} m from its base: expected "
+                                  f"{lim.reach_min}-{lim.reach_max} m")  # fmt: skip
+            for o, tcp in others.items():
+                d = float(np.linalg.norm(p - tcp))
+                if d < lim.min_clearance:
+                    raise OutOfLimits(f"{where}: {d:.3f} m from arm {o}'s tool: expected at "
+                                      f"least {lim.min_clearance} m")  # fmt: skip
+        if name == "blower" and self.pump_running():
+            z_lo, z_hi = np.asarray(self.cell.pump.zone_min), np.asarray(self.cell.pump.zone_max)
+            if np.any((pts < z_lo) | (pts > z_hi)):
+                raise OutOfLimits("arm blower: the path leaves the blow zone while the pump "
+                                  "runs: switch it off first")  # fmt: skip
+        return pts
+
+    # ---------------------------------------------------------------- commands
+    def _send(self, device: str, what: str, args: tuple, fn: Callable[[], object]) -> None:
+        self.log.append(Command(device, what, args, not self.dry_run))
+        if not self.dry_run:
+            fn()
+
+    def move_linear(
+        self, name: str, path: npt.ArrayLike, speed: float, acc: float, profile: str = "normal"
+    ) -> None:
+        """Check, then move; a protective or emergency stop during the move stops the other
+        arms and the pump before it is raised."""
+        self.check_move(name, path, speed, acc, profile)
+        pts = np.asarray(path, np.float64).reshape(-1, 3)
+        try:
+            self._send(name, "move_linear", (pts.tolist(), speed, acc, profile),
+                       lambda: self.arms[name].move_linear(pts, speed, acc))  # fmt: skip
+        except (ProtectiveStop, EmergencyStop) as e:
+            self._halt(f"arm {name}: {e}")
+            raise
+
+    def gripper(self, name: str, what: str) -> None:
+        """``what``: close, open or stop (stop is allowed during an e-stop)."""
+        if what not in ("close", "open", "stop"):
+            raise OutOfLimits(f"gripper command = {what!r}: expected close, open or stop")
+        if name not in self.grippers:
+            raise OutOfLimits(f"gripper = {name!r}: expected one of {list(self.grippers)}")
+        if what != "stop" and self.estopped:
+            raise EmergencyStop(f"software e-stop latched ({self.estop_reason})")
+        self._send(f"gripper {name}", what, (), getattr(self.grippers[name], what))
+
+    def pump_running(self) -> bool:
+        return self.pump_since is not None
+
+    def set_pump(self, on: bool) -> None:
+        """On only with the nozzle (the blower arm's tool tip) in the blow zone; off always."""
+        if self.blower is None:
+            raise OutOfLimits("pump: the cell has no blower device")
+        if on:
+            st = self._live("blower")
+            lo, hi = np.asarray(self.cell.pump.zone_min), np.asarray(self.cell.pump.zone_max)
+            tcp = np.asarray(st.tcp)
+            if np.any((tcp < lo) | (tcp > hi)):
+                raise OutOfLimits(f"pump: the nozzle at ({tcp[0]:.3f}, {tcp[1]:.3f}, "
+                                  f"{tcp[2]:.3f}) is outside the blow zone "
+                                  f"{list(lo)}-{list(hi)}")  # fmt: skip
+        self._send("pump", "set", (bool(on),), lambda: self.blower.set_pump(bool(on)))
+        if not on:
+            self.pump_since = None
+        elif self.pump_since is None:
+            self.pump_since = self.clock()
+
+    def tick(self) -> list[str]:
+        """One control cycle's watch: the pump's on-time, lost or stale controllers, stopped
+        arms (each stops the pump). Returns what happened (also kept in ``events``)."""
+        happened = []
+        if self.pump_running() and self.clock() - self.pump_since > self.cell.pump.max_on_s:
+            self._pump_off()
+            happened.append(f"pump: on for more than {self.cell.pump.max_on_s} s; switched off")
+        for name, arm in self.arms.items():
+            st = arm.state()
+            age = self.clock() - st.received
+            bad = ("not connected" if not st.connected
+                   else "emergency stop" if st.emergency_stop
+                   else "protective stop" if st.protective_stop
+                   else f"state {age:.3f} s old" if age > self.cell.limits.max_state_age
+                   else None)  # fmt: skip
+            if bad and self.pump_running():
+                self._pump_off()
+                happened.append(f"arm {name}: {bad}; pump switched off")
+            elif bad:
+                happened.append(f"arm {name}: {bad}")
+        self.events += happened
+        return happened
+
+    def _pump_off(self) -> None:
+        if self.blower is not None:
+            try:
+                self._send("pump", "set", (False,), lambda: self.blower.set_pump(False))
+            except DeviceError as e:
+                self.events.append(f"pump: could not switch off: {e}")
+        self.pump_since = None
+
+    def _halt(self, why: str) -> None:
+        """Stop every arm, the pump and the grippers, each tried even if another fails."""
+        self.events.append(f"halt: {why}")
+        for name, arm in self.arms.items():
+            try:
+                self._send(name, "stop", (), arm.stop)
+            except DeviceError as e:
+                self.events.append(f"arm {name}: stop failed: {e}")
+        self._pump_off()
+        for name, g in self.grippers.items():
+            try:
+                self._send(f"gripper {name}", "stop", (), g.stop)
+            except DeviceError as e:
+                self.events.append(f"gripper {name}: stop failed: {e}")
+
+    def estop(self, reason: str) -> None:
+        """Latch the software e-stop and halt everything; only reset_estop() clears it."""
+        self.estop_reason = reason
+        self._halt(f"e-stop: {reason}")
+
+    def reset_estop(self) -> None:
+        """Clear the latched e-stop (refused while an arm reports a physical emergency stop)."""
+        held = [n for n, a in self.arms.items() if a.state().emergency_stop]
+        if held:
+            raise EmergencyStop(f"arms {held} report an emergency stop: reset it on the cell")
+        self.estop_reason = None
