@@ -38,6 +38,11 @@ class EmergencyStop(DeviceError):
     """An emergency stop, physical or the bridge's latched software e-stop."""
 
 
+class ProgramStopped(DeviceError):
+    """The arm's control program is not running (a watchdog stopped it, or it was never
+    started): the operator restarts it (the backend's recover)."""
+
+
 class DeviceTimeout(DeviceError):
     """No answer within the time allowed."""
 
@@ -49,8 +54,8 @@ class OutOfLimits(DeviceError):
 
 @dataclass(frozen=True)
 class ArmState:
-    """An arm's last known state. ``stamp``: the controller's time of it, s (monotonic on
-    this host for simulated devices); ``received``: this host's monotonic time it arrived."""
+    """An arm's last known state. ``received``: this host's monotonic time of it (the
+    supervisor refuses motion on state older than the cell file's ``max_state_age``)."""
 
     name: str
     connected: bool
@@ -84,6 +89,11 @@ class Arm(abc.ABC):
     @abc.abstractmethod
     def set_digital_out(self, output: int, on: bool) -> None:
         """Set a standard digital output."""
+
+    def heartbeat(self) -> None:  # noqa: B027 - a no-op unless the backend has a watchdog
+        """Called every control cycle by the supervisor: kick the controller's watchdog, if
+        the backend set one (the controller stops the arm itself when the bridge falls
+        silent)."""
 
 
 class Gripper(abc.ABC):

@@ -10,18 +10,20 @@ Usage::
     sup.estop("operator")     # latched: every arm stops, pump off, grippers stop
     sup.reset_estop()         # explicit
 
-The controller's safety configuration is the real safety; these are the bridge's soft guards
-(../shared/reference facts): per arm a workspace box for the tool tip, checked on the target
-and on points sampled every ``limits.path_step`` along the straight segments from where the
-tool is; the table floor; the reach from each base; the clearance between tool tips (each
-sampled point against where the other tools are); speed and acceleration caps with a separate
-fling profile; state older than ``limits.max_state_age`` refuses motion (ur_rtde keeps
-returning the last state after the controller disappears); a latched software e-stop; a
-protective stop during a move stops the other arms and the pump and is raised to the
-caller; a pump interlock (on only with the nozzle in the blow zone, never longer than
-``pump.max_on_s``, and the blower arm may not leave the zone while it runs). A refused command
-raises OutOfLimits naming the limit, the value and the bound, and nothing is sent. ``dry_run``:
-every check runs, nothing is sent; ``log`` lists what would have been.
+The controller's safety configuration is the real safety; these are the bridge's soft
+guards: per arm a workspace box for the tool tip, checked on the target and on points
+sampled every ``limits.path_step`` along the straight segments from where the tool is; the
+table floor; the reach from each base; the clearance between tool tips (each sampled point
+against where the other tools are); speed and acceleration caps with a separate fling
+profile; state older than ``limits.max_state_age`` refuses motion (ur_rtde keeps returning
+the last state after the controller disappears); a latched software e-stop; a protective
+stop, an emergency stop, a stopped program or a lost controller during a move stops the
+other arms and the pump and is raised to the caller; motion is refused while another arm's
+position is not known (the clearance cannot be checked); a pump interlock (on only with the
+nozzle in the blow zone, never longer than ``pump.max_on_s``, and the blower arm may not
+leave the zone while it runs). A refused command raises OutOfLimits naming the limit, the
+value and the bound, and nothing is sent. ``dry_run``: every check runs, nothing is sent;
+``log`` lists what would have been.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from services.robot_bridge.devices import (
     Gripper,
     NotConnected,
     OutOfLimits,
+    ProgramStopped,
     ProtectiveStop,
 )
 
@@ -145,7 +148,15 @@ class Supervisor:
         pts = self.sampled_path(st.tcp, pts_in)
         lo, hi = np.asarray(spec.box_min), np.asarray(spec.box_max)
         base = np.asarray(spec.base)
-        others = {o: np.asarray(self.arms[o].state().tcp) for o in self.arms if o != name}
+        others = {}
+        for o in self.arms:
+            if o == name:
+                continue
+            ost = self.arms[o].state()  # where the others are must be known, not remembered
+            if not ost.connected or self.clock() - ost.received > lim.max_state_age:
+                raise NotConnected(f"arm {name}: arm {o}'s position is not known (its state is "
+                                   "lost or stale): the clearance cannot be checked")  # fmt: skip
+            others[o] = np.asarray(ost.tcp)
         for p in pts:
             where = f"arm {name}: path point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})"
             if p[2] < lim.table_z:
@@ -187,7 +198,7 @@ class Supervisor:
         try:
             self._send(name, "move_linear", (pts.tolist(), speed, acc, profile),
                        lambda: self.arms[name].move_linear(pts, speed, acc))  # fmt: skip
-        except (ProtectiveStop, EmergencyStop) as e:
+        except (ProtectiveStop, EmergencyStop, ProgramStopped, NotConnected) as e:
             self._halt(f"arm {name}: {e}")
             raise
 
@@ -223,13 +234,18 @@ class Supervisor:
             self.pump_since = self.clock()
 
     def tick(self) -> list[str]:
-        """One control cycle's watch: the pump's on-time, lost or stale controllers, stopped
-        arms (each stops the pump). Returns what happened (also kept in ``events``)."""
+        """One control cycle's watch: each arm's heartbeat (its controller's watchdog), the
+        pump's on-time, lost or stale controllers, stopped arms (each stops the pump).
+        Returns what happened (also kept in ``events``)."""
         happened = []
         if self.pump_running() and self.clock() - self.pump_since > self.cell.pump.max_on_s:
             self._pump_off()
             happened.append(f"pump: on for more than {self.cell.pump.max_on_s} s; switched off")
         for name, arm in self.arms.items():
+            try:
+                arm.heartbeat()  # the controller's watchdog: silence stops the arm there too
+            except DeviceError as e:
+                happened.append(f"arm {name}: heartbeat failed: {e}")
             st = arm.state()
             age = self.clock() - st.received
             bad = ("not connected" if not st.connected

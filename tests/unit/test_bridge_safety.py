@@ -46,6 +46,10 @@ class MemoryArm(Arm):
         self.outputs: dict[int, bool] = {}
         self.stop_during = False
         self.fresh = True
+        self.beats = 0
+
+    def heartbeat(self) -> None:
+        self.beats += 1
 
     def state(self) -> ArmState:
         return ArmState(self.name, self.connected, (0.0,) * 6, self.tcp,
@@ -177,11 +181,14 @@ def test_stale_or_lost_state_refuses_motion_and_the_watch_reports_it() -> None:
     arms["right"].fresh = False  # ur_rtde keeps returning the last state
     with pytest.raises(NotConnected, match=r"state is 1\.000 s old"):
         sup.move_linear("right", [(0.3, -0.4, 0.4)], 0.3, 1.0)
+    with pytest.raises(NotConnected, match="arm right's position is not known"):
+        sup.move_linear("left", [(-0.3, -0.4, 0.4)], 0.3, 1.0)  # the clearance is unknown
     arms["right"].connected = False
     with pytest.raises(NotConnected, match="not connected"):
         sup.move_linear("right", [(0.3, -0.4, 0.4)], 0.3, 1.0)
     assert sup.tick() == ["arm right: not connected"]
-    assert not arms["right"].moves
+    assert not arms["right"].moves and not arms["left"].moves
+    assert all(a.beats == 1 for a in arms.values())  # every cycle kicks every watchdog
 
 
 def test_the_pump_runs_only_in_the_blow_zone_and_not_too_long() -> None:
