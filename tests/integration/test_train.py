@@ -389,7 +389,9 @@ def test_the_shipped_dextairity_export_holds_grasp_and_blow_and_can_be_continued
     d = policy.blow(env, obs, np.random.default_rng(0))
     assert d.info["policy"] == "learned" and len(d.info["scores"]) == 64
     assert 0.1 <= d.info["predicted"] <= 1.1  # a coverage, not an untrained net's ~0
-    assert isinstance(d.action, Blow) and env.check(d.action) is None
+    spec = env.action_spec()  # (a blow is checked against a held cloth; this one is not)
+    assert isinstance(d.action, Blow) and abs(d.action.px) <= spec.blow_px
+    assert abs(d.action.rz) <= spec.blow_rz
     g = load_grasp_policy(path, "dextairity-fixed").grasp(env, obs, np.random.default_rng(0))
     assert g.info["policy"] == "learned" and isinstance(g.action, Grasp)
     env.close()
