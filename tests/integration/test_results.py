@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from shared.evaluation.results import check_cell, read_cells
+from shared.evaluation.results import ROW_OF, Row, check_cell, missing_networks, read_cells
 from shared.seeds import VALIDATION
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -28,11 +28,12 @@ def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
 ) -> None:
     out = tmp_path / "t1"
     flags = ["--quick", "--task", "large-rect", "--method", "flingbot", "--method",
-             "dextairity-fixed", "--method", "dextairity", "--workers", "1",
-             "--out", str(out)]  # fmt: skip
+             "dextairity-fixed", "--workers", "1", "--out", str(out)]  # fmt: skip
     res = results(*flags)
     assert res.returncode == 0, res.stderr
-    assert "missing: large-rect/dextairity needs weights/dextairity-xlarge-rect" in res.stdout
+    # A row whose network is not shipped is reported, not run.
+    assert missing_networks(Row("X", "dextairity", checkpoint="weights/none")) == ["weights/none"]
+    assert missing_networks(ROW_OF["dextairity-fixed"]) == []
     cells = read_cells(out)  # each validates against the schema
     assert {c["config"]["method"] for c in cells} == {"flingbot", "dextairity-fixed"}
     for c in cells:

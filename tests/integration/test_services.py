@@ -278,7 +278,10 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
     assert len(files) == 3
     state = json.loads((tmp_path / "L" / "checkpoint" / "state.json").read_text())
     assert state["config"]["updates_per_episode"] == 3.0  # launch passed it to the learner
-    assert state["extra"]["init"] == {"from": str(init), "episodes": 40, "episodes_total": 40}
+    from shared.learning.learner import net_hashes
+
+    assert state["extra"]["init"] == {"from": str(init), "episodes": 40, "episodes_total": 40,
+                                      "nets_sha256": net_hashes(init)}  # fmt: skip
     # An export of the run counts its ancestry's episodes, and says where it started.
     meta = json.loads((export_weights(tmp_path / "L", tmp_path / "x") / "state.json").read_text())
     assert meta["episodes"] == 3 and meta["episodes_total"] == 3 + 40
