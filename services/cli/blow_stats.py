@@ -26,7 +26,9 @@ def main(cfg: BlowStatsConfig, args) -> int:
     from shared.runs import existing_run
 
     folder = existing_run(cfg.run, cfg.runs_root).dir
-    st = blow_stats(read_blow_steps(folder)) | {"run": str(folder)}
+    from shared.provenance import provenance
+
+    st = blow_stats(read_blow_steps(folder)) | {"run": str(folder), **provenance()}
     print(format_stats(st))
     out = Path(cfg.out) if cfg.out else folder / "blow_stats.json"
     out.write_text(json.dumps(st, indent=1))

@@ -33,6 +33,7 @@ from tqdm import tqdm
 from shared.envs.config import MAX_STEPS, EnvConfig
 from shared.envs.episode import METHODS, check_method
 from shared.options import config_dict, nested, opt
+from shared.provenance import provenance
 from shared.seeds import VALIDATION, check_eval_seeds
 from shared.validation import check_range
 from shared.viewing.target import RerunTarget, parse_target
@@ -380,7 +381,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
         live.close(30.0)
     rows = [summarise(m, cfg.task, done[m], cfg.policy_of(m)) for m in cfg.methods]
     (out / "results.json").write_text(
-        json.dumps({"config": config_dict(cfg), "results": rows}, indent=2)
+        json.dumps({"config": config_dict(cfg), "results": rows, **provenance()}, indent=2)
     )
     plot(rows, out / "coverage.png", cfg.env.contact, cfg.env.grip, cfg.stop)
     return rows
