@@ -20,6 +20,9 @@ class ExportConfig:
     optimiser: bool = opt(False)
     """Also Adam's state (a few MB more), so that `launch/learner --init DIR --continue` goes
     on with the training in a later session."""
+    half: bool = opt(False)
+    """Store the networks in float16 and Adam's moments in bfloat16: half the bytes, for
+    shipping in git (loading upcasts to float32)."""
 
 
 def main(cfg: ExportConfig, args) -> int:
@@ -32,7 +35,7 @@ def main(cfg: ExportConfig, args) -> int:
         for folder in (ck, ck.parent):
             if (folder / name).is_file():
                 made["run"] = json.loads((folder / name).read_text())
-    out = export_weights(ck, cfg.out, optimiser=cfg.optimiser, made_with=made)
+    out = export_weights(ck, cfg.out, optimiser=cfg.optimiser, made_with=made, half=cfg.half)
     _, state = Learner.read_state(out)
     c = state["config"]
     size = (out / "nets.safetensors").stat().st_size

@@ -405,6 +405,7 @@ def export_weights(
     dst: str | os.PathLike[str],
     optimiser: bool = False,
     made_with: dict[str, Any] | None = None,
+    half: bool = False,
 ) -> Path:
     """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
@@ -414,8 +415,10 @@ def export_weights(
     evaluation (``--checkpoint``, ``--grasp-checkpoint``) and a new run (``--init``) read like
     a checkpoint, and which can be shipped. ``optimiser``: Adam's state too (``--init X
     --continue`` goes on with it, in a later session, on another machine). ``made_with``: how
-    the run was made (its command, environment, commit), kept in state.json. ``dst`` must not
-    hold a checkpoint already."""
+    the run was made (its command, environment, commit), kept in state.json. ``half``: the
+    networks in float16 and Adam's moments in bfloat16 (half the bytes, for shipping in git;
+    loading upcasts to float32; ``dtype`` in state.json says so, and ``nets_sha256`` is over
+    the stored tensors). ``dst`` must not hold a checkpoint already."""
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
@@ -425,6 +428,8 @@ def export_weights(
     learned = sorted(learned_nets(cfg["method"], cfg["stage"]))
     tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
     mine = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
+    if half:
+        mine = {k: _narrowed(k, v, torch.float16) for k, v in mine.items()}
     safetensors.torch.save_file(mine, str(out / "nets.safetensors"))
     keep = ("config", "episodes", "updates", "version", "last_loss")
     extra = state.get("extra", {})
@@ -449,16 +454,37 @@ def export_weights(
         "sha256": {"nets.safetensors": _sha256(out / "nets.safetensors")},
         "nets_sha256": {n: _tensors_sha256(_prefixed(mine, n)) for n in learned},
     }
+    if half:
+        meta["dtype"] = {"nets": "float16", "optim": "bfloat16"}
     if made_with is not None:
         meta["made_with"] = made_with
     if optimiser:
         optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
         mine_optim = {k: v for k, v in optim.items() if k.split(".", 1)[0] in learned}
+        if half:  # the moments (not the step counts) in bfloat16: float16 would lose the tiny
+            # second moments; a resumed Adam casts them back to its parameters' float32
+            mine_optim = {
+                k: _narrowed(k, v, torch.bfloat16) if k.endswith(("exp_avg", "exp_avg_sq")) else v
+                for k, v in mine_optim.items()
+            }
         safetensors.torch.save_file(mine_optim, str(out / "optim.safetensors"))
         meta["optim_groups"] = {n: state["optim_groups"][n] for n in learned}
         meta["sha256"]["optim.safetensors"] = _sha256(out / "optim.safetensors")
     (out / "state.json").write_text(json.dumps(meta, indent=1))
     return out
+
+
+def _narrowed(name: str, t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """A float32 tensor stored as ``dtype``; refused where a value would not survive it."""
+    if not t.is_floating_point():
+        return t
+    n = t.to(dtype)
+    if not bool(torch.isfinite(n).all()) and bool(torch.isfinite(t).all()):
+        raise ConfigError(
+            f"export --half: tensor {name!r} has values up to {float(t.abs().max()):.3g}, "
+            f"beyond {dtype}: export it without --half"
+        )
+    return n
 
 
 def _tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:

@@ -438,3 +438,45 @@ def test_a_run_continues_from_an_export_with_its_optimiser_and_schedules(tmp_pat
     with pytest.raises(ValueError, match="leave out --explore-from"):
         LearnerServiceConfig(run="d", runs_root=str(tmp_path), init=str(out), continue_run=True,
                              explore_from=5)  # fmt: skip
+
+
+def test_a_half_export_is_half_the_bytes_and_continues_the_same_training(tmp_path: Path) -> None:
+    """`export --half` (how weights/ ships): the networks in float16, Adam's moments in
+    bfloat16, half the bytes; it loads into float32 networks that agree with the run's to
+    float16's precision, and --continue takes its optimiser as float32 moments."""
+    from services.learner.service import LearnerService, LearnerServiceConfig
+
+    run_dir = tmp_path / "g"
+    train_in_process(_cfg(run_dir, 3, stage="both"), progress=False)
+    full, half = tmp_path / "full", tmp_path / "half"
+    assert run("export", str(run_dir), "--out", str(full), "--optimiser").returncode == 0
+    res = run("export", str(run_dir), "--out", str(half), "--optimiser", "--half")
+    assert res.returncode == 0, res.stderr
+    for f in ("nets.safetensors", "optim.safetensors"):
+        ratio = (half / f).stat().st_size / (full / f).stat().st_size
+        assert 0.45 < ratio < 0.55, (f, ratio)
+    state = json.loads((half / "state.json").read_text())
+    assert state["dtype"] == {"nets": "float16", "optim": "bfloat16"}
+    stored = safetensors.torch.load_file(str(half / "optim.safetensors"))
+    assert {v.dtype for k, v in stored.items() if k.endswith("exp_avg_sq")} == {torch.bfloat16}
+    old = Learner.load(run_dir)
+    cfg = LearnerServiceConfig(
+        run="c", runs_root=str(tmp_path), init=str(half), continue_run=True, learner=old.config
+    )
+    svc = LearnerService(cfg, log=lambda s: None)
+    for n in ("grasp", "blow"):
+        for (k, v), w in zip(old.nets[n].state_dict().items(),
+                             svc.learner.nets[n].state_dict().values(), strict=True):  # fmt: skip
+            assert w.dtype == v.dtype  # float32 again
+            if v.is_floating_point():
+                assert torch.equal(w, v.half().float()), k  # float16's rounding, nothing else
+        a, b = old.optims[n].state_dict()["state"], svc.learner.optims[n].state_dict()["state"]
+        for p in a:
+            assert b[p]["exp_avg_sq"].dtype == torch.float32 and a[p]["step"] == b[p]["step"]
+            assert torch.allclose(b[p]["exp_avg_sq"], a[p]["exp_avg_sq"], rtol=1 / 64, atol=0)
+        assert (a[0]["exp_avg_sq"] > 0).any() and (b[0]["exp_avg_sq"] > 0).any()
+    x, act = torch.rand(1, 3, 128, 128), torch.rand(64, 2) * 2 - 1
+    a, b = old.nets["blow"].eval(), svc.learner.nets["blow"].eval()
+    with torch.no_grad():
+        ya, yb = a(x, act), b(x, act)
+    assert (ya - yb).abs().max() < 1e-3 * max(1.0, float(ya.abs().max()))
