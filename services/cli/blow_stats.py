@@ -7,27 +7,21 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.cli.common import RunArgs
 from shared.options import Command, opt
-from shared.runs import DEFAULT_ROOT
 
 
 @dataclass(frozen=True)
-class BlowStatsConfig:
-    run: str = opt(positional=True)
-    """The run: an id (RUNS_ROOT/RUN) or a run folder."""
+class BlowStatsConfig(RunArgs):
     out: str | None = opt(None, metavar="FILE.json")
     """Where to write the statistics (default RUN/blow_stats.json)."""
-    runs_root: str = opt(DEFAULT_ROOT)
-    """Where run ids live."""
 
 
 def main(cfg: BlowStatsConfig, args) -> int:
     from shared.evaluation.blow_stats import blow_stats, format_stats, read_blow_steps
-    from shared.runs import existing_run
-
-    folder = existing_run(cfg.run, cfg.runs_root).dir
     from shared.provenance import provenance
 
+    folder = cfg.run_dir()
     st = blow_stats(read_blow_steps(folder)) | {"run": str(folder), **provenance()}
     print(format_stats(st))
     out = Path(cfg.out) if cfg.out else folder / "blow_stats.json"

@@ -5,25 +5,20 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 
+from services.cli.common import RunArgs
 from shared.options import Command, opt
-from shared.runs import DEFAULT_ROOT
 
 
 @dataclass(frozen=True)
-class CurvesConfig:
-    run: str = opt(positional=True)
-    """The run: an id (RUNS_ROOT/RUN) or a run folder."""
+class CurvesConfig(RunArgs):
     out: str | None = opt(None, metavar="FILE.png")
     """Where to write the plot (default RUN/curves.png)."""
-    runs_root: str = opt(DEFAULT_ROOT)
-    """Where run ids live."""
 
 
 def main(cfg: CurvesConfig, args) -> int:
-    from shared.runs import existing_run
     from shared.viewing.curves import write_curves
 
-    r = write_curves(existing_run(cfg.run, cfg.runs_root).dir, cfg.out)
+    r = write_curves(cfg.run_dir(), cfg.out)
     for why in r["skipped"]:
         print(f"curves: skipped {why}", file=sys.stderr)
     w = r["window"]

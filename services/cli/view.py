@@ -5,15 +5,13 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
+from services.cli.common import RunArgs
 from shared.options import Command, opt, quiet_flag
-from shared.runs import DEFAULT_ROOT
 from shared.validation import ConfigError
 
 
 @dataclass(frozen=True)
-class ViewConfig:
-    run: str = opt(positional=True)
-    """The run: an id (RUNS_ROOT/RUN) or a run folder (e.g. a train run's)."""
+class ViewConfig(RunArgs):
     episode: tuple[str, ...] = opt((), metavar="SOURCE/N")
     """Only this episode: SOURCE/N (e.g. actor-0/3) or N (default: all)."""
     save: str | None = opt(None, metavar="FILE.rrd")
@@ -31,8 +29,6 @@ class ViewConfig:
     """With --web: photograph the viewer in headless Chromium, then stop."""
     wait: float = opt(10.0)
     """Seconds before the first screenshot (then until the viewer has drawn, at most 120 s)."""
-    runs_root: str = opt(DEFAULT_ROOT)
-    """Where run ids live."""
 
     def __post_init__(self) -> None:
         if self.screenshot and not self.web:
