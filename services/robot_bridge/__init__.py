@@ -4,8 +4,7 @@
 from a sim actor only by its source id and role; tests/integration/test_services.py runs a
 scripted cloth through that loop as a bridge into a learner over Zenoh.
 
-Here so far (the hardware layer's foundation; the drivers, the simulated controllers and the
-``dextairity bridge`` commands follow):
+Here so far (the hardware layer; ``bridge calibrate`` and ``bridge run`` follow):
 
 - ``cell_file``: the cell's TOML file (addresses, placement, workspace boxes, limits,
   grippers, pump output, cameras, cloths), refused naming the field when wrong;
@@ -14,5 +13,10 @@ Here so far (the hardware layer's foundation; the drivers, the simulated control
 - ``safety``: the supervisor every command passes (workspace boxes on sampled path points,
   table floor, reach, clearance between tools, speed and acceleration caps with a fling
   profile, stale state, a latched software e-stop, protective-stop handling, the pump
-  interlock, dry runs).
+  interlock, dry runs);
+- ``backends``: UR5 through ur-rtde (read-only for checks), WSG50 over its text protocol, RG2
+  on a tool output, the pump on the blower arm's DO, any OpenCV camera (a device, a stream,
+  a recorded file); ``simulated``: protocol-faithful UR controllers and a WSG50 to test them;
+- ``check``: ``dextairity bridge check --cell CELL.toml`` connects to every device, prints
+  its state, moves nothing, and names what is wrong.
 """

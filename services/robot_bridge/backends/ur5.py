@@ -209,8 +209,12 @@ class UR5Arm(Arm):
         call_timeout: float = 5.0,
         arrive_tol: float = 0.005,
         stop_acc: float = 4.0,
+        read_only: bool = False,
     ) -> None:
         where = f"UR5Arm {name}"
+        self.read_only = bool(read_only)
+        """Only the receive interface (state and outputs, no commands): takes no control of
+        the controller (the control interface would replace the program it runs)."""
         if tcp_offset is not None:
             off = np.asarray(tcp_offset, np.float64)
             if off.shape != (6,) or not np.all(np.isfinite(off)) or np.linalg.norm(off[:3]) > 1:
@@ -252,6 +256,8 @@ class UR5Arm(Arm):
         def make():
             try:
                 made.append(_keep(receive.RTDEReceiveInterface(host, -1.0, STATE_FIELDS)))
+                if self.read_only:
+                    return [made[0], None, None]
                 made.append(_keep(control.RTDEControlInterface(host)))
                 made.append(_keep(io.RTDEIOInterface(host)))
             except BaseException:
@@ -268,6 +274,8 @@ class UR5Arm(Arm):
         self._last = self.state()
 
     def _configure(self) -> None:
+        if self.read_only:
+            return
         if self.tcp_offset is not None:
             self._expect("setTcp", self._command("setTcp", "setTcp", self.tcp_offset))
             self._next_package()
@@ -327,8 +335,9 @@ class UR5Arm(Arm):
         """A bounded call of one of the control (or IO) interface's methods."""
         target = getattr(self, iface)
         if target is None:
-            raise NotConnected(f"arm {self.name}: {what}: not connected (closed, or connect() "
-                               "failed)")  # fmt: skip
+            why = ("a read-only connection (state only)" if self.read_only and self._recv
+                   else "not connected (closed, or connect() failed)")  # fmt: skip
+            raise NotConnected(f"arm {self.name}: {what}: {why}")
         if self._wedged:
             raise NotConnected(f"arm {self.name}: {what}: the driver is wedged "
                                f"({self._wedged}): connect() again")  # fmt: skip
@@ -345,14 +354,15 @@ class UR5Arm(Arm):
         interface lost its connection, the driver is wedged, or the controller's timestamp is
         more than ``lost_after`` s old; ``received`` says how old the state is."""
         recv, ctrl = self._recv, self._ctrl
-        if recv is None or ctrl is None:
+        if recv is None or (ctrl is None and not self.read_only):
             return self._last
         try:
             now = time.monotonic()
             stamp = recv.getTimestamp()
             q, pose = tuple(recv.getActualQ()), recv.getActualTCPPose()
             bits, runtime = recv.getSafetyStatusBits(), recv.getRuntimeState()
-            live = recv.isConnected() and ctrl.isConnected() and self._wedged is None
+            live = (recv.isConnected() and (ctrl is None or ctrl.isConnected())
+                    and self._wedged is None)  # fmt: skip
             received = self._clock.arrival(stamp, now)
             st = ArmState(self.name, live and now - received <= self.lost_after, q,
                           tuple(float(x) for x in self.frame.to_cell(pose[:3])), received,
@@ -374,6 +384,10 @@ class UR5Arm(Arm):
     def digital_out(self, output: int) -> bool:
         """Standard digital output ``output`` as the controller last reported it."""
         return self._output_bit(output)
+
+    def tool_digital_out(self, output: int) -> bool:
+        """Tool digital output ``output`` (0-1, e.g. the RG2's) as last reported."""
+        return self._output_bit(TOOL_OUTPUT_BIT + output)
 
     def _output_bit(self, bit: int) -> bool:
         recv = self._recv
@@ -403,6 +417,10 @@ class UR5Arm(Arm):
                                "script error): recover() re-uploads it")  # fmt: skip
         return DeviceError(f"{at}: {detail or 'failed'} (the arm is connected and running)")
 
+    def robot_mode(self) -> str:
+        """The controller's robot mode by name (RUNNING, IDLE, POWER_OFF, ...; "unknown")."""
+        return self._mode()
+
     def _mode(self) -> str:
         try:
             m = self._recv.getRobotMode()
@@ -412,6 +430,8 @@ class UR5Arm(Arm):
 
     def _live(self, what: str) -> ArmState:
         """The state, raising unless the arm can take a command now."""
+        if self.read_only:
+            raise NotConnected(f"arm {self.name}: {what}: a read-only connection (state only)")
         st = self.state()
         if not st.connected or st.emergency_stop or st.protective_stop or not st.program_running:
             raise self._failure(what, st)

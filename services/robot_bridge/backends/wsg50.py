@@ -495,6 +495,12 @@ class WSG50Gripper(Gripper):
             self._fast_stop = True  # a stop ended it, maybe a FASTSTOP: acknowledge next time
         return answer
 
+    def refresh(self) -> WSG50State:
+        """Connect if need be and read the width and grip state (POS?, GRIPSTATE?): moves
+        nothing and acknowledges no fast stop (``dextairity bridge check``)."""
+        self._refresh(self._connect())
+        return self.state()
+
     # ------------------------------------------------------------------ the Gripper
     def close(self) -> None:
         """GRIP with the configured force (and part width, speed); blocks until it holds a

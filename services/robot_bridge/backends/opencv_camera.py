@@ -1,0 +1,74 @@
+"""Any camera OpenCV opens (``cv2.VideoCapture``): a device index ("0"), a stream URL, or a
+recorded video file (the bridge's recorded-data tests and a replay of a session).
+
+Usage::
+
+    cam = OpenCVCamera("front", cell.cameras["front"])   # NotConnected if it does not open
+    f = cam.frame()                                      # Frame: rgb (H, W, 3) uint8, no depth
+    cam.close()
+
+A colour-only source: ``Frame.depth`` is None (the top camera's coverage needs only colour;
+the policy's depth comes from a RealSense). A recorded file plays once; past its end
+``frame()`` raises DeviceTimeout, as a camera that stopped sending would.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from services.robot_bridge.cell_file import CameraSpec
+from services.robot_bridge.devices import Camera, DeviceTimeout, Frame, NotConnected
+from shared.validation import ConfigError
+
+
+class OpenCVCamera(Camera):
+    def __init__(self, name: str, spec: CameraSpec, *, timeout: float = 2.0) -> None:
+        import cv2
+
+        if spec.kind != "opencv":
+            raise ConfigError(
+                f"cameras.{name}.kind = {spec.kind!r}: expected 'opencv' for an OpenCVCamera"
+            )
+        self.name, self.spec, self.timeout = name, spec, float(timeout)
+        source: int | str = int(spec.device) if spec.device.isdigit() else spec.device
+        self._cap = cv2.VideoCapture(source)
+        self._lock = threading.Lock()
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise NotConnected(
+                f"camera {name}: OpenCV cannot open {spec.device!r} (no such "
+                "device, file or stream)"
+            )
+        self.size = (
+            int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        )
+
+    def frame(self) -> Frame:
+        import cv2
+
+        deadline = time.monotonic() + self.timeout
+        with self._lock:
+            if self._cap is None:
+                raise NotConnected(f"camera {self.name}: closed")
+            while True:
+                ok, bgr = self._cap.read()
+                if ok and bgr is not None:
+                    rgb = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                    return Frame(rgb, None, time.monotonic())
+                if time.monotonic() > deadline:
+                    raise DeviceTimeout(
+                        f"camera {self.name}: no frame from "
+                        f"{self.spec.device!r} within {self.timeout} s "
+                        "(the end of a recording, or the camera stopped)"
+                    )
+                time.sleep(0.01)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._cap is not None:
+                self._cap.release()
+                self._cap = None
