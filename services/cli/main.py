@@ -44,7 +44,10 @@ GROUPS: dict[str, tuple[str, str]] = {
         "services.cli.bench:COMMANDS",
     ),
     "mcap": ("episode files", "services.cli.mcap:COMMANDS"),
-    "bridge": ("the real cell: check its devices", "services.cli.bridge:COMMANDS"),
+    "bridge": (
+        "the real cell: check its devices, calibrate its cameras",
+        "services.cli.bridge:COMMANDS",
+    ),
 }
 """Command groups: name -> (help, ``module:attribute`` of {subcommand: Command})."""
 

@@ -21,8 +21,10 @@ frame); ``[limits]`` (table floor, clearance between arms, reach from each base,
 acceleration caps, the fling profile's caps, how old state may be); ``[grippers.left]`` (a
 WSG50: host, port) and ``[grippers.right]`` (an RG2 on the right arm's tool output);
 ``[pump]`` (the blower arm's standard digital output, maximum on-time, the blow zone's box);
-``[cameras.top|front|side]`` (kind realsense or opencv, serial or device, an optional 4 x 4
-camera-to-cell ``extrinsics``); ``[cloths]`` (names and flat sizes in m). Unknown keys are
+``[cameras.top|front|side]`` (kind realsense or opencv, serial or device, ``intrinsics`` and
+``distortion``, an optional 4 x 4 camera-to-cell ``extrinsics``); ``[cloths]`` (names and flat
+sizes in m); ``[board]`` (the ChArUco board of ``bridge calibrate``: squares, sizes, where it
+lies on the table). Unknown keys are
 refused (a typo must not silently keep a default).
 """
 
@@ -124,7 +126,35 @@ class CameraSpec:
     device: str = ""
     """The OpenCV source (an index such as "0", a file, a stream URL)."""
     extrinsics: tuple[tuple[float, ...], ...] | None = None
-    """Camera-to-cell transform, 4 x 4 rows (none: not calibrated yet)."""
+    """Camera-to-cell transform, 4 x 4 rows (none: not calibrated yet; ``dextairity bridge
+    calibrate`` writes it)."""
+    intrinsics: tuple[float, ...] | None = None
+    """The colour image's pinhole model [fx, fy, cx, cy] in pixels (an OpenCV camera's from
+    its own calibration; calibrate needs it)."""
+    distortion: tuple[float, ...] | None = None
+    """OpenCV's distortion coefficients [k1, k2, p1, p2, k3] (none: no distortion)."""
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """The ChArUco board ``bridge calibrate`` finds, lying face up on the table."""
+
+    squares_x: int = 7
+    """Squares along the board's x (its first side)."""
+    squares_y: int = 5
+    """Squares along its y."""
+    square_m: float = 0.04
+    """A square's side, m (measure the printed board)."""
+    marker_m: float = 0.03
+    """A marker's side, m."""
+    dictionary: str = "DICT_5X5_100"
+    """The ArUco dictionary (cv2.aruco's name)."""
+    origin: Vec3 = (0.0, 0.0, 0.0)
+    """Where the board's corner 0 (OpenCV's object-point origin: the top-left corner of the
+    generated image) lies in the cell frame, m."""
+    yaw_deg: float = 0.0
+    """The direction of the board's x axis in the cell frame, degrees about z (its y axis
+    then points 90 degrees clockwise of it, seen from above: the board lies face up)."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +165,7 @@ class CellFile:
     pump: PumpSpec = field(default_factory=PumpSpec)
     cameras: dict[str, CameraSpec] = field(default_factory=dict)
     cloths: dict[str, tuple[float, float]] = field(default_factory=dict)
+    board: BoardSpec = field(default_factory=BoardSpec)
     path: str = ""
 
 
@@ -182,8 +213,13 @@ def _section(cls, where: str, raw: Any, defaults: dict[str, Any] | None = None):
             if not isinstance(v, str):
                 raise _fail(at, f"{v!r}: expected a string")
             kw[k] = v
-        else:  # extrinsics
+        elif k == "extrinsics":
             kw[k] = _matrix(at, v)
+        else:  # intrinsics, distortion: a list of numbers
+            n = {"intrinsics": 4, "distortion": 5}[k]
+            if not isinstance(v, list) or len(v) != n:
+                raise _fail(at, f"{v!r}: expected a list of {n} numbers")
+            kw[k] = tuple(_number(f"{at}[{i}]", x) for i, x in enumerate(v))
     try:
         return cls(**kw)
     except TypeError as e:  # a required field left out
@@ -221,7 +257,7 @@ def _host(where: str, host: str) -> None:
 
 def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
     """A CellFile from a parsed TOML document (see the module docstring)."""
-    top = {"arms", "limits", "grippers", "pump", "cameras", "cloths"}
+    top = {"arms", "limits", "grippers", "pump", "cameras", "cloths", "board"}
     for k in raw:
         if k not in top:
             raise _fail(f"{path}: {k}", f"unknown section: expected one of {sorted(top)}")
@@ -292,6 +328,10 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
         if spec.kind == "opencv" and not spec.device:
             raise _fail(f"{path}: cameras.{name}.device", "missing: an opencv camera needs its "
                         "source (an index, a file or a URL)")  # fmt: skip
+        if spec.intrinsics is not None and (min(spec.intrinsics[:2]) <= 0
+                                            or min(spec.intrinsics[2:]) < 0):  # fmt: skip
+            raise _fail(f"{path}: cameras.{name}.intrinsics", f"{list(spec.intrinsics)}: "
+                        "expected fx, fy > 0 and cx, cy >= 0 in pixels")  # fmt: skip
         cameras[name] = spec
     cloths = {}
     for name, size in raw.get("cloths", {}).items():
@@ -302,7 +342,14 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
         if not (0.05 <= w <= 3.0 and 0.05 <= h <= 3.0):
             raise _fail(at, f"{size!r}: expected sides of 0.05-3.0 m")
         cloths[name] = (w, h)
-    return CellFile(arms, limits, grippers, pump, cameras, cloths, path)
+    board = _section(BoardSpec, f"{path}: board", raw.get("board", {}))
+    for name in ("squares_x", "squares_y"):
+        if not 3 <= getattr(board, name) <= 30:
+            raise _fail(f"{path}: board.{name}", f"{getattr(board, name)}: expected 3-30")
+    if not 0 < board.marker_m < board.square_m <= 0.5:
+        raise _fail(f"{path}: board.marker_m", f"{board.marker_m} with square_m = "
+                    f"{board.square_m}: expected 0 < marker_m < square_m <= 0.5 m")  # fmt: skip
+    return CellFile(arms, limits, grippers, pump, cameras, cloths, board, path)
 
 
 def load_cell_file(path: str | Path) -> CellFile:

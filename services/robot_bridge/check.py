@@ -177,20 +177,13 @@ def _pump(output: int, arms: dict) -> dict[str, Any]:
 
 
 def _camera(name: str, spec, timeout: float) -> dict[str, Any]:
-    if spec.kind == "opencv":
-        from services.robot_bridge.backends.opencv_camera import OpenCVCamera
+    from services.robot_bridge.backends import open_camera
 
-        cam = OpenCVCamera(name, spec, timeout=timeout)
-        try:
-            f = cam.frame()
-        finally:
-            cam.close()
-    else:  # kind realsense
-        raise DeviceError(
-            f"camera {name}: the RealSense backend is not built yet; a "
-            'RealSense\'s colour stream opens as kind = "opencv" with its '
-            "video device (e.g. /dev/video4)"
-        )
+    cam = open_camera(name, spec, timeout)
+    try:
+        f = cam.frame()
+    finally:
+        cam.close()
     h, w = f.rgb.shape[:2]
     mean = float(f.rgb.mean())
     problems = [f"the image is black (mean {mean:.1f}): lens cap, exposure?"] if mean < 3 else []

@@ -137,3 +137,6 @@ class Camera(abc.ABC):
     @abc.abstractmethod
     def frame(self) -> Frame:
         """The newest frame (DeviceTimeout when none arrives in time)."""
+
+    def close(self) -> None:  # noqa: B027 - a no-op unless the backend holds a device
+        """Release the device."""

@@ -1,8 +1,28 @@
 """The cell's device backends: the classes of ``services.robot_bridge.devices`` over the real
 devices' drivers and protocols (each tested against its simulated device in
-``services.robot_bridge.simulated``).
+``services.robot_bridge.simulated`` or recorded data).
 
 - ``ur5``: a UR5 (CB3) through ur_rtde (the ``robot`` extra: ``pip install -e ".[robot]"``);
 - ``wsg50``: the Schunk WSG50 over its TCP text protocol;
-- ``rg2``: the OnRobot RG2 on its arm's tool digital output.
+- ``rg2``: the OnRobot RG2 on its arm's tool digital output;
+- ``pump``: the air pump on the blower arm's standard digital output;
+- ``opencv_camera``: any camera OpenCV opens (a device, a stream, a recorded file).
 """
+
+from __future__ import annotations
+
+from services.robot_bridge.cell_file import CameraSpec
+from services.robot_bridge.devices import Camera, DeviceError
+
+
+def open_camera(name: str, spec: CameraSpec, timeout: float = 2.0) -> Camera:
+    """The camera a cell file's ``[cameras.NAME]`` describes (NotConnected when it does not
+    open; DeviceError for a kind without a backend yet)."""
+    if spec.kind == "opencv":
+        from services.robot_bridge.backends.opencv_camera import OpenCVCamera
+
+        return OpenCVCamera(name, spec, timeout=timeout)
+    raise DeviceError(
+        f"camera {name}: the RealSense backend is not built yet; a RealSense's colour stream "
+        'opens as kind = "opencv" with its video device (e.g. /dev/video4) and intrinsics'
+    )
