@@ -1,0 +1,123 @@
+"""What the bridge sees: the real top camera's image resampled onto the table plane, on the
+simulator's own grids, so the policies and the reward read the same pictures from both cells.
+
+Usage::
+
+    view = TopView(cell.cameras["top"])            # needs intrinsics and extrinsics (calibrate)
+    view.set_background(empty_table_rgb)           # the table with no cloth on it
+    obs = view.observe(frame_rgb, flat_area=0.36)  # Observation: rgb, depth, mask, coverage
+
+Each pixel of the simulator's top-down image (``shared.sim.render.Cameras``: the workspace
+square, u along x, v along -y) and each cell of its coverage grid (the wider table image,
+4 mm cells) is the table point (x, y, 0) its centre stands for, projected into the camera
+with its pinhole model and distortion (``cv2.projectPoints``) and sampled (``cv2.remap``):
+a top-down view of the table plane, exact for a flat cloth (a cloth's height shifts it by
+``height x offset / camera height``, a few mm for a crumpled one). The cloth is what differs
+from the empty table by more than ``threshold`` in some colour channel (then a 3 x 3 opening
+drops sensor noise); the policy's image is background-substituted as the paper's were: table
+pixels get the simulator's table colour. Coverage is ``coverage_from_mask`` over the table
+grid, the same function as the simulator's. Depth: a colour-only camera gives the table's
+distance everywhere (the grasp then closes at the table: ``Observation.depth`` is
+``camera_height``); a depth camera's frame is resampled the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from services.robot_bridge.cell_file import CameraSpec
+from shared.envs.contract import Observation
+from shared.sim.config import CoverageConfig
+from shared.sim.coverage import coverage_from_mask
+from shared.sim.render import Cameras
+from shared.validation import ConfigError
+
+
+def _grid(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """(len(ys), len(xs), 3) table points (x, y, 0): row i at ys[i], column j at xs[j]."""
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx, gy, np.zeros_like(gx)], axis=-1)
+
+
+class TopView:
+    def __init__(
+        self, spec: CameraSpec, cams: Cameras | None = None, threshold: float = 40.0,
+        name: str = "top",
+    ) -> None:  # fmt: skip
+        if spec.intrinsics is None:
+            raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
+        if spec.extrinsics is None:
+            raise ConfigError(f"cameras.{name}.extrinsics: missing: run `dextairity bridge "
+                              "calibrate` first")  # fmt: skip
+        if not 0 < threshold < 255:
+            raise ConfigError(f"threshold = {threshold}: expected 0-255 (a colour difference)")
+        self.name, self.threshold = name, float(threshold)
+        self.cams = cams or Cameras()
+        fx, fy, cx, cy = spec.intrinsics
+        self.k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        self.dist = np.zeros(5) if spec.distortion is None else np.asarray(spec.distortion)
+        self.cam_from_cell = np.linalg.inv(np.asarray(spec.extrinsics, np.float64))
+        r, half = self.cams.config.resolution, 0.5 * self.cams.config.workspace
+        s = self.cams.top_pixel_size
+        centres = (np.arange(r) + 0.5) * s
+        self._top = self._maps(_grid(centres - half, half - centres))
+        t: CoverageConfig = self.cams.table_config
+        n = int(round(t.extent / t.cell))
+        c = (np.arange(n) + 0.5) * t.cell
+        self._table = self._maps(_grid(c - 0.5 * t.extent, 0.5 * t.extent - c))
+        self._bg: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _maps(self, pts: npt.NDArray[np.float64]):
+        """cv2.remap's maps of table points ``pts`` (H, W, 3), and where they are in view."""
+        import cv2
+
+        h, w = pts.shape[:2]
+        flat = pts.reshape(-1, 3)
+        in_cam = flat @ self.cam_from_cell[:3, :3].T + self.cam_from_cell[:3, 3]
+        rvec = cv2.Rodrigues(self.cam_from_cell[:3, :3])[0]
+        uv, _ = cv2.projectPoints(flat, rvec, self.cam_from_cell[:3, 3], self.k, self.dist)
+        uv = uv.reshape(h, w, 2).astype(np.float32)
+        front = (in_cam[:, 2] > 0).reshape(h, w)
+        uv[~front] = -1.0
+        return uv[..., 0].copy(), uv[..., 1].copy(), front
+
+    @staticmethod
+    def _sample(rgb: npt.NDArray[np.uint8], maps) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+
+        mx, my, front = maps
+        h, w = rgb.shape[:2]
+        seen = front & (mx >= 0) & (my >= 0) & (mx <= w - 1) & (my <= h - 1)
+        out = cv2.remap(rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        return out, seen
+
+    def set_background(self, rgb: npt.NDArray[np.uint8]) -> None:
+        """The empty table (no cloth), as this camera sees it."""
+        top, _ = self._sample(rgb, self._top)
+        table, _ = self._sample(rgb, self._table)
+        self._bg = (top.astype(np.int16), table.astype(np.int16))
+
+    def _mask(self, img: np.ndarray, bg: np.ndarray, seen: np.ndarray) -> np.ndarray:
+        import cv2
+
+        diff = np.abs(img.astype(np.int16) - bg).max(axis=-1) > self.threshold
+        diff = cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        return diff.astype(bool) & seen
+
+    def observe(self, rgb: npt.NDArray[np.uint8], flat_area: float) -> Observation:
+        """The observation of camera frame ``rgb`` (H, W, 3): the policy's image (background
+        substituted), depth, cloth mask, coverage of a cloth of ``flat_area`` m^2."""
+        if self._bg is None:
+            raise RuntimeError(f"camera {self.name}: set_background(the empty table) first")
+        top, seen_top = self._sample(rgb, self._top)
+        table, seen_table = self._sample(rgb, self._table)
+        mask = self._mask(top, self._bg[0], seen_top)
+        out = np.empty_like(top)
+        out[:] = np.asarray(self.cams.config.table_rgb, np.uint8)
+        out[mask] = top[mask]
+        r = self.cams.config.resolution
+        depth = np.full((r, r), self.cams.config.camera_height, np.float32)
+        cov = coverage_from_mask(self._mask(table, self._bg[1], seen_table),
+                                 self.cams.table_cell**2, flat_area)  # fmt: skip
+        return Observation(out, depth, mask, cov)
