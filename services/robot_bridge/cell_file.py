@@ -33,9 +33,11 @@ from __future__ import annotations
 import ipaddress
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from shared.envs.cell import BLOWER_BASE, LEFT_BASE, RIGHT_BASE
 from shared.validation import ConfigError
@@ -64,6 +66,15 @@ class ArmSpec:
     """The workspace box of the tool tip, cell frame, m: lower corner."""
     box_max: Vec3 = (1.2, 1.2, 1.6)
     """Upper corner."""
+    tool_yaw_deg: float = 0.0
+    """The tool's x axis when it points down, degrees about z from the cell's x (default: the
+    base's yaw, so the wrist keeps the pose it has at the base's zero)."""
+    tcp_offset: tuple[float, ...] = (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+    """The tool tip on the flange, a UR pose [x, y, z, rx, ry, rz] (m, rad): a WSG50 with
+    fingers, an RG2, the nozzle on its bracket (``shared.envs.cell.TOOL_LENGTH``)."""
+    home: Vec3 = (0.0, 0.0, 0.35)
+    """Where the tool waits between primitives, cell frame, m: out of the top camera's view
+    (the defaults: left (-0.45, 0.6, 0.3), right (0.45, 0.6, 0.3), blower (0, -0.7, 0.3))."""
 
 
 @dataclass(frozen=True)
@@ -171,6 +182,7 @@ class CellFile:
 
 _DEFAULT_BASES = {"left": LEFT_BASE, "right": RIGHT_BASE, "blower": BLOWER_BASE}
 _DEFAULT_YAW = {"left": 0.0, "right": 180.0, "blower": 90.0}
+_DEFAULT_HOME = {"left": (-0.45, 0.6, 0.3), "right": (0.45, 0.6, 0.3), "blower": (0.0, -0.6, 0.3)}
 
 
 def _fail(where: str, msg: str) -> CellFileError:
@@ -216,7 +228,7 @@ def _section(cls, where: str, raw: Any, defaults: dict[str, Any] | None = None):
         elif k == "extrinsics":
             kw[k] = _matrix(at, v)
         else:  # intrinsics, distortion: a list of numbers
-            n = {"intrinsics": 4, "distortion": 5}[k]
+            n = {"intrinsics": 4, "distortion": 5, "tcp_offset": 6}[k]
             if not isinstance(v, list) or len(v) != n:
                 raise _fail(at, f"{v!r}: expected a list of {n} numbers")
             kw[k] = tuple(_number(f"{at}[{i}]", x) for i, x in enumerate(v))
@@ -270,7 +282,13 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
         if name not in arms_raw:
             raise _fail(f"{path}: arms.{name}", "missing: expected a table with its host")
         spec = _section(ArmSpec, f"{path}: arms.{name}", arms_raw[name],
-                        {"base": _DEFAULT_BASES[name], "yaw_deg": _DEFAULT_YAW[name]})  # fmt: skip
+                        {"base": _DEFAULT_BASES[name], "yaw_deg": _DEFAULT_YAW[name],
+                         "home": _DEFAULT_HOME[name]})  # fmt: skip
+        if "tool_yaw_deg" not in arms_raw[name]:
+            spec = replace(spec, tool_yaw_deg=spec.yaw_deg)
+        if np.linalg.norm(spec.tcp_offset[:3]) > 0.5:
+            raise _fail(f"{path}: arms.{name}.tcp_offset", f"{list(spec.tcp_offset)}: expected "
+                        "the tool tip within 0.5 m of the flange")  # fmt: skip
         _host(f"{path}: arms.{name}.host", spec.host)
         for i in range(3):
             if spec.box_min[i] >= spec.box_max[i]:

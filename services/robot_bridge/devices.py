@@ -79,8 +79,16 @@ class Arm(abc.ABC):
         """The last known state; never raises (``connected`` says whether it is live)."""
 
     @abc.abstractmethod
-    def move_linear(self, path: npt.NDArray[np.float64], speed: float, acc: float) -> None:
-        """Move the tool tip through ``path`` ((N, 3) points, cell frame), blocking."""
+    def move_linear(
+        self,
+        path: npt.NDArray[np.float64],
+        speed: float,
+        acc: float,
+        orientation: npt.NDArray[np.float64] | None = None,
+    ) -> None:
+        """Move the tool tip through ``path`` ((N, 3) points, cell frame), blocking; the tool
+        pointing down, or turned as ``orientation`` (3 x 3, the tool's axes in the cell frame:
+        the blower's nozzle)."""
 
     @abc.abstractmethod
     def stop(self) -> None:

@@ -84,6 +84,9 @@ class Supervisor:
         self.pump_since: float | None = None
         self.log: list[Command] = []
         self.events: list[str] = []
+        self.dry_tcp: dict[str, npt.NDArray[np.float64]] = {}
+        """Dry run: where each arm's tool would be after the moves so far (the next move is
+        checked from there, and the clearance against the others' would-be places)."""
 
     # ---------------------------------------------------------------- checks
     @property
@@ -145,7 +148,7 @@ class Supervisor:
             raise OutOfLimits(f"arm {name}: acceleration {acc} m/s^2: expected in (0, {a_cap}] "
                               f"({profile} profile)")  # fmt: skip
         st = self._live(name)
-        pts = self.sampled_path(st.tcp, pts_in)
+        pts = self.sampled_path(self.tcp(name, st.tcp), pts_in)
         lo, hi = np.asarray(spec.box_min), np.asarray(spec.box_max)
         base = np.asarray(spec.base)
         others = {}
@@ -156,7 +159,7 @@ class Supervisor:
             if not ost.connected or self.clock() - ost.received > lim.max_state_age:
                 raise NotConnected(f"arm {name}: arm {o}'s position is not known (its state is "
                                    "lost or stale): the clearance cannot be checked")  # fmt: skip
-            others[o] = np.asarray(ost.tcp)
+            others[o] = self.tcp(o, ost.tcp)
         for p in pts:
             where = f"arm {name}: path point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f})"
             if p[2] < lim.table_z:
@@ -182,6 +185,12 @@ class Supervisor:
                                   "runs: switch it off first")  # fmt: skip
         return pts
 
+    def tcp(self, name: str, live: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
+        """Arm ``name``'s tool tip: where the dry moves left it, else ``live`` (its state)."""
+        if name in self.dry_tcp:
+            return self.dry_tcp[name]
+        return np.asarray(self.arms[name].state().tcp if live is None else live, np.float64)
+
     # ---------------------------------------------------------------- commands
     def _send(self, device: str, what: str, args: tuple, fn: Callable[[], object]) -> None:
         self.log.append(Command(device, what, args, not self.dry_run))
@@ -189,18 +198,79 @@ class Supervisor:
             fn()
 
     def move_linear(
-        self, name: str, path: npt.ArrayLike, speed: float, acc: float, profile: str = "normal"
+        self,
+        name: str,
+        path: npt.ArrayLike,
+        speed: float,
+        acc: float,
+        profile: str = "normal",
+        orientation: npt.ArrayLike | None = None,
     ) -> None:
-        """Check, then move; a protective or emergency stop during the move stops the other
-        arms and the pump before it is raised."""
+        """Check, then move (the tool down, or with its axes ``orientation`` in the cell
+        frame); a protective or emergency stop during the move stops the other arms and the
+        pump before it is raised."""
         self.check_move(name, path, speed, acc, profile)
+        self._move(name, path, speed, acc, profile, orientation)
+
+    def _move(self, name, path, speed, acc, profile, orientation) -> None:
         pts = np.asarray(path, np.float64).reshape(-1, 3)
+        rot = None if orientation is None else np.asarray(orientation, np.float64)
+        if rot is not None and (rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3),
+                                                                        atol=1e-6)):  # fmt: skip
+            raise OutOfLimits(f"arm {name}: orientation {np.asarray(orientation).tolist()}: "
+                              "expected a 3 x 3 rotation")  # fmt: skip
+        kw = {} if rot is None else {"orientation": rot}
         try:
             self._send(name, "move_linear", (pts.tolist(), speed, acc, profile),
-                       lambda: self.arms[name].move_linear(pts, speed, acc))  # fmt: skip
+                       lambda: self.arms[name].move_linear(pts, speed, acc, **kw))  # fmt: skip
         except (ProtectiveStop, EmergencyStop, ProgramStopped, NotConnected) as e:
             self._halt(f"arm {name}: {e}")
             raise
+        if self.dry_run:
+            self.dry_tcp[name] = pts[-1].copy()
+
+    def move_together(
+        self, paths: dict[str, npt.ArrayLike], speed: float, acc: float, profile: str = "normal"
+    ) -> None:
+        """Move several arms at once (both grippers holding one cloth): every path is checked
+        from where its arm is, and the moving arms' paths against each other point by point
+        (the i-th sampled points of two paths, which the arms pass at about the same time);
+        then they run in parallel. The first failure halts the others."""
+        import threading
+
+        sampled = {n: self.check_move(n, p, speed, acc, profile) for n, p in paths.items()}
+        names = list(sampled)
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                pa, pb = sampled[a], sampled[b]
+                k = np.linspace(0, 1, max(len(pa), len(pb)))
+                qa = pa[np.minimum((k * (len(pa) - 1)).round().astype(int), len(pa) - 1)]
+                qb = pb[np.minimum((k * (len(pb) - 1)).round().astype(int), len(pb) - 1)]
+                d = float(np.linalg.norm(qa - qb, axis=1).min())
+                if d < self.cell.limits.min_clearance:
+                    lim = self.cell.limits.min_clearance
+                    raise OutOfLimits(f"arms {a} and {b}: their paths pass {d:.3f} m apart: "
+                                      f"expected at least {lim} m")  # fmt: skip
+        if self.dry_run or len(names) == 1:
+            for n in names:
+                self._move(n, paths[n], speed, acc, profile, None)
+            return
+        errors: list[BaseException] = []
+
+        def run(n: str) -> None:
+            try:
+                self._move(n, paths[n], speed, acc, profile, None)
+            except BaseException as e:  # raised below, in the caller's thread
+                errors.append(e)
+                self._halt(f"arm {n}: {e}")
+
+        threads = [threading.Thread(target=run, args=(n,), daemon=True) for n in names]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0]
 
     def gripper(self, name: str, what: str) -> None:
         """``what``: close, open or stop (stop is allowed during an e-stop)."""
@@ -222,7 +292,7 @@ class Supervisor:
         if on:
             st = self._live("blower")
             lo, hi = np.asarray(self.cell.pump.zone_min), np.asarray(self.cell.pump.zone_max)
-            tcp = np.asarray(st.tcp)
+            tcp = self.tcp("blower", st.tcp)
             if np.any((tcp < lo) | (tcp > hi)):
                 raise OutOfLimits(f"pump: the nozzle at ({tcp[0]:.3f}, {tcp[1]:.3f}, "
                                   f"{tcp[2]:.3f}) is outside the blow zone "

@@ -6,60 +6,14 @@ simulator's camera model gives it."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
-from matplotlib.path import Path as Polygon
 
 from services.robot_bridge.cell_file import CameraSpec
 from services.robot_bridge.vision import TopView
 from shared.sim.render import Cameras
 from shared.validation import ConfigError
-
-K = (900.0, 900.0, 640.0, 400.0)
-SIZE = (1280, 800)
-CLOTH_RGB = (190, 70, 55)
-
-
-def extrinsics() -> np.ndarray:
-    """Camera to cell: 1.6 m above (0.05, -0.35), looking down tilted 15 deg toward +y."""
-    c, s = math.cos(math.radians(15)), math.sin(math.radians(15))
-    down = np.diag([1.0, -1.0, -1.0])
-    tilt = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-    t = np.eye(4)
-    t[:3, :3] = down @ tilt
-    t[:3, 3] = (0.05, -0.35, 1.6)
-    return t
-
-
-def render(polygons: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
-    """The camera's frame: each pixel's ray hits the table; cloth inside any polygon."""
-    fx, fy, cx, cy = K
-    w, h = SIZE
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    d = (
-        np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], axis=-1)
-        @ extrinsics()[:3, :3].T
-    )
-    o = extrinsics()[:3, 3]
-    t = -o[2] / d[..., 2]
-    xy = o[:2] + t[..., None] * d[..., :2]
-    img = np.empty((h, w, 3), np.float64)
-    shade = 70 + 10 * np.sin(xy[..., 0] * 9) + 6 * np.cos(xy[..., 1] * 7)  # a wood-like table
-    img[:] = shade[..., None] * np.array([1.0, 0.95, 0.8])
-    inside = np.zeros((h, w), bool)
-    for poly in polygons:
-        inside |= Polygon(poly).contains_points(xy.reshape(-1, 2)).reshape(h, w)
-    img[inside] = np.array(CLOTH_RGB) * (0.85 + 0.15 * np.cos(xy[inside][:, :1] * 30))
-    img += rng.normal(0, 2.0, img.shape)
-    return np.clip(img, 0, 255).astype(np.uint8)
-
-
-def rect(cx: float, cy: float, w: float, h: float, yaw_deg: float) -> np.ndarray:
-    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    pts = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) * 0.5
-    return pts @ np.array([[c, s], [-s, c]]) + (cx, cy)
+from tests.support.camera_frames import K, extrinsics, rect, render
 
 
 @pytest.fixture(scope="module")

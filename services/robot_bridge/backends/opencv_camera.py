@@ -8,8 +8,10 @@ Usage::
     cam.close()
 
 A colour-only source: ``Frame.depth`` is None (the top camera's coverage needs only colour;
-the policy's depth comes from a RealSense). A recorded file plays once; past its end
-``frame()`` raises DeviceTimeout, as a camera that stopped sending would.
+the policy's depth comes from a RealSense). A recorded file (or image sequence such as
+``frames/%04d.png``) plays once and then holds its last frame, as a camera looking at a still
+scene would (a replay of a session); a device or stream that stops sending raises
+DeviceTimeout.
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ class OpenCVCamera(Camera):
                 f"camera {name}: OpenCV cannot open {spec.device!r} (no such "
                 "device, file or stream)"
             )
+        self.recording = not spec.device.isdigit() and "://" not in spec.device
+        self._last: Frame | None = None
         self.size = (
             int(self._cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
             int(self._cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
@@ -58,12 +62,15 @@ class OpenCVCamera(Camera):
                 ok, bgr = self._cap.read()
                 if ok and bgr is not None:
                     rgb = np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-                    return Frame(rgb, None, time.monotonic())
+                    self._last = Frame(rgb, None, time.monotonic())
+                    return self._last
+                if self.recording and self._last is not None:  # the recording ended
+                    return Frame(self._last.rgb, None, time.monotonic())
                 if time.monotonic() > deadline:
                     raise DeviceTimeout(
                         f"camera {self.name}: no frame from "
                         f"{self.spec.device!r} within {self.timeout} s "
-                        "(the end of a recording, or the camera stopped)"
+                        "(an empty recording, or the camera stopped)"
                     )
                 time.sleep(0.01)
 

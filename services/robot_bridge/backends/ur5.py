@@ -128,6 +128,14 @@ class BaseFrame:
         """A base-frame point in the cell frame."""
         return np.asarray(self.origin) + self._rz(self.yaw) @ np.asarray(point, np.float64)
 
+    def rotvec_in_base(self, rotation: npt.ArrayLike) -> list[float]:
+        """The rotation vector, in the base frame, of a tool whose axes in the cell frame are
+        the columns of ``rotation`` (3 x 3)."""
+        import cv2
+
+        r = self._rz(-self.yaw) @ np.asarray(rotation, np.float64)
+        return [float(x) for x in cv2.Rodrigues(r)[0].ravel()]
+
     def tool_down(self, tool_yaw: float = 0.0) -> list[float]:
         """The rotation vector, in the base frame, of the tool pointing down (its z along -z)
         with its x at ``tool_yaw`` rad from the cell's x: Rz(tool_yaw - yaw) Rx(pi), a half
@@ -438,9 +446,16 @@ class UR5Arm(Arm):
         return st
 
     # ---------------------------------------------------------------- motion
-    def move_linear(self, path: npt.NDArray[np.float64], speed: float, acc: float) -> None:
+    def move_linear(
+        self,
+        path: npt.NDArray[np.float64],
+        speed: float,
+        acc: float,
+        orientation: npt.NDArray[np.float64] | None = None,
+    ) -> None:
         """Move the tool tip through ``path`` ((N, 3) cell-frame points, m), the tool pointing
-        down, at ``speed`` m/s and ``acc`` m/s^2; returns when it is at the last point."""
+        down (or with its axes ``orientation``, 3 x 3 in the cell frame), at ``speed`` m/s and
+        ``acc`` m/s^2; returns when it is at the last point."""
         pts = np.asarray(path, np.float64)
         if pts.size == 0 or pts.size % 3 or not np.all(np.isfinite(pts)):
             raise OutOfLimits(f"arm {self.name}: path {pts.tolist()!r}: expected finite "
@@ -454,7 +469,8 @@ class UR5Arm(Arm):
         what = f"moveL to {pts[-1].round(4).tolist()}" + (f" via {len(pts) - 1} points"
                                                           if len(pts) > 1 else "")  # fmt: skip
         st = self._live(what)
-        rot = self.frame.tool_down(self.tool_yaw)
+        rot = (self.frame.tool_down(self.tool_yaw) if orientation is None
+               else self.frame.rotvec_in_base(orientation))  # fmt: skip
         poses = [[*self.frame.to_base(p).tolist(), *rot] for p in pts]
         op0 = self._ctrl.getAsyncOperationProgressEx().operationId()
         if len(poses) == 1:

@@ -1,0 +1,287 @@
+"""The real cell behind the environment contract (``shared.envs.contract``): the same
+primitives as the simulator's ``UnfoldEnv`` (grasp, lift, hold; blow steps; place), carried
+out by the three arms through the safety supervisor, observed by the calibrated top camera.
+
+Usage::
+
+    env = RobotCell(cell, supervisor, top_camera, TopView(cell.cameras["top"]), cloth="towel",
+                    operator=ask_at_the_terminal)
+    env.capture_background()          # the empty table, before the first episode
+    obs = env.reset(seed)             # the operator lays a crumpled cloth down
+    out = env.step(Grasp((128, 120), 0.3)); out = env.step(Blow(0.0, 0.0)); env.step(Place())
+
+What each primitive does (the simulator's numbers, ``shared.envs.unfold``):
+
+- Grasp: the edge-coincident grasp points from the top image (``edge_coincident_grasp``, the
+  simulator's function), each arm above its point, both down to GRASP_Z, grippers closed, up
+  to LIFT_HEIGHT, onto the grippers' line (x = -+half the grasp points' distance, at most
+  MAX_WIDTH), down to HOLD_HEIGHT; both arms move together. The front camera's stretch is not
+  done yet: the cloth is held at its grasp width.
+- Blow: the nozzle to the blow pose (``unfold.blower_pose``: p_x along x, r_z about z, the
+  paper's pitch), the pump on, BLOW_S of air (the supervisor ticks meanwhile); it stays on for
+  the next blow step, the nozzle moving inside the blow zone.
+- Place: pump off, the blower home (its nozzle ahead: the blower arm never points down, so
+  it never turns its wrist far in a linear move); both grippers lower to 2 cm 5 cm forward,
+  open, lift clear and go home; SETTLE_S for the cloth to come to rest.
+
+The top camera is read with every arm out of its view (at home) when the cloth lies on the
+table; while the cloth is held the grippers are in view, as on the real robot.
+``StepResult.seconds`` is the primitive's wall-clock time. An action the cell cannot execute
+is refused with the reason (the supervisor's limits, a grasp not on the cloth) and nothing
+moves. ``dry_run`` (the supervisor's): every command is checked, none is sent, and the
+observation stays the camera's.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from services.robot_bridge.cell_file import CellFile
+from services.robot_bridge.devices import Camera, DeviceError, OutOfLimits
+from services.robot_bridge.safety import Supervisor
+from services.robot_bridge.vision import TopView
+from shared.envs.cell import GRIPPER_LINE_Y, nozzle_rotation
+from shared.envs.contract import (
+    Action,
+    ActionSpec,
+    ArraySpec,
+    Blow,
+    Environment,
+    Grasp,
+    Observation,
+    ObservationSpec,
+    Place,
+    StepResult,
+    kind_of,
+)
+from shared.envs.grasp import edge_coincident_grasp
+from shared.envs.unfold import BLOW_PX, BLOW_RZ, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH, blower_pose
+from shared.validation import ConfigError
+
+GRASP_Z = 0.01
+"""The fingertips' height when they close on the cloth, m (a colour-only top camera cannot
+see the cloth's height: at the table)."""
+APPROACH_Z = 0.10
+"""Height above a grasp point to come down from, m."""
+SPEED = 0.25
+"""Tool speed of the bridge's moves, m/s (half the simulator's: a first real cell)."""
+ACC = 1.0
+BLOW_S = 1.5
+"""One blow step, s (the paper)."""
+SETTLE_S = 1.0
+"""Wait after a place before the camera reads the cloth, s."""
+
+Operator = Callable[[int], dict[str, str]]
+"""Asked before each episode to lay a crumpled cloth down; returns who did it (``who``) and
+anything worth keeping; ``RobotCell`` adds when."""
+
+
+class RobotCell(Environment):
+    def __init__(
+        self,
+        cell: CellFile,
+        supervisor: Supervisor,
+        top: Camera,
+        view: TopView,
+        cloth: str,
+        operator: Operator,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if cloth not in cell.cloths:
+            raise ConfigError(
+                f"cloth = {cloth!r}: the cell file {cell.path} lists cloths "
+                f"{sorted(cell.cloths)} ([cloths] NAME = [width, length], m)"
+            )
+        self.cell, self.sup, self.top, self.view = cell, supervisor, top, view
+        self.cloth, self.operator, self._sleep = cloth, operator, sleep
+        w, h = cell.cloths[cloth]
+        self.flat_area = w * h
+        self.cams = view.cams
+        r = self.cams.config.resolution
+        self._obs_spec = ObservationSpec(
+            ArraySpec((r, r, 3), np.uint8), ArraySpec((r, r), np.float32), ArraySpec((r, r), bool)
+        )
+        self._act_spec = ActionSpec((r, r), BLOW_PX, BLOW_RZ, kinds=("grasp", "blow", "place"))
+        self._holding = False
+        self._blowing = False
+        self.half_width = 0.0
+        self.reset_record: dict[str, str] = {}
+        """Who laid the current episode's cloth down, and when (UTC)."""
+        self._closed = False
+
+    # ---------------------------------------------------------------- the contract
+    @property
+    def task(self) -> str:
+        return self.cloth
+
+    @property
+    def camera(self):
+        return self.cams
+
+    @property
+    def holding(self) -> bool:
+        return self._holding
+
+    def observation_spec(self) -> ObservationSpec:
+        return self._obs_spec
+
+    def action_spec(self) -> ActionSpec:
+        return self._act_spec
+
+    def capture_background(self) -> None:
+        """The empty table (every arm home, no cloth): what the cloth is told apart from."""
+        self._home(["left", "right", "blower"])
+        self.view.set_background(self.top.frame().rgb)
+
+    def reset(self, seed: int) -> Observation:
+        """The operator lays a crumpled cloth down (``seed`` is recorded, not used: a person
+        crumples it); the arms wait at home."""
+        self._live()
+        if self._holding:
+            self.step(Place())
+        self._home(["left", "right", "blower"])
+        record = dict(self.operator(int(seed)))
+        record["when"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        record["seed"] = str(int(seed))
+        self.reset_record = record
+        return self.observe()
+
+    def observe(self) -> Observation:
+        return self.view.observe(self.top.frame().rgb, self.flat_area)
+
+    def check(self, action: Action) -> str | None:
+        self._act_spec.validate(action)
+        self._live()
+        return self._refusal(action, self.observe()) or None
+
+    def step(self, action: Action) -> StepResult:
+        self._act_spec.validate(action)
+        self._live()
+        obs = self.observe()
+        why = self._refusal(action, obs)
+        if why:
+            return StepResult(obs, refused=why, flat_area=self.flat_area)
+        t0 = time.monotonic()
+        executed: dict[str, Any] = {}
+        if isinstance(action, Grasp):
+            executed = self._grasp(action, obs)
+        elif isinstance(action, Blow):
+            executed = self._blow(action)
+        else:
+            self._place()
+        after = self.observe()
+        return StepResult(after, executed=executed, coverage=after.coverage,
+                          flat_area=self.flat_area, seconds=time.monotonic() - t0)  # fmt: skip
+
+    def close(self) -> None:
+        """Pump off, the cloth put down if held, the arms home (each tried; idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._blowing or self.sup.pump_running():
+                self.sup.set_pump(False)
+            if self._holding:
+                self._put_down()
+            self._home(["blower", "left", "right"])
+        except DeviceError as e:
+            self.sup.events.append(f"close: {e}")
+
+    # ---------------------------------------------------------------- checks
+    def _live(self) -> None:
+        if self._closed:
+            raise RuntimeError("the robot cell is closed")
+
+    def _refusal(self, action: Action, obs: Observation) -> str:
+        if isinstance(action, Grasp) and self._holding:
+            return "grasp: the cloth is already held; place it first"
+        if isinstance(action, Blow | Place) and not self._holding:
+            return f"{kind_of(action)}: no cloth is held; grasp first"
+        try:
+            if isinstance(action, Grasp):
+                points, why = self._grasp_points(action, obs)
+                if points is None:
+                    return why
+                left, right = points
+                for name, p in (("left", left), ("right", right)):
+                    self.sup.check_move(name, [(*p[:2], APPROACH_Z), (*p[:2], GRASP_Z)], SPEED,
+                                        ACC)  # fmt: skip
+            elif isinstance(action, Blow):
+                self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], SPEED, ACC)
+        except OutOfLimits as e:
+            return str(e)
+        return ""
+
+    def _grasp_points(self, action: Grasp, obs: Observation):
+        g = edge_coincident_grasp(obs.mask, obs.depth, self.cams, action.pixel, action.angle)
+        if not g.ok:
+            return None, g.reason
+        a, b = sorted(g.points, key=lambda p: float(p[0]))
+        return (np.asarray(a, np.float64), np.asarray(b, np.float64)), ""
+
+    # ---------------------------------------------------------------- motion
+    def _home(self, names: list[str]) -> None:
+        """Up to the home height, then home (the blower with its nozzle level, ahead)."""
+        for n in names:
+            home = np.asarray(self.cell.arms[n].home)
+            if np.linalg.norm(self.sup.tcp(n) - home) > 0.005:
+                up = self.sup.tcp(n).copy()
+                up[2] = max(up[2], home[2])
+                rot = nozzle_rotation(0.0) if n == "blower" else None
+                self.sup.move_linear(n, [up, home], SPEED, ACC, orientation=rot)
+
+    def _both(self, left, right) -> None:
+        self.sup.move_together({"left": left, "right": right}, SPEED, ACC)
+
+    def _grasp(self, action: Grasp, obs: Observation) -> dict[str, Any]:
+        (left, right), _ = self._grasp_points(action, obs)
+        for g in ("left", "right"):
+            self.sup.gripper(g, "open")
+        self._both([(*left[:2], APPROACH_Z)], [(*right[:2], APPROACH_Z)])
+        self._both([(*left[:2], GRASP_Z)], [(*right[:2], GRASP_Z)])
+        for g in ("left", "right"):
+            self.sup.gripper(g, "close")
+        self._both([(*left[:2], LIFT_HEIGHT)], [(*right[:2], LIFT_HEIGHT)])
+        half = 0.5 * min(float(np.linalg.norm(right[:2] - left[:2])), MAX_WIDTH)
+        self._both([(-half, GRIPPER_LINE_Y, LIFT_HEIGHT)], [(half, GRIPPER_LINE_Y, LIFT_HEIGHT)])
+        self._both([(-half, GRIPPER_LINE_Y, HOLD_HEIGHT)], [(half, GRIPPER_LINE_Y, HOLD_HEIGHT)])
+        self.half_width, self._holding = half, True
+        return {"points": (left, right), "width": 2 * half}
+
+    def _blow(self, action: Blow) -> dict[str, Any]:
+        pose = blower_pose(action.px, action.rz)
+        rot = nozzle_rotation(action.rz)
+        if not self._blowing:  # from home: above the pose first, then down onto it
+            above = pose[0] + (0.0, 0.0, 0.1)
+            self.sup.move_linear("blower", [above], SPEED, ACC, orientation=rot)
+        self.sup.move_linear("blower", [pose[0]], SPEED, ACC, orientation=rot)
+        if not self._blowing:
+            self.sup.set_pump(True)
+            self._blowing = True
+        end = time.monotonic() + BLOW_S
+        while time.monotonic() < end:
+            self.sup.tick()
+            self._sleep(min(0.05, max(0.0, end - time.monotonic())))
+        return {"pose": pose}
+
+    def _put_down(self) -> None:
+        h, y = self.half_width, GRIPPER_LINE_Y + 0.05
+        self._both([(-h, y, 0.02)], [(h, y, 0.02)])
+        for g in ("left", "right"):
+            self.sup.gripper(g, "open")
+        self._holding = False
+        self._both([(-h, y, 0.15)], [(h, y, 0.15)])
+
+    def _place(self) -> None:
+        if self._blowing:
+            self.sup.set_pump(False)
+            self._blowing = False
+        self._home(["blower"])
+        self._put_down()
+        self._home(["left", "right"])
+        self._sleep(SETTLE_S)
