@@ -1,10 +1,11 @@
-"""``dextairity bridge check``: the real cell's devices (services.robot_bridge)."""
+"""``dextairity bridge check|calibrate|run``: the real cell (services.robot_bridge)."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
 
+from services.robot_bridge.run import COMMAND as RUN
 from shared.options import Command, opt
 
 
@@ -98,4 +99,5 @@ COMMANDS = {
         "WSG50 its width, read the RG2's and the pump's outputs, take one frame of each "
         "camera; one line a device, OK or FAIL with the reason. Exit 1 when any device fails.",
     ),
+    "run": RUN,
 }

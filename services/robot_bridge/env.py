@@ -154,6 +154,11 @@ class RobotCell(Environment):
     def observe(self) -> Observation:
         return self.view.observe(self.top.frame().rgb, self.flat_area)
 
+    def notes(self) -> dict[str, str]:
+        """Who laid this episode's cloth down and when (kept in its EpisodeEnd), and whether
+        it was a dry run."""
+        return self.reset_record | {"dry_run": str(self.sup.dry_run).lower()}
+
     def check(self, action: Action) -> str | None:
         self._act_spec.validate(action)
         self._live()

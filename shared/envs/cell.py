@@ -73,21 +73,33 @@ class Cell:
     def check_blower(self, x: float, yaw: float, y_line: float = GRIPPER_LINE_Y) -> str:
         """The nozzle at the paper's pose, offset x and turned by yaw ("" if reachable)."""
         tip = np.array([x, y_line - NOZZLE_BEHIND, NOZZLE_HEIGHT])
-        # The nozzle points along +y turned by yaw and pitched down; the flange sits behind it.
-        d = np.array(
-            [
-                -math.sin(yaw) * math.cos(NOZZLE_PITCH),
-                math.cos(yaw) * math.cos(NOZZLE_PITCH),
-                math.sin(NOZZLE_PITCH),
-            ]
-        )
-        flange = tip - TOOL_LENGTH * d
-        # Tool z along d: a rotation taking z to d (about the horizontal axis z x d).
-        z = np.array([0.0, 0.0, 1.0])
-        axis = np.cross(z, d)
-        s, c = float(np.linalg.norm(axis)), float(np.dot(z, d))
-        ang = math.atan2(s, c)
-        axis = axis / s
-        quat = (*(math.sin(ang / 2) * axis), math.cos(ang / 2))
-        r = self.blower.reach(flange, orientation=quat)
+        rot = nozzle_rotation(yaw)
+        flange = tip - TOOL_LENGTH * rot[:, 2]  # the flange sits behind the tip
+        r = self.blower.reach(flange, orientation=_quaternion(rot))
         return "" if r.ok else f"blower pose: {r.reason}"
+
+
+def nozzle_rotation(yaw: float) -> npt.NDArray[np.float64]:
+    """The nozzle's axes in the cell frame (3 x 3, columns x, y, z) at blow yaw ``yaw``: its z
+    (the jet) along +y turned by yaw toward -x and pitched down NOZZLE_PITCH; the rotation
+    taking z to the jet about the horizontal axis z x jet."""
+    d = np.array(
+        [
+            -math.sin(yaw) * math.cos(NOZZLE_PITCH),
+            math.cos(yaw) * math.cos(NOZZLE_PITCH),
+            math.sin(NOZZLE_PITCH),
+        ]
+    )
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, d)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(z, d))
+    k = axis / s
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx  # Rodrigues: angle atan2(s, c) about k
+
+
+def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix (its angle below pi)."""
+    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    return ((r[2, 1] - r[1, 2]) / (4 * w), (r[0, 2] - r[2, 0]) / (4 * w),
+            (r[1, 0] - r[0, 1]) / (4 * w), w)  # fmt: skip

@@ -283,6 +283,11 @@ class Environment(abc.ABC):
     def close(self) -> None:
         """Release what the environment holds (idempotent)."""
 
+    def notes(self) -> dict[str, str]:
+        """What to keep with the current episode besides its results (a robot cell: who laid
+        the cloth down and when); none for the simulator."""
+        return {}
+
     def __enter__(self) -> Environment:
         return self
 

@@ -66,6 +66,8 @@ class EpisodeResult:
     cpu_s: float = 0.0
     robot_s: float = 0.0
     """Seconds the primitives took on the arms (or would take on the real ones)."""
+    notes: dict[str, str] = field(default_factory=dict)
+    """The environment's notes on the episode (``Environment.notes``: a robot cell's reset)."""
 
     @property
     def final(self) -> float:
@@ -98,6 +100,7 @@ class EpisodeResult:
             "ended": self.ended,
             "cpu_s": self.cpu_s,
             "robot_s": self.robot_s,
+            "notes": self.notes,
         }
 
 
@@ -197,6 +200,7 @@ def run_episode(
     rng = np.random.default_rng([seed, METHODS.index(method)])
     out = EpisodeResult(method, env.task, seed)
     out.coverage.append(env.reset(seed).coverage)
+    out.notes = dict(env.notes())
     try:
         _steps(env, method, policy, emit, show, rng, out, max_steps)
     except SimulationDiverged as e:

@@ -227,6 +227,10 @@ def decode_view(payload: bytes) -> pb.StepView:
 
 
 # ------------------------------------------------------------------------------ episodes
+MAX_NOTES = 32
+"""Entries an episode end's ``notes`` may hold."""
+
+
 def encode_episode_end(header: pb.Header, **kw: Any) -> bytes:
     return pb.EpisodeEnd(header=header, **kw).SerializeToString()
 
@@ -237,6 +241,12 @@ def decode_episode_end(payload: bytes) -> pb.EpisodeEnd:
         _check_unit(f"episode end coverage[{i}]", c, 0.0, 2.0)
     if m.complete and not m.coverage:
         raise ValueError("episode end coverage is empty: expected the start coverage at least")
+    if len(m.notes) > MAX_NOTES:
+        raise ValueError(f"episode end notes: {len(m.notes)} entries: expected at most {MAX_NOTES}")
+    for k, v in m.notes.items():
+        if not 0 < len(k) <= 64 or len(v) > 1024:
+            raise ValueError(f"episode end note {k[:64]!r}: expected a key of 1-64 characters "
+                             "and a value of at most 1,024")  # fmt: skip
     return m
 
 

@@ -9,6 +9,7 @@ action the cell cannot do is refused before anything moves."""
 from __future__ import annotations
 
 import importlib.util
+import json
 
 import numpy as np
 import pytest
@@ -144,3 +145,51 @@ def test_an_action_the_cell_cannot_do_is_refused_before_anything_moves(sim) -> N
     finally:
         env.close()
         dev.close()
+
+
+def test_bridge_run_streams_a_real_cell_episode_to_the_learner_as_a_bridge(sim, tmp_path):
+    """`dextairity bridge run` on the simulated cell into a learner over Zenoh on loopback:
+    the learner stores the episode under the bridge's id with its role, the operator's reset
+    in the episode's notes; the arms moved (not a dry run) and came home."""
+    import subprocess
+    import sys
+    import time
+
+    from shared.recording.episodes import read_episode
+    from shared.transport.session import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "rb", "--runs-root", str(tmp_path)]
+    nets = ["--width", "8", "--blocks", "0"]
+    log = tmp_path / "learner.log"
+    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
+                                "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
+                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    try:
+        deadline = time.time() + 120
+        while "listening" not in log.read_text() and time.time() < deadline:
+            time.sleep(0.2)
+        res = subprocess.run([sys.executable, "-m", "services.cli", "bridge", "run", *common,
+                              "--connect", ep, "--cell", str(sim.cell_path), "--cloth", "towel",
+                              "--no-wait", "--operator", "ada", "--episodes", "1",
+                              "--max-steps", "1", *nets], capture_output=True, text=True,
+                             timeout=400)  # fmt: skip
+        assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+        assert learner.wait(300) == 0, log.read_text()[-3000:]
+    finally:
+        if learner.poll() is None:
+            learner.kill()
+    text = log.read_text()
+    assert "learner: bridge bridge-0 joined" in text
+    (path,) = sorted((tmp_path / "rb").glob("episodes/*/*.mcap"))
+    assert path.parent.name == "bridge-0"
+    got = read_episode(path)
+    end = got["end"]
+    assert end.task == "towel" and dict(end.notes)["who"] == "ada"
+    assert dict(end.notes)["dry_run"] == "false" and dict(end.notes)["when"].endswith("Z")
+    assert end.coverage[0] == pytest.approx(1.0, abs=0.02) and len(got["transitions"]) >= 1
+    stats = json.loads(res.stdout.strip().splitlines()[-1])
+    assert stats["episodes"] == 1 and stats["sent"] > 10 and stats["events"] == []
+    cell = load_cell_file(sim.cell_path)
+    for arm in ("left", "right", "blower"):
+        assert np.allclose(tcp(sim, arm), cell.arms[arm].home, atol=0.003)

@@ -1,0 +1,121 @@
+"""``dextairity bridge run``: the real cell as an episode source of a run, like a sim actor.
+
+Usage::
+
+    dextairity bridge run --run r1 --connect tcp/HOST:7447 --cell cell.toml --cloth towel
+    dextairity bridge run ... --dry-run      # every command checked, nothing sent to the arms
+
+Connects the cell's devices behind the safety supervisor (``connect``), the top camera's
+view onto the simulator's grids (``vision.TopView``), the empty table as the background (the
+operator clears it first), then runs the shared source loop (``shared.acting.source.
+run_source``) on ``env.RobotCell`` with role ``bridge``: it follows the learner's weights,
+runs the same closed-loop policy as the sim actors, streams the same transitions and views,
+and the learner stores its episodes under its own id (``bridge-0``: its own tab in
+``dextairity view``). Before each episode it asks the operator to lay a crumpled cloth down
+(Enter when done) and keeps who and when in the episode's notes. Ctrl-C stops it: the
+pump off, the cloth put down, the arms home.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+
+from shared.acting.source import SourceConfig
+from shared.options import Command, nested, opt
+from shared.validation import check_range
+
+BRIDGE_SLOT = 9_999
+"""The bridge's training slot by default (the actors take 0, 1, ...): its episodes' seeds
+label them; a person crumples the cloth."""
+
+
+@dataclass(frozen=True)
+class BridgeRunConfig:
+    cell: str = opt(metavar="CELL.toml")
+    """The cell file (devices, limits, calibrated cameras, cloths)."""
+    cloth: str = opt()
+    """The cloth on the table: a name of the cell file's [cloths] (its flat size)."""
+    source: SourceConfig = nested(SourceConfig, source_id="bridge-0", slot=BRIDGE_SLOT)
+    task: str = opt("cloth-unfold", choices=("cloth-unfold",))
+    """What the cell does (bag opening follows)."""
+    dry_run: bool = opt(False)
+    """Check every command against the safety limits and send none to the arms, grippers or
+    pump (the cameras are read)."""
+    operator: str = opt("operator")
+    """Who resets the cloth (kept with each episode)."""
+    wait: bool = opt(True)
+    """Wait for the operator's Enter before each episode (off: a replay, a test)."""
+    threshold: float = opt(40.0)
+    """Colour difference from the empty table that counts as cloth (0-255)."""
+
+    def __post_init__(self) -> None:
+        check_range("threshold", self.threshold, lo=1.0, hi=254.0)
+
+
+def operator_prompt(cfg: BridgeRunConfig, cloth: str, log=print):
+    def ask(seed: int) -> dict[str, str]:
+        if cfg.wait:
+            log(f"bridge: lay the {cloth} down crumpled (episode seed {seed}), clear the "
+                "table of anything else, then press Enter")  # fmt: skip
+            if sys.stdin.readline() == "":
+                raise KeyboardInterrupt  # stdin closed: nobody is there to reset the cloth
+        return {"who": cfg.operator}
+
+    return ask
+
+
+def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
+    from services.robot_bridge.cell_file import load_cell_file
+    from services.robot_bridge.connect import connect_cell
+    from services.robot_bridge.env import RobotCell
+    from services.robot_bridge.vision import TopView
+    from shared.acting.source import run_source
+
+    cell = load_cell_file(cfg.cell)
+    if "top" not in cell.cameras:
+        from shared.validation import ConfigError
+
+        raise ConfigError(f"cell file {cell.path}: cameras.top: missing: the coverage is read "
+                          "from the top camera")  # fmt: skip
+    view = TopView(cell.cameras["top"], threshold=cfg.threshold)
+    with connect_cell(cell, dry_run=cfg.dry_run) as dev:
+        env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
+                        operator_prompt(cfg, cfg.cloth, log))  # fmt: skip
+        try:
+            if cfg.wait:
+                log("bridge: clear the table (no cloth), then press Enter")
+                sys.stdin.readline()
+            env.capture_background()
+            log(f"bridge: {cfg.source.source_id} on {cell.path} "
+                f"({'dry run: nothing is sent' if cfg.dry_run else 'live'})")  # fmt: skip
+            stats = run_source(cfg.source, env, role="bridge", log=log)
+        finally:
+            env.close()
+        stats["commands"] = len(dev.supervisor.log)
+        stats["sent"] = sum(c.sent for c in dev.supervisor.log)
+        stats["events"] = dev.supervisor.events
+    return stats
+
+
+def main(cfg: BridgeRunConfig, args) -> int:
+    stats = run_bridge(cfg, log=lambda s: print(s, flush=True))
+    print(json.dumps(stats), flush=True)
+    return 0
+
+
+COMMAND = Command(
+    "bridge run",
+    "the real cell as an episode source of a run: the learner's weights, the same policy and "
+    "transitions as a sim actor, role bridge",
+    BridgeRunConfig,
+    main,
+    description="Connect the cell file's devices behind the safety supervisor, read the top "
+    "camera onto the simulator's grids, and run episodes with the newest weights of RUN, "
+    "streaming transitions and views to its learner over Zenoh with role 'bridge'; the "
+    "operator resets the cloth between episodes (Enter).",
+)
+
+if __name__ == "__main__":
+    sys.exit(COMMAND.main())
