@@ -114,6 +114,10 @@ class GripperSpec:
     """The WSG50's port."""
     tool_output: int = 0
     """The RG2's tool digital output on its arm."""
+    force: float = 40.0
+    """The WSG50's grip force, N (5-80)."""
+    actuation_s: float = 1.0
+    """How long the RG2's fingers take to close or open, s (it reports nothing back)."""
 
 
 @dataclass(frozen=True)
@@ -324,6 +328,12 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
             raise _fail(f"{path}: grippers.{name}.kind", f"{spec.kind!r}: expected wsg50 or rg2")
         if spec.kind == "wsg50":
             _host(f"{path}: grippers.{name}.host", spec.host)
+        if not 5.0 <= spec.force <= 80.0:
+            raise _fail(f"{path}: grippers.{name}.force", f"{spec.force}: expected 5-80 N (the "
+                        "WSG50's range)")  # fmt: skip
+        if not 0.0 <= spec.actuation_s <= 10.0:
+            raise _fail(f"{path}: grippers.{name}.actuation_s", f"{spec.actuation_s}: expected "
+                        "0-10 s")  # fmt: skip
         if not 0 <= spec.tool_output <= 1:
             raise _fail(f"{path}: grippers.{name}.tool_output", f"{spec.tool_output}: expected "
                         "0 or 1 (a UR tool output)")  # fmt: skip

@@ -53,7 +53,6 @@ def connect_cell(
     dry_run: bool = False,
     connect_timeout: float = 10.0,
     watchdog_hz: float | None = None,
-    rg2_actuation_s: float = 1.0,
 ) -> Devices:
     from services.robot_bridge.backends.pump import ArmPump
     from services.robot_bridge.backends.rg2 import RG2Gripper
@@ -70,10 +69,11 @@ def connect_cell(
                                 connect_timeout=connect_timeout)  # fmt: skip
         for name, spec in cell.grippers.items():
             if spec.kind == "wsg50":
-                grippers[name] = WSG50Gripper.from_spec(name, spec, timeout=connect_timeout)
+                grippers[name] = WSG50Gripper.from_spec(name, spec, force=spec.force,
+                                                        timeout=connect_timeout)  # fmt: skip
             else:
                 grippers[name] = RG2Gripper.from_spec(name, spec, arms[name],
-                                                      actuation_s=rg2_actuation_s)  # fmt: skip
+                                                      actuation_s=spec.actuation_s)  # fmt: skip
         pump = ArmPump(arms["blower"], cell.pump.output)
         for name, spec in cell.cameras.items():
             cameras[name] = open_camera(name, spec, timeout=connect_timeout)

@@ -46,7 +46,7 @@ def sim(tmp_path_factory):
 
 def cell_env(sim, dry_run: bool, who: list):
     cell = load_cell_file(sim.cell_path)
-    dev = connect_cell(cell, dry_run=dry_run, rg2_actuation_s=0.2)
+    dev = connect_cell(cell, dry_run=dry_run)
     view = TopView(cell.cameras["top"])
     env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, "towel",
                     operator=lambda seed: who.append(seed) or {"who": "tester"})  # fmt: skip

@@ -118,6 +118,9 @@ def test_a_minimal_cell_file_takes_the_papers_cell_and_a_bad_one_names_the_field
     cell = load_cell_file(path)
     assert cell.arms["left"].base == (-0.75, 0.0, 0.0) and cell.arms["blower"].yaw_deg == 90.0
     assert cell.pump.output == 5 and cell.cloths == {"xlarge-rect": (0.9, 0.6)}
+    assert cell.arms["right"].tool_yaw_deg == 180.0  # the base's yaw unless given
+    assert cell.arms["blower"].tcp_offset == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+    assert cell.arms["blower"].home == (0.0, -0.6, 0.3) and cell.board.squares_x == 7
     bad = [
         ({"arms": {"left": {"host": "a"}}}, "arms.right: missing"),
         ({**MINIMAL, "limits": {"max_tcp_sped": 0.3}}, "limits.max_tcp_sped: unknown key"),
@@ -139,7 +142,17 @@ def test_a_minimal_cell_file_takes_the_papers_cell_and_a_bad_one_names_the_field
         ),
         ({**MINIMAL, "cloths": {"x": [0.9]}}, "cloths.x: [0.9]: expected [width, length]"),
         ({**MINIMAL, "robots": {}}, "robots: unknown section"),
-    ]
+        ({**MINIMAL, "grippers": {"left": {"host": "10.0.0.21", "force": 120}}},
+         "grippers.left.force: 120.0: expected 5-80 N"),
+        ({**MINIMAL, "cameras": {"top": {"kind": "opencv", "device": "0",
+                                         "intrinsics": [600, 600, 320]}}},
+         "cameras.top.intrinsics: [600, 600, 320]: expected a list of 4 numbers"),
+        ({"arms": {**MINIMAL["arms"], "left": {"host": "10.0.0.11", "tcp_offset": [0, 0, 0.9,
+                                                                               0, 0, 0]}}},
+         "arms.left.tcp_offset"),
+        ({**MINIMAL, "board": {"marker_m": 0.05}}, "board.marker_m: 0.05 with square_m = 0.04"),
+        ({**MINIMAL, "board": {"squares_x": 2}}, "board.squares_x: 2: expected 3-30"),
+    ]  # fmt: skip
     for raw, needle in bad:
         with pytest.raises(CellFileError) as e:
             parse_cell(raw, "cell.toml")

@@ -96,7 +96,7 @@ class SimulatedCell:
         lines = [f'[arms.{n}]\nhost = "{h}"' for n, h in self.hosts.items()]
         lines += [
             f'[grippers.left]\nkind = "wsg50"\nhost = "127.0.0.1"\nport = {self.wsg.address[1]}',
-            '[grippers.right]\nkind = "rg2"\ntool_output = 0',
+            '[grippers.right]\nkind = "rg2"\ntool_output = 0\nactuation_s = 0.2',
             "[limits]\nmax_state_age = 0.3  # shared cores: the simulated controllers' state "
             "may be a little late",
             f'[cameras.top]\nkind = "opencv"\ndevice = "{self.folder / "top_%03d.png"}"\n'
