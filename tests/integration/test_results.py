@@ -82,3 +82,25 @@ def _final_cell(table: str, row: str) -> str:
     final = table.split("## Final coverage")[1].split("##")[0]
     line = next(x for x in final.splitlines() if x.startswith(f"| {row} |"))
     return line.split("|")[3].strip()
+
+
+def test_the_learned_blow_is_compared_with_the_fixed_blow_behind_the_same_grasp(
+    tmp_path: Path,
+) -> None:
+    """The ablation row (DextAIRity's own grasp with the fixed blow) and the paired section:
+    the difference is computed episode by episode over the seeds both rows ran."""
+    out = tmp_path / "t2"
+    res = results("--quick", "--task", "xlarge-rect", "--method", "dextairity", "--method",
+                  "dextairity-fixed-same-grasp", "--workers", "1", "--out", str(out))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    cells = {c["config"]["key"]: c for c in read_cells(out)}
+    a, b = cells["dextairity"], cells["dextairity-fixed-same-grasp"]
+    assert b["config"]["method"] == "dextairity-fixed"
+    assert b["nets_sha256"]["grasp_checkpoint"]["grasp"] == a["nets_sha256"]["checkpoint"]["grasp"]
+    fa = {e["seed"]: e["coverage"][-1] for e in a["per_episode"]}
+    fb = {e["seed"]: e["coverage"][-1] for e in b["per_episode"]}
+    diff = sum(fa[s] - fb[s] for s in fa) / len(fa)
+    table = (out / "table1.md").read_text()
+    head = "| xlarge-rect | DextAIRity | DextAIRity-fixed, DextAIRity's"
+    line = next(x for x in table.splitlines() if x.startswith(head))
+    assert line.split("|")[5].strip().startswith(f"{100 * diff:+.1f}")
