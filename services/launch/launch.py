@@ -80,7 +80,9 @@ class LaunchConfig:
         init = check_start(
             run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
         )
-        check_continue(self.continue_run, init, self.explore_from, self.blow_explore_from)
+        check_continue(
+            self.continue_run, init, self.explore_from, self.blow_explore_from, self.learner
+        )
 
 
 def _service(name: str, *args: str) -> list[str]:

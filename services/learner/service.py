@@ -123,7 +123,9 @@ class LearnerServiceConfig:
         if self.blow_explore_from is not None:
             check_start(run.dir / "checkpoint", self.resume, None, self.blow_explore_from)
         object.__setattr__(self, "init", init)
-        check_continue(self.continue_run, init, self.explore_from, self.blow_explore_from)
+        check_continue(
+            self.continue_run, init, self.explore_from, self.blow_explore_from, self.learner
+        )
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)

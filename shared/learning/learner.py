@@ -639,11 +639,20 @@ def check_start(
     return None if init is None else str(Learner.read_state(init, runs_root)[0])
 
 
+SCHEDULE_FIELDS = ("method", "stage", "grasp_horizon", "blow_horizon", "eps_floor")
+"""What a continued run must share with the run it continues (its exploration schedule)."""
+
+
 def check_continue(
-    continue_run: bool, init: str | None, explore_from: int, blow_explore_from: int | None
+    continue_run: bool,
+    init: str | None,
+    explore_from: int,
+    blow_explore_from: int | None,
+    config: LearnerConfig | None = None,
 ) -> None:
     """``--continue`` needs ``--init`` of an export with its optimiser, and takes the
-    schedules from it (so not with --explore-from)."""
+    schedules from it (so not with --explore-from); ``config``, the new run's, must keep the
+    export's exploration schedule (SCHEDULE_FIELDS)."""
     if not continue_run:
         return
     if init is None:
@@ -659,6 +668,17 @@ def check_continue(
             f"init = {init!r} holds no optimiser to continue: export the run with "
             "`dextairity export RUN --out DIR --optimiser`"
         )
+    if config is None:
+        return
+    for key in SCHEDULE_FIELDS:
+        theirs, ours = state["config"].get(key), getattr(config, key)
+        if theirs is not None and theirs != ours:
+            flag = "--" + key.replace("_", "-")
+            raise ConfigError(
+                f"--continue: {init} was trained with {key} = {theirs!r}, this run has "
+                f"{ours!r}: pass {flag} {theirs} to go on with its schedule (or start a new "
+                "schedule with --init and no --continue)"
+            )
 
 
 def continue_from(learner: Learner, path: str | os.PathLike[str]) -> None:

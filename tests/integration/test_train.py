@@ -438,6 +438,11 @@ def test_a_run_continues_from_an_export_with_its_optimiser_and_schedules(tmp_pat
     with pytest.raises(ValueError, match="leave out --explore-from"):
         LearnerServiceConfig(run="d", runs_root=str(tmp_path), init=str(out), continue_run=True,
                              explore_from=5)  # fmt: skip
+    # Continuing keeps the exploration schedule: another horizon is refused, naming the flag.
+    other = replace(old.config, blow_horizon=old.config.blow_horizon + 7)
+    with pytest.raises(ValueError, match=f"pass --blow-horizon {old.config.blow_horizon} "):
+        LearnerServiceConfig(run="d", runs_root=str(tmp_path), init=str(out), continue_run=True,
+                             learner=other)  # fmt: skip
 
 
 def test_a_half_export_is_half_the_bytes_and_continues_the_same_training(tmp_path: Path) -> None:
