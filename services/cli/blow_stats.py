@@ -7,6 +7,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from services.cli.common import RunArgs
 from shared.options import Command, opt
 
@@ -22,10 +24,15 @@ def main(cfg: BlowStatsConfig, args) -> int:
     from shared.provenance import provenance
 
     folder = cfg.run_dir()
-    st = blow_stats(read_blow_steps(folder)) | {"run": str(folder), **provenance()}
+    steps = read_blow_steps(folder)
+    st = blow_stats(steps) | {"run": str(folder), **provenance()}
     print(format_stats(st))
+    st["per_step"] = {  # the rows the statistics come from, so the file can be checked
+        "columns": ["blow", "px", "rz", "coverage_before", "coverage_after", "greedy"],
+        "rows": np.round(steps, 4).tolist(),
+    }
     out = Path(cfg.out) if cfg.out else folder / "blow_stats.json"
-    out.write_text(json.dumps(st, indent=1))
+    out.write_text(json.dumps(st, separators=(",", ":")))
     print(f"wrote {out}")
     return 0
 
