@@ -20,6 +20,9 @@ class ExportConfig:
     optimiser: bool = opt(False)
     """Also Adam's state (a few MB more), so that `launch/learner --init DIR --continue` goes
     on with the training in a later session."""
+    max_mb: float | None = opt(None)
+    """No file larger than this many MB (the tensors spread over nets.1.safetensors, ...:
+    what weights/ ships, under git's 2 MB per file)."""
     half: bool = opt(False)
     """Store the networks in float16 and Adam's moments in bfloat16: half the bytes, for
     shipping in git (loading upcasts to float32)."""
@@ -35,12 +38,20 @@ def main(cfg: ExportConfig, args) -> int:
         for folder in (ck, ck.parent):
             if (folder / name).is_file():
                 made["run"] = json.loads((folder / name).read_text())
-    out = export_weights(ck, cfg.out, optimiser=cfg.optimiser, made_with=made, half=cfg.half)
+    out = export_weights(
+        ck,
+        cfg.out,
+        optimiser=cfg.optimiser,
+        made_with=made,
+        half=cfg.half,
+        max_bytes=None if cfg.max_mb is None else int(cfg.max_mb * 1e6),
+    )
     _, state = Learner.read_state(out)
     c = state["config"]
-    size = (out / "nets.safetensors").stat().st_size
+    files = sorted(state["sha256"])
+    size = sum((out / f).stat().st_size for f in files)
     print(
-        f"wrote {out}/nets.safetensors ({size / 1e6:.1f} MB) and state.json: {c['method']} "
+        f"wrote {out}: {', '.join(files)} ({size / 1e6:.1f} MB) and state.json: {c['method']} "
         f"at stage {c['stage']!r}, {state['episodes']} episodes, updates {state['updates']}"
     )
     return 0

@@ -322,7 +322,7 @@ class Learner:
             if n not in held:
                 raise ConfigError(f"checkpoint {ck} holds no {n!r} network (it holds {held})")
         wanted = only or held
-        tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+        tensors = read_tensors(ck, "nets")
         for n, net in nets.items():
             if n in wanted:
                 _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
@@ -331,7 +331,7 @@ class Learner:
     def load_optimisers(self, ck: Path, state: dict[str, Any]) -> None:
         """Adam's moments and steps of the learned networks from checkpoint (or resumable
         export) ``ck`` whose state.json is ``state``."""
-        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
+        optim = read_tensors(ck, "optim")
         for n, opt in self.optims.items():
             if n not in state["optim_groups"]:
                 raise ConfigError(f"checkpoint {ck} holds no optimiser of {n!r}")
@@ -380,7 +380,7 @@ class Learner:
                         f"{getattr(expect, key)!r} (use another --run folder)"
                     )
         self = cls(cfg)
-        tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+        tensors = read_tensors(ck, "nets")
         for n, net in self.nets.items():
             _load_state(net, _prefixed(tensors, n), f"checkpoint {ck}: network {n!r}")
         self.load_optimisers(ck, state)
@@ -406,6 +406,7 @@ def export_weights(
     optimiser: bool = False,
     made_with: dict[str, Any] | None = None,
     half: bool = False,
+    max_bytes: int | None = None,
 ) -> Path:
     """Write the networks of checkpoint ``src`` to the folder ``dst`` as a weights-only
     checkpoint (nets.safetensors and a state.json with the config, the counters it was trained
@@ -418,7 +419,9 @@ def export_weights(
     the run was made (its command, environment, commit), kept in state.json. ``half``: the
     networks in float16 and Adam's moments in bfloat16 (half the bytes, for shipping in git;
     loading upcasts to float32; ``dtype`` in state.json says so, and ``nets_sha256`` is over
-    the stored tensors). ``dst`` must not hold a checkpoint already."""
+    the stored tensors). ``max_bytes``: no file larger than this (more tensors go to
+    ``nets.1.safetensors``, ... : ``read_tensors`` joins them; for git's file-size limits).
+    ``dst`` must not hold a checkpoint already."""
     ck, state = Learner.read_state(src)
     out = Path(dst)
     if (out / "state.json").exists():
@@ -426,11 +429,11 @@ def export_weights(
     out.mkdir(parents=True, exist_ok=True)
     cfg = state["config"]
     learned = sorted(learned_nets(cfg["method"], cfg["stage"]))
-    tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+    tensors = read_tensors(ck, "nets")
     mine = {k: v for k, v in tensors.items() if k.split(".", 1)[0] in learned}
     if half:
         mine = {k: _narrowed(k, v, torch.float16) for k, v in mine.items()}
-    safetensors.torch.save_file(mine, str(out / "nets.safetensors"))
+    written = write_tensors(mine, out, "nets", max_bytes)
     keep = ("config", "episodes", "updates", "version", "last_loss")
     extra = state.get("extra", {})
     init = extra.get("init")  # a run started from another's networks
@@ -451,7 +454,7 @@ def export_weights(
         "init": init,
         "schedule": {"grasp": g, "blow": b},
         "source": str(ck),
-        "sha256": {"nets.safetensors": _sha256(out / "nets.safetensors")},
+        "sha256": {f: _sha256(out / f) for f in written},
         "nets_sha256": {n: _tensors_sha256(_prefixed(mine, n)) for n in learned},
     }
     if half:
@@ -459,7 +462,7 @@ def export_weights(
     if made_with is not None:
         meta["made_with"] = made_with
     if optimiser:
-        optim = safetensors.torch.load_file(str(ck / "optim.safetensors"))
+        optim = read_tensors(ck, "optim")
         mine_optim = {k: v for k, v in optim.items() if k.split(".", 1)[0] in learned}
         if half:  # the moments (not the step counts) in bfloat16: float16 would lose the tiny
             # second moments; a resumed Adam casts them back to its parameters' float32
@@ -467,10 +470,41 @@ def export_weights(
                 k: _narrowed(k, v, torch.bfloat16) if k.endswith(("exp_avg", "exp_avg_sq")) else v
                 for k, v in mine_optim.items()
             }
-        safetensors.torch.save_file(mine_optim, str(out / "optim.safetensors"))
+        written = write_tensors(mine_optim, out, "optim", max_bytes)
         meta["optim_groups"] = {n: state["optim_groups"][n] for n in learned}
-        meta["sha256"]["optim.safetensors"] = _sha256(out / "optim.safetensors")
+        meta["sha256"] |= {f: _sha256(out / f) for f in written}
     (out / "state.json").write_text(json.dumps(meta, indent=1))
+    return out
+
+
+def write_tensors(
+    tensors: dict[str, torch.Tensor], folder: Path, stem: str, max_bytes: int | None = None
+) -> list[str]:
+    """Save ``tensors`` as ``STEM.safetensors``, or, with ``max_bytes``, as that and
+    ``STEM.1.safetensors``, ``STEM.2...`` of at most about that many bytes each (a tensor
+    is never split); returns the file names written."""
+    groups: list[dict[str, torch.Tensor]] = [{}]
+    size = 0
+    for k in sorted(tensors):
+        n = tensors[k].numel() * tensors[k].element_size()
+        if max_bytes is not None and groups[-1] and size + n > max_bytes:
+            groups.append({})
+            size = 0
+        groups[-1][k] = tensors[k].contiguous()
+        size += n
+    names = [f"{stem}.safetensors"] + [f"{stem}.{i}.safetensors" for i in range(1, len(groups))]
+    for name, g in zip(names, groups, strict=True):
+        safetensors.torch.save_file(g, str(folder / name))
+    return names
+
+
+def read_tensors(folder: Path, stem: str) -> dict[str, torch.Tensor]:
+    """The tensors ``write_tensors`` saved: ``STEM.safetensors`` and its parts, joined."""
+    out = safetensors.torch.load_file(str(folder / f"{stem}.safetensors"))
+    i = 1
+    while (part := folder / f"{stem}.{i}.safetensors").is_file():
+        out |= safetensors.torch.load_file(str(part))
+        i += 1
     return out
 
 
@@ -500,7 +534,7 @@ def _tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
 def net_hashes(path: str | os.PathLike[str]) -> dict[str, str]:
     """Each network's SHA-256 (``_tensors_sha256``) in a checkpoint or an export."""
     ck, _ = Learner.read_state(path)
-    tensors = safetensors.torch.load_file(str(ck / "nets.safetensors"))
+    tensors = read_tensors(ck, "nets")
     names = sorted({k.split(".", 1)[0] for k in tensors})
     return {n: _tensors_sha256(_prefixed(tensors, n)) for n in names}
 

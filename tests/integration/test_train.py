@@ -485,3 +485,18 @@ def test_a_half_export_is_half_the_bytes_and_continues_the_same_training(tmp_pat
     with torch.no_grad():
         ya, yb = a(x, act), b(x, act)
     assert (ya - yb).abs().max() < 1e-3 * max(1.0, float(ya.abs().max()))
+    # --max-mb spreads the tensors over files under the limit; they read back the same.
+    from shared.learning.learner import net_hashes, read_tensors
+
+    parts = tmp_path / "parts"
+    res = run("export", str(run_dir), "--out", str(parts), "--optimiser", "--half",
+              "--max-mb", "1")  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    files = sorted(p.name for p in parts.glob("*.safetensors"))
+    assert "nets.1.safetensors" in files and "optim.1.safetensors" in files
+    assert all((parts / f).stat().st_size < 1.2e6 for f in files)
+    assert set(json.loads((parts / "state.json").read_text())["sha256"]) == set(files)
+    assert net_hashes(parts) == net_hashes(half)
+    for stem in ("nets", "optim"):
+        a, b = read_tensors(parts, stem), read_tensors(half, stem)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
