@@ -166,6 +166,10 @@ class ClothSim:
         )
         self._ci, self._cj = self._ci[order], self._cj[order]
         self._crest, self._calpha = self._crest[order], self._calpha[order]
+        # The kernels index with unsigned copies: numba checks a signed index for wraparound
+        # (a negative index counts from the end) at every access, ~20% of the solver's time.
+        self._ci_u, self._cj_u = self._ci.astype(np.uint32), self._cj.astype(np.uint32)
+        self._tri_u = self.tri.astype(np.uint32)
         self._k_pos = np.argsort(order)
         """Where constraint k of the meshes' order (stretch, shear, bend per cloth) is now."""
         self._excl_off = np.asarray(excl_off, np.int64)
@@ -241,8 +245,8 @@ class ClothSim:
         self._ip[K.IP_AIR_BOUNCES] = air.max_bounces
         self._state = K.State(
             self.active, self.x, self.v, self._xp, self._x_build, self.w, self.f_ext,
-            self.f_air, self._f_drag, self._ci, self._cj, self._crest, self._calpha,
-            self.k_range, self.tri, self.t_range, self.p_range, self._excl_off, self._excl,
+            self.f_air, self._f_drag, self._ci_u, self._cj_u, self._crest, self._calpha,
+            self.k_range, self._tri_u, self.t_range, self.p_range, self._excl_off, self._excl,
             self._pexcl_off, self._pexcl, self.pin_g, self._pin_off, self._grip_from,
             self._grip_to, self._grip_start, self._grip_goal, self.thickness, self.spacing,
             self._pair_p, self._pair_t, self._pair_side, self._n_pairs, self._rebuild,

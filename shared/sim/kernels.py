@@ -767,6 +767,20 @@ def _air_frame(
     if gn0 == 0:
         start, entries, mask = _tri_hash(x, tri, t0, t1, 1e-6, cell)
     stamp = np.full(t1 - t0, -1, np.int64)
+    # Each triangle's plane (unnormalised normal, offset): a path whose ends lie strictly on
+    # one side of it cannot hit the triangle, and most candidates are rejected by that test
+    # before the full ray-triangle test.
+    pl = np.empty((t1 - t0, 4))
+    for t in range(t0, t1):
+        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        r = t - t0
+        pl[r, 0], pl[r, 1], pl[r, 2] = n0, n1, n2
+        pl[r, 3] = n0 * x[a, 0] + n1 * x[a, 1] + n2 * x[a, 2]
     e_cloth = fp[FP_AIR_E_CLOTH]
     keep_t = fp[FP_AIR_KEEP_T]
     e_table = fp[FP_AIR_E_TABLE]
@@ -820,6 +834,11 @@ def _air_frame(
                                 if stamp[t - t0] == query:
                                     continue
                                 stamp[t - t0] = query
+                                r = t - t0
+                                sa = pl[r, 0] * o0 + pl[r, 1] * o1 + pl[r, 2] * o2 - pl[r, 3]
+                                sb = sa + pl[r, 0] * d0 + pl[r, 1] * d1 + pl[r, 2] * d2
+                                if (sa > 0.0 and sb > 0.0) or (sa < 0.0 and sb < 0.0):
+                                    continue
                                 a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
                                 th, uu, vv = _ray_triangle(
                                     o0,
@@ -1001,6 +1020,27 @@ def _step_cloth(c, s):
                     f_drag[q, 1] += fq * n1
                     f_drag[q, 2] += fq * n2
 
+    # The frame's total external force per particle (f_drag holds it from here on), and the
+    # speed limit squared: the substeps read one array and take a square root only to clamp.
+    for i in range(p0, p1):
+        f_drag[i, 0] = f_ext[i, 0] + f_air[i, 0] + f_drag[i, 0]
+        f_drag[i, 1] = f_ext[i, 1] + f_air[i, 1] + f_drag[i, 1]
+        f_drag[i, 2] = f_ext[i, 2] + f_air[i, 2] + f_drag[i, 2]
+    vmax2 = vmax * vmax
+    hg = h * g
+    # The box of all particles' motions since the candidate list was built (see the rebuild
+    # test below): computed by the velocity pass of the previous substep (or here, first).
+    lo0 = lo1 = lo2 = 1e30
+    hi0 = hi1 = hi2 = -1e30
+    if ip[IP_SELF_COLLISION] and not rebuild[c]:
+        for i in range(p0, p1):
+            dx0 = x[i, 0] - x_build[i, 0]
+            dx1 = x[i, 1] - x_build[i, 1]
+            dx2 = x[i, 2] - x_build[i, 2]
+            lo0, hi0 = min(lo0, dx0), max(hi0, dx0)
+            lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
+            lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
+
     for sub in range(n_sub):
         alpha = (sub + 1.0) / n_sub
         if ip[IP_SELF_COLLISION]:
@@ -1010,15 +1050,6 @@ def _step_cloth(c, s):
                 # the box of all those motions (then no two particles have moved a full margin
                 # relative to each other). The box's centre, not the mean motion: when one edge
                 # flutters and the rest is still, it halves the largest deviation.
-                lo0 = lo1 = lo2 = 1e30
-                hi0 = hi1 = hi2 = -1e30
-                for i in range(p0, p1):
-                    dx0 = x[i, 0] - x_build[i, 0]
-                    dx1 = x[i, 1] - x_build[i, 1]
-                    dx2 = x[i, 2] - x_build[i, 2]
-                    lo0, hi0 = min(lo0, dx0), max(hi0, dx0)
-                    lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
-                    lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
                 m0, m1, m2 = 0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1), 0.5 * (lo2 + hi2)
                 lim = (0.5 * margin) ** 2
                 for i in range(p0, p1):
@@ -1069,12 +1100,14 @@ def _step_cloth(c, s):
             if wi == 0.0:
                 xp[i, 0], xp[i, 1], xp[i, 2] = x[i, 0], x[i, 1], x[i, 2]
                 continue
-            v0 = (v[i, 0] + h * wi * (f_ext[i, 0] + f_air[i, 0] + f_drag[i, 0])) * damp
-            v1 = (v[i, 1] + h * wi * (f_ext[i, 1] + f_air[i, 1] + f_drag[i, 1])) * damp
-            v2 = (v[i, 2] + h * (g + wi * (f_ext[i, 2] + f_air[i, 2] + f_drag[i, 2]))) * damp
-            sp = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-            if sp > vmax:
-                v0, v1, v2 = v0 * vmax / sp, v1 * vmax / sp, v2 * vmax / sp
+            hw = h * wi
+            v0 = (v[i, 0] + hw * f_drag[i, 0]) * damp
+            v1 = (v[i, 1] + hw * f_drag[i, 1]) * damp
+            v2 = (v[i, 2] + (hg + hw * f_drag[i, 2])) * damp
+            sp2 = v0 * v0 + v1 * v1 + v2 * v2
+            if sp2 > vmax2:
+                sc = vmax / math.sqrt(sp2)
+                v0, v1, v2 = v0 * sc, v1 * sc, v2 * sc
             v[i, 0], v[i, 1], v[i, 2] = v0, v1, v2
             xp[i, 0] = x[i, 0] + h * v0
             xp[i, 1] = x[i, 1] + h * v1
@@ -1106,25 +1139,35 @@ def _step_cloth(c, s):
                 _solve_self_collision(
                     c, x, xp, w, tri, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
                 )
-        # Table contact with Coulomb friction (the tangential move is cut by mu x depth).
+        # Table contact with Coulomb friction (the tangential move is cut by mu x depth), the
+        # velocity update, and the box of the motions since the build for the next rebuild
+        # test, in one pass.
+        inv_h = 1.0 / h
+        lo0 = lo1 = lo2 = 1e30
+        hi0 = hi1 = hi2 = -1e30
         for i in range(p0, p1):
-            if w[i] == 0.0:
-                continue
-            depth = table - xp[i, 2]
-            if depth > 0.0:
-                xp[i, 2] = table
-                m0 = xp[i, 0] - x[i, 0]
-                m1 = xp[i, 1] - x[i, 1]
-                lt = math.sqrt(m0 * m0 + m1 * m1)
-                if lt > 0.0:
-                    f = min(1.0, mu * depth / lt)
-                    xp[i, 0] -= f * m0
-                    xp[i, 1] -= f * m1
-        # Velocity update.
-        for i in range(p0, p1):
-            for k in range(3):
-                v[i, k] = (xp[i, k] - x[i, k]) / h
-                x[i, k] = xp[i, k]
+            if w[i] != 0.0:
+                depth = table - xp[i, 2]
+                if depth > 0.0:
+                    xp[i, 2] = table
+                    m0 = xp[i, 0] - x[i, 0]
+                    m1 = xp[i, 1] - x[i, 1]
+                    lt = math.sqrt(m0 * m0 + m1 * m1)
+                    if lt > 0.0:
+                        f = min(1.0, mu * depth / lt)
+                        xp[i, 0] -= f * m0
+                        xp[i, 1] -= f * m1
+            q0, q1, q2 = xp[i, 0], xp[i, 1], xp[i, 2]
+            v[i, 0] = (q0 - x[i, 0]) * inv_h
+            v[i, 1] = (q1 - x[i, 1]) * inv_h
+            v[i, 2] = (q2 - x[i, 2]) * inv_h
+            x[i, 0], x[i, 1], x[i, 2] = q0, q1, q2
+            dx0 = q0 - x_build[i, 0]
+            dx1 = q1 - x_build[i, 1]
+            dx2 = q2 - x_build[i, 2]
+            lo0, hi0 = min(lo0, dx0), max(hi0, dx0)
+            lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
+            lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
     frame[c] += 1
 
 
