@@ -1,5 +1,5 @@
-"""``dextairity bench sim|episode|learner|transport|view``: speed figures, printed side by side
-(``--json``: the report as JSON)."""
+"""``dextairity bench sim|episode|profile|ab|training|learner|transport|view``: speed figures,
+printed side by side (``--json``: the report as JSON)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 
 from shared.benchmarks.ab import AbBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
+from shared.benchmarks.profile import ProfileBenchConfig
 from shared.benchmarks.sim import BenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
 from shared.options import Command, opt
@@ -139,6 +140,12 @@ def training_main(cfg: TrainingBenchConfig, args) -> int:
     return _print(run_training_bench(cfg), args, format_report)
 
 
+def profile_main(cfg: ProfileBenchConfig, args) -> int:
+    from shared.benchmarks.profile import format_report, run_profile_bench
+
+    return _print(run_profile_bench(cfg), args, format_report)
+
+
 def ab_main(cfg: AbBenchConfig, args) -> int:
     from shared.benchmarks.ab import format_report, run_ab_bench
 
@@ -167,6 +174,14 @@ COMMANDS = {
         EpisodeBenchConfig,
         episode_main,
         extra=_baseline_flag,
+    ),
+    "profile": Command(
+        "bench profile",
+        "where one episode's physics time goes, section by section of the compiled frame "
+        "(air, drag, rebuild test, broad phase, predict, constraints, contacts, table)",
+        ProfileBenchConfig,
+        profile_main,
+        extra=_json_flag,
     ),
     "ab": Command(
         "bench ab",

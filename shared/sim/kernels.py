@@ -22,6 +22,10 @@ from collections import namedtuple
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils
+from numba.core import types as nbtypes
+from numba.extending import intrinsic
 
 # Indices into the float parameter vector ``fp`` of step_batch.
 FP_DT, FP_GRAVITY, FP_DAMPING, FP_DRAG, FP_FRICTION, FP_SELF_FRICTION = 0, 1, 2, 3, 4, 5
@@ -39,7 +43,23 @@ ST_REBUILDS, ST_PAIRS, ST_OVERFLOW, ST_AIR_ALIVE, ST_AIR_HITS = 0, 1, 2, 3, 4
 ST_FRAMES, ST_BAD = 5, 6
 """ST_FRAMES: frames the last step_batch call ran for the cloth; ST_BAD: particles non-finite
 or beyond MAX_EXTENT after its last frame."""
-NUM_ST = 7
+ST_PROFILE = 7
+"""First of the section clocks' columns (``PROFILE_SECTIONS``, filled only when PROFILE)."""
+PROFILE_SECTIONS = (
+    "air",
+    "drag",
+    "rebuild_test",
+    "broad_phase",
+    "predict",
+    "constraints",
+    "contacts",
+    "table_velocity",
+)
+"""The sections of a frame the section clock times (``dextairity bench profile``)."""
+NUM_ST = ST_PROFILE + len(PROFILE_SECTIONS)
+PROFILE = False
+"""Compile-time switch of the section clock: False here (its code is folded away); the
+profiling benchmark compiles a copy of this module with it True."""
 # What stopped a cloth in step_batch (``status[c]``).
 OK, DIVERGED, OVERFLOWED = 0, 1, 2
 MAX_EXTENT = 10.0
@@ -55,6 +75,32 @@ State = namedtuple(
 """Every array of a batch's state, passed to step_batch as one value (ClothSim owns them)."""
 
 _HASH_X, _HASH_Y, _HASH_Z = 73856093, 19349663, 83492791
+
+
+@intrinsic
+def _rdtsc(typingctx):
+    """The CPU's time-stamp counter (LLVM's readcyclecounter): ticks at a constant rate."""
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(64), [])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+        return builder.call(fn, [])
+
+    return nbtypes.int64(), codegen
+
+
+@nb.njit(cache=True)
+def clock() -> int:
+    """The time-stamp counter, from Python (to find its rate)."""
+    return _rdtsc()
+
+
+@nb.njit(cache=True, inline="always")
+def _lap(stats, c, section, t):
+    """Charge the ticks since ``t`` to ``section`` of cloth c; the counter now."""
+    now = _rdtsc()
+    stats[c, ST_PROFILE + section] += now - t
+    return now
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 """Fast-math flags of the hot kernels: fused multiply-adds, reciprocals, reassociation; not
 ``nnan``/``ninf``, so NaN checks (divergence) keep working."""
@@ -960,6 +1006,9 @@ def _step_cloth(c, s):
     margin = fp[FP_MARGIN] * thick
     radius = thick + margin
 
+    tick = 0
+    if PROFILE:
+        tick = _rdtsc()
     _move_blower(c, nozzle, nozzle_target, fp[FP_AIR_STEP_M], fp[FP_AIR_STEP_RAD])
     for i in range(p0, p1):
         f_air[i, 0] = 0.0
@@ -986,6 +1035,8 @@ def _step_cloth(c, s):
         stats,
     )
 
+    if PROFILE:
+        tick = _lap(stats, c, 0, tick)
     # Drag of still air on each triangle's motion normal to itself, once per frame, capped so
     # that it can at most stop (never reverse) the triangle's normal motion within the frame.
     for i in range(p0, p1):
@@ -1041,6 +1092,8 @@ def _step_cloth(c, s):
             lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
             lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
 
+    if PROFILE:
+        tick = _lap(stats, c, 1, tick)
     for sub in range(n_sub):
         alpha = (sub + 1.0) / n_sub
         if ip[IP_SELF_COLLISION]:
@@ -1059,6 +1112,8 @@ def _step_cloth(c, s):
                     if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
                         rebuild[c] = True
                         break
+            if PROFILE:
+                tick = _lap(stats, c, 2, tick)
             if rebuild[c]:
                 if ip[IP_SELF_COLLISION] == 2:
                     _rebuild_pp(
@@ -1085,6 +1140,8 @@ def _step_cloth(c, s):
                     x_build[i, 1] = x[i, 1]
                     x_build[i, 2] = x[i, 2]
                 rebuild[c] = False
+            if PROFILE:
+                tick = _lap(stats, c, 3, tick)
         # Predict.
         for i in range(p0, p1):
             gi = pin_g[i]
@@ -1112,6 +1169,8 @@ def _step_cloth(c, s):
             xp[i, 0] = x[i, 0] + h * v0
             xp[i, 1] = x[i, 1] + h * v1
             xp[i, 2] = x[i, 2] + h * v2
+        if PROFILE:
+            tick = _lap(stats, c, 4, tick)
         # Distance constraints (XPBD, one Gauss-Seidel sweep per iteration).
         for _it in range(ip[IP_ITERATIONS]):
             for k in range(k0, k1):
@@ -1133,12 +1192,16 @@ def _step_cloth(c, s):
                 xp[j, 0] += wj * dl * d0
                 xp[j, 1] += wj * dl * d1
                 xp[j, 2] += wj * dl * d2
+            if PROFILE:
+                tick = _lap(stats, c, 5, tick)
             if ip[IP_SELF_COLLISION] == 2:
                 _solve_pp(c, x, xp, w, thick, mu_self, pair_p, pair_t, n_pairs)
             elif ip[IP_SELF_COLLISION]:
                 _solve_self_collision(
                     c, x, xp, w, tri, thick, mu_self, pair_p, pair_t, pair_side, n_pairs
                 )
+            if PROFILE:
+                tick = _lap(stats, c, 6, tick)
         # Table contact with Coulomb friction (the tangential move is cut by mu x depth), the
         # velocity update, and the box of the motions since the build for the next rebuild
         # test, in one pass.
@@ -1168,6 +1231,8 @@ def _step_cloth(c, s):
             lo0, hi0 = min(lo0, dx0), max(hi0, dx0)
             lo1, hi1 = min(lo1, dx1), max(hi1, dx1)
             lo2, hi2 = min(lo2, dx2), max(hi2, dx2)
+        if PROFILE:
+            tick = _lap(stats, c, 7, tick)
     frame[c] += 1
 
 
