@@ -83,7 +83,7 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
     import numpy as np
 
     from shared.envs.config import EnvConfig
-    from shared.envs.episode import run_episode
+    from shared.envs.episode import MAX_STEPS, run_episode
     from shared.envs.unfold import UnfoldEnv
     from shared.policies.heuristic import HeuristicPolicy
     from shared.sim import cloth
@@ -114,7 +114,8 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
             cloth.ClothSim._run = timed_run
             w0, t0 = time.perf_counter(), kp.clock()
             c0 = time.process_time()
-            ep = run_episode(env, cfg.method, policy, VALIDATION.start + 1, max_steps=cfg.max_steps)
+            steps = cfg.max_steps or MAX_STEPS
+            ep = run_episode(env, cfg.method, policy, VALIDATION.start + 1, max_steps=steps)
             cpu = time.process_time() - c0
             ticks_per_s = (kp.clock() - t0) / (time.perf_counter() - w0)
             contact = env.sim.config.contact

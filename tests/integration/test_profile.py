@@ -30,6 +30,7 @@ def test_the_simulator_runs_without_the_clock():
 
 def test_the_sections_account_for_the_physics():
     r = run_profile_bench(ProfileBenchConfig(task="normal-rect", max_steps=1))
+    assert r["interaction_steps"] == 1
     sections = r["sections"]
     assert tuple(sections) == K.PROFILE_SECTIONS
     assert all(s["cpu_s"] >= 0.0 for s in sections.values())
