@@ -1,4 +1,4 @@
-"""``dextairity bench sim|episode|profile|ab|training|learner|transport|view``: speed figures,
+"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view``: speed figures,
 printed side by side (``--json``: the report as JSON)."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ from pathlib import Path
 
 from shared.benchmarks.ab import AbBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
+from shared.benchmarks.fuzz import FuzzBenchConfig
 from shared.benchmarks.profile import ProfileBenchConfig
 from shared.benchmarks.sim import BenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
@@ -146,6 +147,14 @@ def profile_main(cfg: ProfileBenchConfig, args) -> int:
     return _print(run_profile_bench(cfg), args, format_report)
 
 
+def fuzz_main(cfg: FuzzBenchConfig, args) -> int:
+    from shared.benchmarks.fuzz import format_report, run_fuzz_bench
+
+    report = run_fuzz_bench(cfg, progress=not args.json)
+    _print(report, args, format_report)
+    return 1 if report["crashed"] else 0
+
+
 def ab_main(cfg: AbBenchConfig, args) -> int:
     from shared.benchmarks.ab import format_report, run_ab_bench
 
@@ -181,6 +190,14 @@ COMMANDS = {
         "(air, drag, rebuild test, broad phase, predict, constraints, contacts, table)",
         ProfileBenchConfig,
         profile_main,
+        extra=_json_flag,
+    ),
+    "fuzz": Command(
+        "bench fuzz",
+        "every message decoder fed mutated valid messages (a seeded random campaign): "
+        "verdicts, cases per second, the slowest case; exits 1 on any crash",
+        FuzzBenchConfig,
+        fuzz_main,
         extra=_json_flag,
     ),
     "ab": Command(
