@@ -221,3 +221,38 @@ def test_the_benchmark_reports_verdicts_and_no_crash():
     assert {k: (d["ok"], d["refused"]) for k, d in again["decoders"].items()} == {
         k: (d["ok"], d["refused"]) for k, d in r["decoders"].items()
     }
+
+
+@pytest.fixture(scope="module")
+def follower():
+    from shared.transport.follower import WeightsFollower
+    from shared.transport.session import free_port, open_session
+
+    session = open_session(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    lines: list[str] = []
+    arch = {"width": 8, "blocks": 1, "images": {"grasp": 64, "blow": 64}}
+    f = WeightsFollower(session, "fuzz", "dextairity", "both", arch, log=lines.append)
+    yield f, lines
+    session.close()
+
+
+@cases(600)
+@given(st.one_of(weights(), st.integers(0, 2**63 - 1)))
+def test_a_follower_ignores_and_counts_every_bad_weights_message(follower, case):
+    """The actors' side: the weights follower (the real one, on a real Zenoh session) takes
+    what the decoder accepts for its method and architecture, and counts everything else."""
+    f, lines = follower
+    if isinstance(case, int):
+        rng = np.random.default_rng(case)
+        case = mutate(SEEDS["weights"][0], rng)
+    before, version = f.ignored, f.version
+    verdict = judge("weights", case)
+    f.offer(case)  # nothing escapes
+    if verdict != "ok":
+        assert f.ignored == before + 1 and lines[-1] == f"weights: ignored: {verdict[9:]}"
+    m = pb.Weights()
+    if verdict == "ok":
+        m.ParseFromString(case)
+    if verdict == "ok" and (m.method, m.stage) != ("dextairity", "both"):
+        assert f.ignored == before + 1
+    assert f.version == version  # offering never loads: load_into does, on the actor's turn
