@@ -50,7 +50,7 @@ class EpisodeSender:
         self._last_send: dict[int, float] = {}
         self.learner_seen = threading.Event()
         """Set when a learner's liveliness token appears (cleared by ``pump``)."""
-        self.stats = {"acked": 0, "resent": 0}
+        self.stats = {"acked": 0, "resent": 0, "rejected_acks": 0}
         self._pubs = {
             TRANSITION: reliable_publisher(session, keys.transitions(run, source)),
             VIEW: reliable_publisher(session, keys.views(run, source)),
@@ -68,6 +68,8 @@ class EpisodeSender:
         try:
             a = decode_ack(sample.payload.to_bytes())
         except ValueError as e:
+            with self._lock:
+                self.stats["rejected_acks"] += 1
             self.log(f"{self.source}: ignored ack: {e}")
             return
         if a.actor_id == self.source:

@@ -256,3 +256,31 @@ def test_a_follower_ignores_and_counts_every_bad_weights_message(follower, case)
     if verdict == "ok" and (m.method, m.stage) != ("dextairity", "both"):
         assert f.ignored == before + 1
     assert f.version == version  # offering never loads: load_into does, on the actor's turn
+
+
+def test_a_sender_counts_every_bad_ack_that_arrives_over_zenoh(tmp_path):
+    """The actors' side: acks put on the sender's key over a real Zenoh session; every one the
+    decoder refuses is counted and logged, and none acknowledges an episode."""
+    import time
+
+    from shared.transport.sender import EpisodeSender
+    from shared.transport.session import free_port, open_session
+
+    session = open_session(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    lines: list[str] = []
+    try:
+        sender = EpisodeSender(session, "fuzz", "actor-0", tmp_path / "outbox", log=lines.append)
+        rng = np.random.default_rng(7)
+        payloads = [mutate(SEEDS["ack"][0], rng) for _ in range(300)]
+        refused = sum(judge("ack", p) != "ok" for p in payloads)
+        assert 200 < refused < 300
+        for p in payloads:
+            session.put(keys.acks("fuzz", "actor-0"), p)
+        deadline = time.monotonic() + 20.0
+        while sender.stats["rejected_acks"] < refused and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert sender.stats["rejected_acks"] == refused
+        assert sender.stats["acked"] == 0  # nothing was waiting for an ack
+        assert sum(line.startswith("actor-0: ignored ack: ack ") for line in lines) == refused
+    finally:
+        session.close()
