@@ -54,7 +54,11 @@ def profiled_source(source: str) -> str:
             f"kernels.py holds {source.count(FLAG)} lines {FLAG!r}: expected exactly one (the "
             "compile-time switch of the section clock this benchmark turns on)"
         )
-    return source.replace(FLAG, "PROFILE = True")
+    # One episode runs one cloth on one thread: without numba's parallel lowering the copy
+    # compiles in a fraction of the time, and nothing it times changes.
+    return source.replace(FLAG, "PROFILE = True").replace(
+        "@nb.njit(cache=True, parallel=True)", "@nb.njit(cache=True)"
+    )
 
 
 def load_profiled_kernels():
