@@ -53,8 +53,18 @@ def judge(kind: str, payload: bytes) -> str:
 
 
 def valid_payloads() -> dict[str, list[bytes]]:
-    """A few valid messages of each kind (the seeds the mutations start from)."""
-    h = M.Headers(run_id="fuzz", source_id="actor-0")
+    """A few valid messages of each kind (the seeds the mutations start from), the same bytes
+    on every call (fixed header times), so that a seed replays the same campaign."""
+    headers = M.Headers(run_id="fuzz", source_id="actor-0")
+
+    class _Fixed:
+        @staticmethod
+        def next():
+            hdr = headers.next()
+            hdr.time_ns = 1_765_000_000_000_000_000 + 1_000_000 * hdr.seq
+            return hdr
+
+    h = _Fixed
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (32, 32, 3), np.uint8)
     grasp = M.Sample("grasp", {"image": img, "target": 0.4, "k": 3, "u": 5, "v": 7})

@@ -42,9 +42,10 @@ def cases(n: int) -> settings:
     )
 
 
-def test_the_seed_messages_are_valid():
+def test_the_seed_messages_are_valid_and_the_same_on_every_call():
     for kind, payloads in SEEDS.items():
         assert payloads and all(judge(kind, p) == "ok" for p in payloads), kind
+    assert valid_payloads() == SEEDS
 
 
 @cases(1500)
