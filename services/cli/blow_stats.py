@@ -20,16 +20,22 @@ class BlowStatsConfig(RunArgs):
 
 
 def main(cfg: BlowStatsConfig, args) -> int:
-    from shared.evaluation.blow_stats import blow_stats, format_stats, read_blow_steps
+    from shared.evaluation.blow_stats import (
+        ID_COLUMNS,
+        STEP_COLUMNS,
+        blow_stats,
+        format_stats,
+        read_blow_table,
+    )
     from shared.provenance import provenance
 
     folder = cfg.run_dir()
-    steps = read_blow_steps(folder)
+    steps, ids = read_blow_table(folder)
     st = blow_stats(steps) | {"run": str(folder), **provenance()}
     print(format_stats(st))
-    st["per_step"] = {  # the rows the statistics come from, so the file can be checked
-        "columns": ["blow", "px", "rz", "coverage_before", "coverage_after", "greedy"],
-        "rows": np.round(steps, 4).tolist(),
+    st["per_step"] = {  # the rows the statistics come from, each naming its episode and step
+        "columns": [*ID_COLUMNS, *STEP_COLUMNS],
+        "rows": [[*i, *r] for i, r in zip(ids, np.round(steps, 4).tolist(), strict=True)],
     }
     out = Path(cfg.out) if cfg.out else folder / "blow_stats.json"
     out.write_text(json.dumps(st, separators=(",", ":")))

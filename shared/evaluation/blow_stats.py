@@ -25,22 +25,36 @@ import numpy as np
 BINS = np.linspace(-1.0, 1.0, 5)
 
 
-def read_blow_steps(run_dir: Path) -> np.ndarray:
-    """(N, 6): blow index (0-based), p_x, r_z, coverage before, coverage after, greedy (1/0),
-    one row per blow step with a view in the run's episode files."""
+STEP_COLUMNS = ("blow", "px", "rz", "coverage_before", "coverage_after", "greedy")
+"""The columns of ``read_blow_steps``' rows."""
+ID_COLUMNS = ("source", "episode", "seed", "step")
+"""What names each row's blow step: the episode's source folder and file, its cloth seed, and
+the step's index in the episode."""
+
+
+def read_blow_table(run_dir: Path) -> tuple[np.ndarray, list[tuple[str, str, int, int]]]:
+    """``read_blow_steps``' rows and, for each, the blow step it came from (ID_COLUMNS)."""
     from shared.recording.episodes import read_episode
 
-    rows = []
+    rows, ids = [], []
     for p in sorted(run_dir.glob("episodes/*/*.mcap")):
         try:
             ep = read_episode(p)
         except Exception:
             continue
+        seed = int(ep["end"].seed) if ep["end"] is not None else -1
         for v in ep["views"]:
             if v.kind == "blow" and len(v.blow_action) >= 2:
                 rows.append((v.blow, v.blow_action[0], v.blow_action[1], v.coverage_before,
                              v.coverage_after, float(v.policy == "learned")))  # fmt: skip
-    return np.asarray(rows, np.float64).reshape(-1, 6)
+                ids.append((p.parent.name, p.stem, seed, int(v.index)))
+    return np.asarray(rows, np.float64).reshape(-1, len(STEP_COLUMNS)), ids
+
+
+def read_blow_steps(run_dir: Path) -> np.ndarray:
+    """(N, 6): blow index (0-based), p_x, r_z, coverage before, coverage after, greedy (1/0),
+    one row per blow step with a view in the run's episode files."""
+    return read_blow_table(run_dir)[0]
 
 
 def _r2(X: np.ndarray, y: np.ndarray) -> float:

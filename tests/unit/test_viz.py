@@ -345,3 +345,42 @@ def test_blow_gains_come_from_the_held_and_blow_coverage() -> None:
     assert np.allclose(blow_gains(end), want, atol=1e-6)
     row = summarise("dextairity-fixed", "xlarge-rect", [res.to_dict()])
     assert [round(g["mean"], 6) for g in row["gain_per_blow_step"]] == [0.1, 0.075, -0.025, 0.075]
+
+
+def test_blow_stats_file_names_the_episode_and_step_of_every_row(tmp_path: Path) -> None:
+    """`dextairity blow-stats` on a run's episode files: each per-step row names its source,
+    episode, seed and step, and carries that step view's action and coverages."""
+    import json
+    import subprocess
+    import sys
+
+    h = Headers("r", "actor-0")
+    want = []
+    for source, episode, seed in (("actor-0", 3, 17), ("actor-1", 8, 100_021)):
+        w = EpisodeWriter(tmp_path / "episodes", source, episode)
+        steps = [_grasp_step(None), *(_blow_step(b, learned=b % 2 == 0) for b in range(3))]
+        for i, st in enumerate(steps):
+            w.view(encode_step(h.next(), st, episode, i, 3))
+            if st.kind == "blow":
+                want.append([source, f"{episode:06d}", seed, i, st.blow, *st.blow_action])
+        end = encode_episode_end(h.next(), episode=episode, seed=seed, coverage=[0.3, 0.7],
+                                 views=len(steps), complete=True)  # fmt: skip
+        w.finish(decode_episode_end(end), stored=len(steps))
+    out = tmp_path / "stats.json"
+    res = subprocess.run(
+        [sys.executable, "-m", "services.cli", "blow-stats", str(tmp_path), "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    st = json.loads(out.read_text())
+    cols = st["per_step"]["columns"]
+    assert cols[:4] == ["source", "episode", "seed", "step"]
+    rows = st["per_step"]["rows"]
+    assert st["blow_steps"] == len(rows) == 6
+    got = [[*r[:4], int(r[cols.index("blow")]), r[cols.index("px")], r[cols.index("rz")]]
+           for r in rows]  # fmt: skip
+    for g, w_ in zip(got, want, strict=True):
+        assert g[:5] == w_[:5]
+        assert g[5:] == pytest.approx(w_[5:], abs=1e-4)
+    greedy = [r[cols.index("greedy")] for r in rows]
+    assert greedy == [1.0, 0.0, 1.0] * 2
