@@ -157,6 +157,8 @@ class ClothSim:
         self.f_air = np.zeros_like(self.x)
         self._f_drag = np.zeros_like(self.x)
         self.tri = np.ascontiguousarray(np.concatenate(tris))
+        self._tri_plane = np.zeros((len(self.tri), 4))
+        """Each triangle's plane this frame (kernels._triangle_planes): air and drag read it."""
         self._ci, self._cj = np.concatenate(ci), np.concatenate(cj)
         self._crest, self._calpha = np.concatenate(crest), np.concatenate(calpha)
         # Each cloth's constraints in an order whose neighbours share no particle (kernels.
@@ -245,14 +247,14 @@ class ClothSim:
         self._ip[K.IP_AIR_BOUNCES] = air.max_bounces
         self._state = K.State(
             self.active, self.x, self.v, self._xp, self._x_build, self.w, self.f_ext,
-            self.f_air, self._f_drag, self._ci_u, self._cj_u, self._crest, self._calpha,
-            self.k_range, self._tri_u, self.t_range, self.p_range, self._excl_off, self._excl,
-            self._pexcl_off, self._pexcl, self.pin_g, self._pin_off, self._grip_from,
-            self._grip_to, self._grip_start, self._grip_goal, self.thickness, self.spacing,
-            self._pair_p, self._pair_t, self._pair_side, self._n_pairs, self._rebuild,
-            self._fp, self._ip, self._air_x, self._air_v, self._air_life, self._air_head,
-            self.blower_on, self._nozzle, self._nozzle_target, self._seed, self.frame,
-            self.stats, self._status, self._overflow_seen,
+            self.f_air, self._f_drag, self._tri_plane, self._ci_u, self._cj_u, self._crest,
+            self._calpha, self.k_range, self._tri_u, self.t_range, self.p_range,
+            self._excl_off, self._excl, self._pexcl_off, self._pexcl, self.pin_g,
+            self._pin_off, self._grip_from, self._grip_to, self._grip_start, self._grip_goal,
+            self.thickness, self.spacing, self._pair_p, self._pair_t, self._pair_side,
+            self._n_pairs, self._rebuild, self._fp, self._ip, self._air_x, self._air_v,
+            self._air_life, self._air_head, self.blower_on, self._nozzle, self._nozzle_target,
+            self._seed, self.frame, self.stats, self._status, self._overflow_seen,
         )  # fmt: skip
         """The arrays the kernels step (views of the attributes above: never rebind them)."""
 

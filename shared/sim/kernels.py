@@ -67,8 +67,8 @@ MAX_EXTENT = 10.0
 
 State = namedtuple(
     "State",
-    "active x v xp x_build w f_ext f_air f_drag ci cj crest calpha k_range tri t_range p_range "
-    "excl_off excl pexcl_off pexcl pin_g pin_off grip_from grip_to grip_start grip_goal "
+    "active x v xp x_build w f_ext f_air f_drag tri_plane ci cj crest calpha k_range tri t_range "
+    "p_range excl_off excl pexcl_off pexcl pin_g pin_off grip_from grip_to grip_start grip_goal "
     "thickness spacing pair_p pair_t pair_side n_pairs rebuild fp ip air_x air_v air_life "
     "air_head blower_on nozzle nozzle_target seed frame stats status overflow_seen",
 )
@@ -101,6 +101,8 @@ def _lap(stats, c, section, t):
     now = _rdtsc()
     stats[c, ST_PROFILE + section] += now - t
     return now
+
+
 FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 """Fast-math flags of the hot kernels: fused multiply-adds, reciprocals, reassociation; not
 ``nnan``/``ninf``, so NaN checks (divergence) keep working."""
@@ -718,11 +720,28 @@ def _ray_triangle(o0, o1, o2, d0, d1, d2, a0, a1, a2, b0, b1, b2, c0, c1, c2):
 
 
 @nb.njit(cache=True, fastmath=FAST)
+def _triangle_planes(x, tri, t0, t1, out):
+    """Each triangle's plane at positions ``x``: its unnormalised normal (b - a) x (d - a) in
+    out[t, :3] (twice its area long) and the offset n . a in out[t, 3]; computed once a frame,
+    read by the air's path test and the drag of still air."""
+    for t in range(t0, t1):
+        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
+        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
+        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
+        n0 = e11 * e22 - e12 * e21
+        n1 = e12 * e20 - e10 * e22
+        n2 = e10 * e21 - e11 * e20
+        out[t, 0], out[t, 1], out[t, 2] = n0, n1, n2
+        out[t, 3] = n0 * x[a, 0] + n1 * x[a, 1] + n2 * x[a, 2]
+
+
+@nb.njit(cache=True, fastmath=FAST)
 def _air_frame(
     c,
     x,
     v,
     tri,
+    tri_plane,
     t_range,
     f_air,
     fp,
@@ -813,20 +832,10 @@ def _air_frame(
     if gn0 == 0:
         start, entries, mask = _tri_hash(x, tri, t0, t1, 1e-6, cell)
     stamp = np.full(t1 - t0, -1, np.int64)
-    # Each triangle's plane (unnormalised normal, offset): a path whose ends lie strictly on
+    # Each triangle's plane (``tri_plane``, this frame's): a path whose ends lie strictly on
     # one side of it cannot hit the triangle, and most candidates are rejected by that test
     # before the full ray-triangle test.
-    pl = np.empty((t1 - t0, 4))
-    for t in range(t0, t1):
-        a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
-        e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
-        e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-        n0 = e11 * e22 - e12 * e21
-        n1 = e12 * e20 - e10 * e22
-        n2 = e10 * e21 - e11 * e20
-        r = t - t0
-        pl[r, 0], pl[r, 1], pl[r, 2] = n0, n1, n2
-        pl[r, 3] = n0 * x[a, 0] + n1 * x[a, 1] + n2 * x[a, 2]
+    pl = tri_plane
     e_cloth = fp[FP_AIR_E_CLOTH]
     keep_t = fp[FP_AIR_KEEP_T]
     e_table = fp[FP_AIR_E_TABLE]
@@ -880,9 +889,8 @@ def _air_frame(
                                 if stamp[t - t0] == query:
                                     continue
                                 stamp[t - t0] = query
-                                r = t - t0
-                                sa = pl[r, 0] * o0 + pl[r, 1] * o1 + pl[r, 2] * o2 - pl[r, 3]
-                                sb = sa + pl[r, 0] * d0 + pl[r, 1] * d1 + pl[r, 2] * d2
+                                sa = pl[t, 0] * o0 + pl[t, 1] * o1 + pl[t, 2] * o2 - pl[t, 3]
+                                sb = sa + pl[t, 0] * d0 + pl[t, 1] * d1 + pl[t, 2] * d2
                                 if (sa > 0.0 and sb > 0.0) or (sa < 0.0 and sb < 0.0):
                                     continue
                                 a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
@@ -971,7 +979,7 @@ def _air_frame(
 def _step_cloth(c, s):
     """One frame of cloth c of the batch state ``s`` (see the module docstring)."""
     x, v, xp, x_build, w = s.x, s.v, s.xp, s.x_build, s.w
-    f_ext, f_air, f_drag = s.f_ext, s.f_air, s.f_drag
+    f_ext, f_air, f_drag, tri_plane = s.f_ext, s.f_air, s.f_drag, s.tri_plane
     ci, cj, crest, calpha, k_range = s.ci, s.cj, s.crest, s.calpha, s.k_range
     tri, t_range, p_range = s.tri, s.t_range, s.p_range
     excl_off, excl, pexcl_off, pexcl = s.excl_off, s.excl, s.pexcl_off, s.pexcl
@@ -1010,6 +1018,7 @@ def _step_cloth(c, s):
     if PROFILE:
         tick = _rdtsc()
     _move_blower(c, nozzle, nozzle_target, fp[FP_AIR_STEP_M], fp[FP_AIR_STEP_RAD])
+    _triangle_planes(x, tri, t0, t1, tri_plane)
     for i in range(p0, p1):
         f_air[i, 0] = 0.0
         f_air[i, 1] = 0.0
@@ -1019,6 +1028,7 @@ def _step_cloth(c, s):
         x,
         v,
         tri,
+        tri_plane,
         t_range,
         f_air,
         fp,
@@ -1046,11 +1056,7 @@ def _step_cloth(c, s):
     if drag > 0.0:
         for t in range(t0, t1):
             a, b, d = tri[t, 0], tri[t, 1], tri[t, 2]
-            e10, e11, e12 = x[b, 0] - x[a, 0], x[b, 1] - x[a, 1], x[b, 2] - x[a, 2]
-            e20, e21, e22 = x[d, 0] - x[a, 0], x[d, 1] - x[a, 1], x[d, 2] - x[a, 2]
-            n0 = e11 * e22 - e12 * e21
-            n1 = e12 * e20 - e10 * e22
-            n2 = e10 * e21 - e11 * e20
+            n0, n1, n2 = tri_plane[t, 0], tri_plane[t, 1], tri_plane[t, 2]
             ln = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
             if ln < 1e-14:
                 continue
