@@ -105,13 +105,21 @@ def transitions(draw):
     return m.SerializeToString()
 
 
+def accepted(kind: str, payload: bytes, fields) -> bool:
+    """Whether the decoder of ``kind`` accepts ``payload``; a refusal must start with the
+    message kind and name one of ``fields``."""
+    verdict = judge(kind, payload)
+    if verdict == "ok":
+        return True
+    assert verdict.startswith(f"refused: {kind} "), verdict
+    assert any(f in verdict for f in fields), verdict
+    return False
+
+
 @cases(1500)
 @given(transitions())
 def test_transitions_from_random_fields_are_checked_field_by_field(payload):
-    verdict = judge("transition", payload)
-    if verdict != "ok":
-        assert verdict.startswith("refused: transition ")
-        assert any(f in verdict for f in TRANSITION_FIELDS), verdict
+    if not accepted("transition", payload, TRANSITION_FIELDS):
         return
     # What a decoder accepts is what the replay can store.
     _h, sample, _meta = M.decode_transition(payload)
@@ -140,10 +148,7 @@ def episode_ends(draw):
 @cases(800)
 @given(episode_ends())
 def test_episode_ends_from_random_fields(payload):
-    verdict = judge("episode end", payload)
-    if verdict != "ok":
-        assert verdict.startswith("refused: episode end ")
-        assert any(f in verdict for f in ("coverage", "notes", "note ")), verdict
+    if not accepted("episode end", payload, ("coverage", "notes", "note ")):
         return
     m = M.decode_episode_end(payload)
     assert all(math.isfinite(c) and 0.0 <= c <= 2.0 for c in [*m.coverage, *m.blow_coverage])
@@ -168,10 +173,7 @@ def weights(draw):
 @cases(800)
 @given(weights())
 def test_weights_from_random_fields(payload):
-    verdict = judge("weights", payload)
-    if verdict != "ok":
-        assert verdict.startswith("refused: weights ")
-        assert any(f in verdict for f in ("nets", "arch", "eps")), verdict
+    if not accepted("weights", payload, ("nets", "arch", "eps")):
         return
     m = M.decode_weights(payload)
     assert set(m.nets) <= set(M.NETS) and set(m.nets) <= set(m.arch.images)
