@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 from services.cli.common import RunArgs
 from shared.options import Command, opt
@@ -13,10 +14,26 @@ from shared.options import Command, opt
 class CurvesConfig(RunArgs):
     out: str | None = opt(None, metavar="FILE.png")
     """Where to write the plot (default RUN/curves.png)."""
+    compare: tuple[str, ...] = opt((), metavar="RUN")
+    """Other runs to draw beside RUN on one episodes axis (running means of the final and
+    delta coverage), with a FILE.json of every run's per-episode coverage. (repeatable)"""
 
 
 def main(cfg: CurvesConfig, args) -> int:
-    from shared.viewing.curves import write_curves
+    from shared.runs import existing_run
+    from shared.viewing.curves import compare_curves, write_curves
+
+    if cfg.compare:
+        dirs = [cfg.run_dir(), *(existing_run(r, cfg.runs_root).dir for r in cfg.compare)]
+        out = cfg.out or str(dirs[0] / "compare.png")
+        r = compare_curves(dirs, out)
+        for x in r["runs"]:
+            print(
+                f"{x['run']} ({x['method']}): {x['episodes']} episodes; mean final coverage "
+                f"{x['first_final_mean']:.3f} first, {x['last_final_mean']:.3f} last"
+            )
+        print(f"wrote {r['out']} and {Path(r['out']).with_suffix('.json')}")
+        return 0
 
     r = write_curves(cfg.run_dir(), cfg.out)
     for why in r["skipped"]:

@@ -13,6 +13,7 @@ crash cut short is skipped and named.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -163,3 +164,60 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
         "skipped": skipped,
         "out": str(path),
     }
+
+
+COMPARE_WINDOW = 32
+"""Episodes in each run's running mean on the comparison plot."""
+
+
+def compare_curves(run_dirs: list[Path], out: str | Path) -> dict[str, object]:
+    """Several runs' training curves on one episodes axis (the running mean of the final and
+    of the delta coverage of each), to ``out`` (PNG), and beside it ``out`` with .json: every
+    run's per-episode start and final coverage, its method and task, and the code's commit
+    (what the figure shows, so it can be checked and redrawn). The summary."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from shared.provenance import provenance
+
+    runs = []
+    for d in run_dirs:
+        lines, skipped, _title = training_lines(d)
+        if not lines:
+            raise ConfigError(f"run {str(d)!r} has no finished episode to plot")
+        meta = read_episode_end(episode_files(d)[0][2])[1]
+        runs.append({"run": d.name, "method": meta.method, "task": meta.task,
+                     "skipped": skipped,
+                     "per_episode": [{"episode": ln["episode"], "source": ln["source"],
+                                      "start": ln["start"], "final": ln["final"]}
+                                     for ln in lines]})  # fmt: skip
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for r in runs:
+        start = np.array([e["start"] for e in r["per_episode"]])
+        final = np.array([e["final"] for e in r["per_episode"]])
+        label = f"{r['run']} ({r['method']}, {len(final)} episodes)"
+        n = np.arange(1, len(final) + 1)
+        lo = np.maximum(0, n - COMPARE_WINDOW)  # a trailing mean of up to the window, from 1
+        for ax, y in ((axes[0], final), (axes[1], final - start)):
+            c = np.concatenate([[0.0], np.cumsum(y)])
+            ax.plot(n - 1, 100 * (c[n] - c[lo]) / (n - lo), label=label)
+        r["first_final_mean"] = float(final[: min(WINDOW, len(final))].mean())
+        r["last_final_mean"] = float(final[-min(WINDOW, len(final)) :].mean())
+    for ax, what in ((axes[0], "final coverage"), (axes[1], "delta coverage")):
+        ax.set_xlabel("training episode")
+        ax.set_ylabel(f"{what} (%, mean of {COMPARE_WINDOW})")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"training on {runs[0]['task']} (exploring episodes, as stored)")
+    fig.tight_layout()
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    data = {"runs": runs, "window": COMPARE_WINDOW, **provenance()}
+    path.with_suffix(".json").write_text(json.dumps(data, separators=(",", ":")))
+    return {"out": str(path), "runs": [{k: r[k] for k in ("run", "method", "first_final_mean",
+                                                          "last_final_mean")} | {
+        "episodes": len(r["per_episode"])} for r in runs]}  # fmt: skip

@@ -344,6 +344,18 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
         cli("curves", "nope", "--runs-root", str(tmp_path)), capture_output=True, text=True
     )
     assert bad.returncode == 2 and "run = 'nope'" in bad.stderr
+    # --compare: runs side by side, and a JSON of what the figure shows, episode by episode.
+    both = tmp_path / "both.png"
+    res = subprocess.run(cli("curves", "L", "--compare", str(tmp_path / "L"), "--runs-root",
+                             str(tmp_path), "--out", str(both)),
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    shown = json.loads(both.with_suffix(".json").read_text())
+    assert [r["run"] for r in shown["runs"]] == ["L", "L"] and shown["commit"]
+    for r in shown["runs"]:
+        assert [e["final"] for e in r["per_episode"]] == pytest.approx(finals)
+        assert r["method"] == "dextairity" and any("actor-9" in x for x in r["skipped"])
+    assert cv2.imread(str(both)).std() > 10
 
 
 def test_mcap_recover_command(tmp_path: Path) -> None:
