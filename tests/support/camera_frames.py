@@ -51,3 +51,16 @@ def rect(cx: float, cy: float, w: float, h: float, yaw_deg: float) -> np.ndarray
     c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
     pts = np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) * 0.5
     return pts @ np.array([[c, s], [-s, c]]) + (cx, cy)
+
+
+def render_depth() -> np.ndarray:
+    """The camera's depth image of the table (m along its optical axis, float32)."""
+    fx, fy, cx, cy = K
+    w, h = SIZE
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    d = (
+        np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], axis=-1)
+        @ extrinsics()[:3, :3].T
+    )
+    o = extrinsics()[:3, 3]
+    return (-o[2] / d[..., 2]).astype(np.float32)  # the camera-frame ray has z = 1

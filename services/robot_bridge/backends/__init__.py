@@ -6,23 +6,24 @@ devices' drivers and protocols (each tested against its simulated device in
 - ``wsg50``: the Schunk WSG50 over its TCP text protocol;
 - ``rg2``: the OnRobot RG2 on its arm's tool digital output;
 - ``pump``: the air pump on the blower arm's standard digital output;
-- ``opencv_camera``: any camera OpenCV opens (a device, a stream, a recorded file).
+- ``opencv_camera``: any camera OpenCV opens (a device, a stream, a recorded file);
+- ``realsense``: an Intel RealSense through pyrealsense2, colour and aligned depth (or its
+  recording, played back by pyrealsense2).
 """
 
 from __future__ import annotations
 
 from services.robot_bridge.cell_file import CameraSpec
-from services.robot_bridge.devices import Camera, DeviceError
+from services.robot_bridge.devices import Camera
 
 
 def open_camera(name: str, spec: CameraSpec, timeout: float = 2.0) -> Camera:
     """The camera a cell file's ``[cameras.NAME]`` describes (NotConnected when it does not
-    open; DeviceError for a kind without a backend yet)."""
+    open, saying why)."""
     if spec.kind == "opencv":
         from services.robot_bridge.backends.opencv_camera import OpenCVCamera
 
         return OpenCVCamera(name, spec, timeout=timeout)
-    raise DeviceError(
-        f"camera {name}: the RealSense backend is not built yet; a RealSense's colour stream "
-        'opens as kind = "opencv" with its video device (e.g. /dev/video4) and intrinsics'
-    )
+    from services.robot_bridge.backends.realsense import RealSenseCamera
+
+    return RealSenseCamera(name, spec, timeout=timeout)
