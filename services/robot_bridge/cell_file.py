@@ -102,6 +102,10 @@ class Limits:
     last state after the controller disappears)."""
     path_step: float = 0.02
     """Path points are sampled every this many m along a move and checked too."""
+    watchdog_hz: float = 1.0
+    """The controllers' RTDE watchdog, Hz (0: off): each controller stops its arm's program
+    when the bridge has not kicked it for 1 / watchdog_hz s; the supervisor's heartbeat thread
+    kicks every arm four times a period, moving or waiting."""
 
 
 @dataclass(frozen=True)
@@ -311,6 +315,9 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
                  "fling_tcp_acc", "max_joint_speed", "max_state_age", "path_step"):  # fmt: skip
         if getattr(limits, name) <= 0:
             raise _fail(f"{path}: limits.{name}", f"{getattr(limits, name)}: expected > 0")
+    if not 0 <= limits.watchdog_hz <= 25.0:
+        raise _fail(f"{path}: limits.watchdog_hz", f"{limits.watchdog_hz}: expected 0 (off) to "
+                    "25 Hz (the heartbeat thread kicks at four times the rate)")  # fmt: skip
     if limits.max_tcp_speed > 3.0 or limits.fling_tcp_speed > 3.0:
         raise _fail(f"{path}: limits", "a tool speed cap above 3.0 m/s, the driver's limit")
     if limits.max_joint_speed > 3.14:

@@ -8,9 +8,10 @@ Usage::
 The arms through ur-rtde with their tool offsets and tool yaw from the cell file, the WSG50 over
 its socket, the RG2 on its arm's tool output, the pump on the blower arm's output, each
 camera. Whatever opened is closed again when a later device fails. ``watchdog_hz``: the
-controllers' RTDE watchdog (an arm whose bridge falls silent is stopped by its controller);
-off by default, since an arm is kicked only while it moves or while the supervisor ticks, and
-a held arm waits through the other arms' moves (a heartbeat thread would allow it).
+controllers' RTDE watchdog (none: the cell file's ``limits.watchdog_hz``; 0 off): each
+controller stops its arm when the bridge falls silent for a period, and the supervisor's
+heartbeat thread kicks every arm meanwhile, waiting or moving; closing stops the thread
+first. A dry run sets no watchdog (it sends nothing that would need kicking).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class Devices:
     cameras: dict[str, Camera] = field(default_factory=dict)
 
     def close(self) -> None:
+        if self.supervisor is not None:
+            self.supervisor.stop_heartbeat()
         for c in self.cameras.values():
             c.close()
         for g in self.grippers.values():
@@ -59,13 +62,15 @@ def connect_cell(
     from services.robot_bridge.backends.ur5 import UR5Arm
     from services.robot_bridge.backends.wsg50 import WSG50Gripper
 
+    hz = cell.limits.watchdog_hz if watchdog_hz is None else watchdog_hz
+    hz = None if dry_run or not hz else float(hz)
     arms: dict = {}
     grippers: dict = {}
     cameras: dict = {}
     try:
         for name, spec in cell.arms.items():
             arms[name] = UR5Arm(name, spec, tcp_offset=spec.tcp_offset,
-                                tool_yaw_deg=spec.tool_yaw_deg, watchdog_hz=watchdog_hz,
+                                tool_yaw_deg=spec.tool_yaw_deg, watchdog_hz=hz,
                                 connect_timeout=connect_timeout)  # fmt: skip
         for name, spec in cell.grippers.items():
             if spec.kind == "wsg50":
@@ -81,4 +86,6 @@ def connect_cell(
         Devices(None, arms, grippers, None, cameras).close()  # type: ignore[arg-type]
         raise
     sup = Supervisor(cell, arms, grippers, pump, dry_run=dry_run)
+    if hz:
+        sup.start_heartbeat(hz)
     return Devices(sup, arms, grippers, pump, cameras)

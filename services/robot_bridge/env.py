@@ -24,6 +24,17 @@ What each primitive does (the simulator's numbers, ``shared.envs.unfold``):
   it never turns its wrist far in a linear move); both grippers lower to 2 cm 5 cm forward,
   open, lift clear and go home; SETTLE_S for the cloth to come to rest.
 
+A protective stop, an emergency stop, a stopped program or a lost controller in the middle of
+a primitive halts everything (the supervisor: every arm stopped, the pump off, the grippers
+stopped) and raises ``EpisodeInterrupted``: the episode is reported incomplete. The next
+``reset`` recovers the cell before the operator lays a cloth down: it tells the operator what
+stopped (``attend``: wait until they have cleared the cause), unlocks and restarts the arms'
+programs (the supervisor's ``recover``; the controller refuses an unlock for a few seconds
+after the stop, so it retries for ``UNLOCK_WAIT`` s, then asks again), opens the grippers (the
+cloth drops), sends every arm home, and keeps what happened in the episode's notes
+(``recovered``). An emergency stop or a lost controller is not recovered from here: reset
+raises naming what a person must do.
+
 The top camera is read with every arm out of its view (at home) when the cloth lies on the
 table; while the cloth is held the grippers are in view, as on the real robot.
 ``StepResult.seconds`` is the primitive's wall-clock time. An action the cell cannot execute
@@ -37,12 +48,22 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from services.robot_bridge.cell_file import CellFile
-from services.robot_bridge.devices import Camera, DeviceError, OutOfLimits
+from services.robot_bridge.devices import (
+    Camera,
+    DeviceError,
+    DeviceTimeout,
+    EmergencyStop,
+    NotConnected,
+    OutOfLimits,
+    ProgramStopped,
+    ProtectiveStop,
+)
 from services.robot_bridge.safety import Supervisor
 from services.robot_bridge.vision import TopView
 from shared.envs.cell import GRIPPER_LINE_Y, nozzle_rotation
@@ -52,6 +73,7 @@ from shared.envs.contract import (
     ArraySpec,
     Blow,
     Environment,
+    EpisodeInterrupted,
     Grasp,
     Observation,
     ObservationSpec,
@@ -61,6 +83,7 @@ from shared.envs.contract import (
 )
 from shared.envs.grasp import edge_coincident_grasp
 from shared.envs.unfold import BLOW_PX, BLOW_RZ, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH, blower_pose
+from shared.recording.cameras import CameraLog, CameraModel
 from shared.validation import ConfigError
 
 GRASP_Z = 0.01
@@ -76,9 +99,20 @@ BLOW_S = 1.5
 SETTLE_S = 1.0
 """Wait after a place before the camera reads the cloth, s."""
 
+UNLOCK_WAIT = 8.0
+"""How long recovery keeps trying to unlock a protective stop before asking the operator
+again, s (a UR controller refuses the unlock for 5 s after the stop)."""
+RECOVER_ASKS = 3
+"""How many times recovery asks the operator before reset gives up (raising)."""
+STOPS = (ProtectiveStop, EmergencyStop, ProgramStopped, NotConnected, DeviceTimeout)
+"""What interrupts an episode: the arms cannot go on."""
+
 Operator = Callable[[int], dict[str, str]]
 """Asked before each episode to lay a crumpled cloth down; returns who did it (``who``) and
 anything worth keeping; ``RobotCell`` adds when."""
+Attend = Callable[[str], None]
+"""Told what stopped the cell (and what to do); returns once the operator has cleared the
+cause (at the terminal: Enter)."""
 
 
 class RobotCell(Environment):
@@ -91,6 +125,9 @@ class RobotCell(Environment):
         cloth: str,
         operator: Operator,
         sleep: Callable[[float], None] = time.sleep,
+        attend: Attend | None = None,
+        cameras: dict[str, Camera] | None = None,
+        record_to: str | Path | None = None,
     ) -> None:
         if cloth not in cell.cloths:
             raise ConfigError(
@@ -99,6 +136,17 @@ class RobotCell(Environment):
             )
         self.cell, self.sup, self.top, self.view = cell, supervisor, top, view
         self.cloth, self.operator, self._sleep = cloth, operator, sleep
+        self.attend: Attend = attend or (lambda message: None)
+        self.fault = ""
+        """What interrupted the last episode ("" when nothing did): the next reset recovers."""
+        self.recoveries: list[dict[str, str]] = []
+        """Every recovery: what stopped, which arms were recovered, when."""
+        self.cameras = {"top": top, **{n: c for n, c in (cameras or {}).items() if n != "top"}}
+        """Every camera the cell reads (the top one's frames also feed the policy)."""
+        self.record_to = None if record_to is None else Path(record_to)
+        self.camera_log: CameraLog | None = None
+        """The current episode's camera streams (``record_to``/SEED.mcap), or None."""
+        self.camera_logs: list[Path] = []
         w, h = cell.cloths[cloth]
         self.flat_area = w * h
         self.cams = view.cams
@@ -142,17 +190,44 @@ class RobotCell(Environment):
         """The operator lays a crumpled cloth down (``seed`` is recorded, not used: a person
         crumples it); the arms wait at home."""
         self._live()
+        recovered = self._recover() if self.fault else ""
         if self._holding:
             self.step(Place())
         self._home(["left", "right", "blower"])
         record = dict(self.operator(int(seed)))
+        if recovered:
+            record["recovered"] = recovered
         record["when"] = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
         record["seed"] = str(int(seed))
         self.reset_record = record
-        return self.observe()
+        self._finish_log()
+        if self.record_to is not None:
+            models = {n: CameraModel(spec.intrinsics, spec.distortion, spec.extrinsics)
+                      for n, spec in self.cell.cameras.items() if n in self.cameras}  # fmt: skip
+            self.camera_log = CameraLog(self.record_to, seed, models, record)
+        return self._read("reset")
 
     def observe(self) -> Observation:
-        return self.view.observe(self.top.frame().rgb, self.flat_area)
+        return self._read("observe")
+
+    def _read(self, label: str) -> Observation:
+        """The top camera's observation; every camera's frame into the camera log."""
+        top = self.top.frame()
+        if self.camera_log is not None:
+            t = time.time_ns()
+            for name, cam in self.cameras.items():
+                fr = top if name == "top" else cam.frame()
+                self.camera_log.frame(name, fr.rgb, fr.depth, t, label)
+        return self.view.observe(top.rgb, self.flat_area)
+
+    def _event(self, message: str) -> None:
+        if self.camera_log is not None:
+            self.camera_log.event(message, time.time_ns())
+
+    def _finish_log(self) -> None:
+        if self.camera_log is not None:
+            self.camera_logs.append(self.camera_log.finish())
+            self.camera_log = None
 
     def notes(self) -> dict[str, str]:
         """Who laid this episode's cloth down and when (kept in its EpisodeEnd), and whether
@@ -167,27 +242,78 @@ class RobotCell(Environment):
     def step(self, action: Action) -> StepResult:
         self._act_spec.validate(action)
         self._live()
-        obs = self.observe()
+        kind = kind_of(action)
+        obs = self._read(f"before {kind}")
         why = self._refusal(action, obs)
         if why:
+            self._event(f"{kind}: refused: {why}")
             return StepResult(obs, refused=why, flat_area=self.flat_area)
         t0 = time.monotonic()
         executed: dict[str, Any] = {}
-        if isinstance(action, Grasp):
-            executed = self._grasp(action, obs)
-        elif isinstance(action, Blow):
-            executed = self._blow(action)
-        else:
-            self._place()
-        after = self.observe()
+        try:
+            if isinstance(action, Grasp):
+                executed = self._grasp(action, obs)
+            elif isinstance(action, Blow):
+                executed = self._blow(action)
+            else:
+                self._place()
+        except STOPS as e:
+            self._event(f"{kind}: interrupted: {e}")
+            self._interrupt(f"{kind}: {e}")
+        self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s")
+        after = self._read(f"after {kind}")
         return StepResult(after, executed=executed, coverage=after.coverage,
                           flat_area=self.flat_area, seconds=time.monotonic() - t0)  # fmt: skip
+
+    def _interrupt(self, why: str) -> None:
+        """Everything halted (the supervisor did it for a failed move: again for a failed
+        gripper or pump command), the fault kept for the next reset, the episode ended."""
+        self.sup.halt(f"episode interrupted: {why}")
+        self.fault = why
+        self._blowing = False
+        raise EpisodeInterrupted(f"{why}; every arm stopped and the pump off: the next episode "
+                                 "recovers the cell first")  # fmt: skip
+
+    def _recover(self) -> str:
+        """Bring the cell back after an interrupted episode (see the module docstring);
+        returns what happened, for the next episode's notes."""
+        arms: list[str] = []
+        for _ask in range(RECOVER_ASKS):
+            need = self.sup.needs_recovery()
+            what = ", ".join(f"arm {n}: {w}" for n, w in need.items()) or "nothing reported now"
+            self.attend(f"the cell stopped ({self.fault}); now: {what}. Clear the cause (nothing "
+                        "in the arms' way, the cloth free), then confirm")  # fmt: skip
+            deadline = time.monotonic() + UNLOCK_WAIT
+            while True:
+                try:
+                    arms += self.sup.recover()
+                    break
+                except ProtectiveStop:
+                    if time.monotonic() > deadline or self.sup.dry_run:
+                        break  # still locked: ask again
+                    self._sleep(0.5)
+            if not self.sup.needs_recovery():
+                break
+        else:
+            raise ProtectiveStop(f"the cell did not recover from {self.fault!r} after "
+                                 f"{RECOVER_ASKS} tries: {self.sup.needs_recovery()}")  # fmt: skip
+        for g in ("left", "right"):  # a cloth still held drops: the operator lays it anyway
+            self.sup.gripper(g, "open")
+        self._holding = self._blowing = False
+        self._home(["blower", "left", "right"])
+        record = {"fault": self.fault, "arms": ",".join(arms),
+                  "when": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")}  # fmt: skip
+        self.recoveries.append(record)
+        done = f"{self.fault} (recovered: {record['arms'] or 'no arm needed it'})"
+        self.fault = ""
+        return done
 
     def close(self) -> None:
         """Pump off, the cloth put down if held, the arms home (each tried; idempotent)."""
         if self._closed:
             return
         self._closed = True
+        self._finish_log()
         try:
             if self._blowing or self.sup.pump_running():
                 self.sup.set_pump(False)
@@ -271,6 +397,7 @@ class RobotCell(Environment):
         end = time.monotonic() + BLOW_S
         while time.monotonic() < end:
             self.sup.tick()
+            self.sup.raise_if_stopped("blowing")  # a stop while the arms hold still
             self._sleep(min(0.05, max(0.0, end - time.monotonic())))
         return {"pose": pose}
 

@@ -12,8 +12,11 @@ run_source``) on ``env.RobotCell`` with role ``bridge``: it follows the learner'
 runs the same closed-loop policy as the sim actors, streams the same transitions and views,
 and the learner stores its episodes under its own id (``bridge-0``: its own tab in
 ``dextairity view``). Before each episode it asks the operator to lay a crumpled cloth down
-(Enter when done) and keeps who and when in the episode's notes. Ctrl-C stops it: the
-pump off, the cloth put down, the arms home.
+(Enter when done) and keeps who and when in the episode's notes. A protective stop in an
+episode ends it incomplete; before the next one the operator is told what stopped (Enter once
+the cause is cleared) and the arms are unlocked, restarted and sent home (``env.RobotCell``).
+The controllers' watchdog is kicked by the supervisor's heartbeat thread. Ctrl-C stops it:
+the pump off, the cloth put down, the arms home.
 """
 
 from __future__ import annotations
@@ -49,6 +52,9 @@ class BridgeRunConfig:
     """Wait for the operator's Enter before each episode (off: a replay, a test)."""
     threshold: float = opt(40.0)
     """Colour difference from the empty table that counts as cloth (0-255)."""
+    record_cameras: bool = opt(True)
+    """Keep every frame of every camera, per episode, in RUN/actors/ID/cameras/SEED.mcap
+    (shared.recording.cameras: colour, depth, calibration, what the cell did)."""
 
     def __post_init__(self) -> None:
         check_range("threshold", self.threshold, lo=1.0, hi=254.0)
@@ -66,6 +72,17 @@ def operator_prompt(cfg: BridgeRunConfig, cloth: str, log=print):
     return ask
 
 
+def operator_attend(cfg: BridgeRunConfig, log=print):
+    """Tell the operator what stopped the cell; wait for Enter (with --wait)."""
+
+    def attend(message: str) -> None:
+        log(f"bridge: {message}" + (" (press Enter)" if cfg.wait else ""))
+        if cfg.wait and sys.stdin.readline() == "":
+            raise KeyboardInterrupt  # stdin closed: nobody is there to clear the cell
+
+    return attend
+
+
 def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
     from services.robot_bridge.cell_file import load_cell_file
     from services.robot_bridge.connect import connect_cell
@@ -81,8 +98,14 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
                           "from the top camera")  # fmt: skip
     view = TopView(cell.cameras["top"], threshold=cfg.threshold)
     with connect_cell(cell, dry_run=cfg.dry_run) as dev:
+        from shared.runs import resolve_run
+
+        run_dir = resolve_run(cfg.source.run, cfg.source.runs_root).dir
+        record_to = run_dir / "actors" / cfg.source.source_id / "cameras"
         env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
-                        operator_prompt(cfg, cfg.cloth, log))  # fmt: skip
+                        operator_prompt(cfg, cfg.cloth, log),
+                        attend=operator_attend(cfg, log), cameras=dev.cameras,
+                        record_to=record_to if cfg.record_cameras else None)  # fmt: skip
         try:
             if cfg.wait:
                 log("bridge: clear the table (no cloth), then press Enter")
@@ -96,6 +119,8 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
         stats["commands"] = len(dev.supervisor.log)
         stats["sent"] = sum(c.sent for c in dev.supervisor.log)
         stats["events"] = dev.supervisor.events
+        stats["recoveries"] = env.recoveries
+        stats["camera_logs"] = [str(p) for p in env.camera_logs]
     return stats
 
 

@@ -9,6 +9,8 @@ Usage::
     sup.tick()                # call every control cycle: pump on-time, lost controllers
     sup.estop("operator")     # latched: every arm stops, pump off, grippers stop
     sup.reset_estop()         # explicit
+    sup.start_heartbeat(2.0)  # a thread kicks every controller's watchdog (``stop_heartbeat``)
+    sup.recover()             # after a protective stop: unlock, restart the programs
 
 The controller's safety configuration is the real safety; these are the bridge's soft
 guards: per arm a workspace box for the tool tip, checked on the target and on points
@@ -29,6 +31,7 @@ value and the bound, and nothing is sent. ``dry_run``: every check runs, nothing
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -84,6 +87,12 @@ class Supervisor:
         self.pump_since: float | None = None
         self.log: list[Command] = []
         self.events: list[str] = []
+        self._beat: threading.Thread | None = None
+        self._beat_stop = threading.Event()
+        self.heartbeats = 0
+        """Rounds the heartbeat thread has run (each kicks every arm whose program runs)."""
+        self.heartbeat_gap = 0.0
+        """The longest time between two of its rounds, s (a starved thread shows here)."""
         self.dry_tcp: dict[str, npt.NDArray[np.float64]] = {}
         """Dry run: where each arm's tool would be after the moves so far (the next move is
         checked from there, and the clearance against the others' would-be places)."""
@@ -339,6 +348,11 @@ class Supervisor:
                 self.events.append(f"pump: could not switch off: {e}")
         self.pump_since = None
 
+    def halt(self, why: str) -> None:
+        """Stop every arm, the pump and the grippers, each tried even if another fails (not
+        latched: the software e-stop is ``estop``)."""
+        self._halt(why)
+
     def _halt(self, why: str) -> None:
         """Stop every arm, the pump and the grippers, each tried even if another fails."""
         self.events.append(f"halt: {why}")
@@ -353,6 +367,94 @@ class Supervisor:
                 self._send(f"gripper {name}", "stop", (), g.stop)
             except DeviceError as e:
                 self.events.append(f"gripper {name}: stop failed: {e}")
+
+    def start_heartbeat(self, watchdog_hz: float) -> None:
+        """Kick every arm's controller watchdog from a thread, four times per watchdog period,
+        whatever the bridge is doing (an arm waiting while the others move, the operator's
+        prompt): the watchdog then stops an arm only when the bridge itself is gone. An arm
+        whose program is stopped (a protective stop) is skipped; a failed kick is kept in
+        ``events`` once per distinct failure."""
+        if self._beat is not None or watchdog_hz <= 0 or self.dry_run:
+            return
+        period = 0.25 / watchdog_hz
+        self._beat_stop.clear()
+        last: dict[str, str] = {}
+
+        def beat() -> None:
+            t_last = time.monotonic()
+            while not self._beat_stop.wait(period):
+                now = time.monotonic()
+                self.heartbeat_gap = max(self.heartbeat_gap, now - t_last)
+                t_last = now
+                for name, arm in self.arms.items():
+                    st = arm.state()
+                    if not st.connected or not st.program_running or st.protective_stop:
+                        continue
+                    try:
+                        arm.heartbeat()
+                        last.pop(name, None)
+                    except DeviceError as e:
+                        if last.get(name) != str(e):
+                            last[name] = str(e)
+                            self.events.append(f"arm {name}: heartbeat failed: {e}")
+                self.heartbeats += 1
+
+        self._beat = threading.Thread(target=beat, daemon=True, name="supervisor-heartbeat")
+        self._beat.start()
+
+    def stop_heartbeat(self) -> None:
+        """Stop the heartbeat thread (the watchdogs then stop the arms within their period)."""
+        if self._beat is not None:
+            self._beat_stop.set()
+            self._beat.join(5.0)
+            self._beat = None
+
+    def needs_recovery(self) -> dict[str, str]:
+        """The arms that cannot move until recovered, and why (a protective stop, an emergency
+        stop, a stopped program, a lost controller)."""
+        out = {}
+        for name, arm in self.arms.items():
+            st = arm.state()
+            why = ("not connected" if not st.connected
+                   else "emergency stop" if st.emergency_stop
+                   else "protective stop" if st.protective_stop
+                   else "program stopped" if not st.program_running
+                   else "")  # fmt: skip
+            if why:
+                out[name] = why
+        return out
+
+    def raise_if_stopped(self, doing: str) -> None:
+        """Raise the typed error of the first arm that needs recovery (see needs_recovery)."""
+        for name, why in self.needs_recovery().items():
+            kind = {"emergency stop": EmergencyStop, "protective stop": ProtectiveStop,
+                    "program stopped": ProgramStopped}.get(why, NotConnected)  # fmt: skip
+            raise kind(f"arm {name}: {why} while {doing}")
+
+    def recover(self) -> list[str]:
+        """Bring back every arm that a protective stop or a stopped program halted: its backend
+        unlocks the protective stop (the controller refuses for a few seconds after the stop:
+        ProtectiveStop then, try again), closes the popup and restarts its control program.
+        An emergency stop is refused (EmergencyStop: a person resets it on the cell), a lost
+        controller too (NotConnected); a dry run sends nothing (ProtectiveStop: unlock it on
+        the pendant). Returns the arms recovered."""
+        todo = self.needs_recovery()
+        for name, why in todo.items():
+            if why == "emergency stop":
+                raise EmergencyStop(f"arm {name}: emergency stop: release it on the cell and "
+                                    "power the arm on (pendant), then resume")  # fmt: skip
+            if why == "not connected":
+                raise NotConnected(f"arm {name}: its controller does not answer: check its "
+                                   "cable and power, then restart the bridge")  # fmt: skip
+        for name, why in todo.items():
+            recover = getattr(self.arms[name], "recover", None)
+            if self.dry_run or recover is None:
+                raise ProtectiveStop(f"arm {name}: {why}: unlock it and start its program on the "
+                                     "pendant (a dry run sends nothing)")  # fmt: skip
+            self.log.append(Command(name, "recover", (why,), True))
+            recover()
+            self.events.append(f"arm {name}: recovered from {why}")
+        return list(todo)
 
     def estop(self, reason: str) -> None:
         """Latch the software e-stop and halt everything; only reset_estop() clears it."""

@@ -160,6 +160,7 @@ def run_source(
             log(
                 f"{cfg.source_id}: episode {e} seed {n['seed']} coverage {n['start']:.2f} -> "
                 f"{n['final']:.2f}, {n['transitions']} transitions, weights v{version}"
+                + (f"; incomplete, {n['ended']}" if n["ended"] else "")
             )
         sender.drain(5.0, stop)  # a moment for the last acks (the rest stays on disk)
     except _Stopped:
@@ -206,7 +207,7 @@ def _episode(cfg, env, policy, sender, hdr, e, version, live, stats) -> dict[str
         episode=e,
         transitions=step[0],
         views=views[0],
-        complete=True,
+        complete=not res.interrupted,  # an interrupted episode is kept, never trained on
         **res.end_fields(),
     )
     sender.send(e, END, end)
@@ -214,4 +215,7 @@ def _episode(cfg, env, policy, sender, hdr, e, version, live, stats) -> dict[str
         live.episode(cfg.source_id, end, version=version)
     stats["episodes"] += 1
     stats["transitions"] += step[0]
-    return {"seed": seed, "start": res.coverage[0], "final": res.final, "transitions": step[0]}
+    if res.interrupted:
+        stats["interrupted"] = stats.get("interrupted", 0) + 1
+    return {"seed": seed, "start": res.coverage[0], "final": res.final, "transitions": step[0],
+            "ended": res.ended if res.interrupted else ""}  # fmt: skip

@@ -22,7 +22,10 @@ reward (coverage) is one function of the top camera's table image and the cloth'
 
 An action out of its spec's bounds (or NaN) raises ValueError naming the value; an action the
 cell cannot execute (no grasp there, out of the arms' reach, the cloth is not held) is refused:
-``step`` returns ``refused`` (the reason) and nothing moves.
+``step`` returns ``refused`` (the reason) and nothing moves. A cell that stops in the middle
+of an action (a robot's protective or emergency stop, a lost controller) raises
+``EpisodeInterrupted``: the episode cannot go on; the next ``reset`` recovers the cell (with
+its operator) or raises naming what a person must do.
 """
 
 from __future__ import annotations
@@ -36,6 +39,11 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.validation import check_finite, check_shape
+
+
+class EpisodeInterrupted(RuntimeError):
+    """The cell stopped in the middle of an action (see the module docstring); the message
+    says what stopped and what was done (everything halted, the pump off)."""
 
 
 # ------------------------------------------------------------------------------ actions

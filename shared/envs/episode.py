@@ -30,7 +30,14 @@ import numpy as np
 import numpy.typing as npt
 
 from shared.envs.config import MAX_STEPS, NUM_BLOWS
-from shared.envs.contract import Action, Environment, Observation, Place, kind_of
+from shared.envs.contract import (
+    Action,
+    Environment,
+    EpisodeInterrupted,
+    Observation,
+    Place,
+    kind_of,
+)
 from shared.sim.cloth import SimulationDiverged
 
 METHODS = ("pick-place", "flingbot", "flingbot-plus", "dextairity-fixed", "dextairity")
@@ -63,6 +70,9 @@ class EpisodeResult:
     """Why the episode ended before MAX_STEPS ("" if it did not)."""
     stopped: bool = False
     """It ended because the policy chose to stop (``ended`` says why), not for want of a grasp."""
+    interrupted: bool = False
+    """The cell stopped in the middle of an action (``EpisodeInterrupted``; ``ended`` says
+    what): the episode is incomplete, its steps so far kept but not to be trained on."""
     cpu_s: float = 0.0
     robot_s: float = 0.0
     """Seconds the primitives took on the arms (or would take on the real ones)."""
@@ -206,6 +216,9 @@ def run_episode(
     except SimulationDiverged as e:
         # Rare: the solver blew up. Nothing after the last good observation is reported.
         out.ended = f"simulation diverged: {e}"
+    except EpisodeInterrupted as e:
+        # A robot cell stopped mid-action: the interaction step under way reports nothing.
+        out.ended, out.interrupted = f"interrupted: {e}", True
     out.cpu_s = time.process_time() - c0
     return out
 

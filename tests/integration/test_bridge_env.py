@@ -21,7 +21,7 @@ from services.robot_bridge.simulated.cell import SimulatedCell
 from services.robot_bridge.simulated.ur_controller import pose_to_matrix
 from services.robot_bridge.vision import TopView
 from shared.envs.cell import GRIPPER_LINE_Y, nozzle_rotation
-from shared.envs.contract import Blow, Grasp, Place
+from shared.envs.contract import Blow, EpisodeInterrupted, Grasp, Place
 from shared.envs.unfold import HOLD_HEIGHT, blower_pose
 from tests.support.camera_frames import K, extrinsics, rect, render
 
@@ -44,12 +44,12 @@ def sim(tmp_path_factory):
         yield s
 
 
-def cell_env(sim, dry_run: bool, who: list):
+def cell_env(sim, dry_run: bool, who: list, **kw):
     cell = load_cell_file(sim.cell_path)
     dev = connect_cell(cell, dry_run=dry_run)
     view = TopView(cell.cameras["top"])
     env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, "towel",
-                    operator=lambda seed: who.append(seed) or {"who": "tester"})  # fmt: skip
+                    operator=lambda seed: who.append(seed) or {"who": "tester"}, **kw)  # fmt: skip
     return dev, env
 
 
@@ -193,3 +193,148 @@ def test_bridge_run_streams_a_real_cell_episode_to_the_learner_as_a_bridge(sim, 
     cell = load_cell_file(sim.cell_path)
     for arm in ("left", "right", "blower"):
         assert np.allclose(tcp(sim, arm), cell.arms[arm].home, atol=0.003)
+    # Every camera frame the bridge read, in the episode's camera log beside its outbox.
+    from shared.recording.cameras import read_camera_log
+
+    (cams,) = stats["camera_logs"]
+    folder = tmp_path / "rb" / "actors" / "bridge-0" / "cameras"
+    assert cams == str(folder / f"{end.seed:010d}.mcap")
+    log = read_camera_log(cams)
+    labels = [f["label"] for f in log["frames"]["top"]]
+    assert labels[0] == "reset" and "before grasp" in labels and "after place" in labels
+    assert labels.count("after blow") == 4
+    assert log["frames"]["top"][0]["rgb"].shape == (800, 1280, 3)
+    assert log["metadata"]["episode"]["who"] == "ada"
+    assert list(log["calibration"]["top"].K)[:3] == [K[0], 0.0, K[2]]
+    assert np.allclose(json.loads(log["metadata"]["cameras"]["top"]), extrinsics())
+    events = [m for _t, m in log["events"]]
+    assert [e.split(":")[0] for e in events] == ["grasp", *["blow"] * 4, "place"]
+
+
+def test_the_heartbeat_keeps_idle_arms_running_and_its_silence_stops_them(sim) -> None:
+    """The cell file's watchdog (0.25 Hz here: 4 s) is set on every controller; the
+    supervisor's heartbeat thread keeps all three programs running through 6 s in which the
+    bridge sends nothing; once the thread stops, the controllers stop the programs within a
+    period, and recover brings them back."""
+    import time
+
+    dev, env = cell_env(sim, dry_run=False, who=[])
+    try:
+        for arm in sim.controllers.values():
+            assert arm.fault("state")["watchdog"] is not None
+        beats = dev.supervisor.heartbeats
+        time.sleep(6.0)
+        assert dev.supervisor.heartbeats - beats >= 6
+        for name, arm in sim.controllers.items():
+            assert arm.fault("state")["program"] is not None, name
+        assert dev.supervisor.needs_recovery() == {}
+        dev.supervisor.stop_heartbeat()
+        time.sleep(5.0)
+        assert dev.supervisor.needs_recovery() == dict.fromkeys(sim.controllers, "program stopped")
+        assert sorted(dev.supervisor.recover()) == sorted(sim.controllers)
+        assert dev.supervisor.needs_recovery() == {}
+    finally:
+        env.close()
+        dev.close()
+
+
+def test_a_protective_stop_mid_blow_interrupts_the_episode_and_reset_recovers(sim) -> None:
+    """A protective stop of the left arm (holding the cloth) while the pump blows: the step
+    raises EpisodeInterrupted, the pump is off; the next reset tells the operator which arm
+    stopped, unlocks it and restarts its program (the simulated controller refuses the unlock
+    for 0.3 s), opens the grippers, sends every arm home and keeps the fault in the notes;
+    then a grasp works again."""
+    told: list[str] = []
+    armed = {"on": False}
+
+    def sleep(s: float) -> None:
+        import time
+
+        if armed["on"]:
+            armed["on"] = False
+            sim.controllers["left"].fault("pstop")
+        time.sleep(s)
+
+    dev, env = cell_env(sim, dry_run=False, who=[], sleep=sleep, attend=told.append)
+    try:
+        env.capture_background()
+        env.reset(1_000_008)
+        centre = env.cams.world_to_top_pixel([0.05, -0.1])
+        assert env.step(Grasp((float(centre[0]), float(centre[1])), 0.0)).ok
+        armed["on"] = True
+        with pytest.raises(EpisodeInterrupted, match="arm left: protective stop while blowing"):
+            env.step(Blow(0.0, 0.0))
+        assert not sim.controllers["blower"].fault("state")["digital_output_bits"] >> 5 & 1
+        assert not dev.supervisor.pump_running()
+        assert sim.controllers["left"].fault("state")["safety_mode"] != 1  # still stopped
+        env.reset(1_000_009)
+        assert len(told) == 1 and "arm left: protective stop" in told[0]
+        assert sim.controllers["left"].fault("state")["safety_mode"] == 1  # normal again
+        assert dev.supervisor.needs_recovery() == {}
+        assert "arm left: recovered from protective stop" in dev.supervisor.events
+        assert env.reset_record["recovered"].startswith("blow: arm left: protective stop")
+        assert env.recoveries[-1]["arms"] == "left" and not env.holding
+        cell = load_cell_file(sim.cell_path)
+        for arm in ("left", "right", "blower"):
+            assert np.allclose(tcp(sim, arm), cell.arms[arm].home, atol=0.003)
+        assert sim.wsg.width > 50  # the grippers opened: the cloth dropped
+        assert env.step(Grasp((float(centre[0]), float(centre[1])), 0.0)).ok
+        assert env.step(Place()).ok
+    finally:
+        env.close()
+        dev.close()
+
+
+def test_an_interrupted_bridge_episode_reaches_the_learner_incomplete(sim, tmp_path) -> None:
+    """The shared source loop on the real cell, into a learner over Zenoh: a protective stop
+    in episode 0's first blow makes it incomplete (recorded with why, not trained on); episode
+    1 starts with the recovery (its notes say from what) and is stored complete."""
+    import subprocess
+    import sys
+    import time
+
+    from shared.acting.source import SourceConfig, run_source
+    from shared.recording.episodes import read_episode
+    from shared.transport.session import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "ri", "--runs-root", str(tmp_path)]
+    log = tmp_path / "learner.log"
+    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
+                                "--listen", ep, "--episodes", "1", "--min-replay", "1",
+                                "--width", "8", "--blocks", "0"],
+                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    blows = {"n": 0}
+
+    def sleep(s: float) -> None:
+        if blows["n"] == 0 and env.fault == "" and env._blowing:
+            blows["n"] = 1
+            sim.controllers["left"].fault("pstop")
+        time.sleep(s)
+
+    told: list[str] = []
+    dev, env = cell_env(sim, dry_run=False, who=[], sleep=sleep, attend=told.append)
+    try:
+        deadline = time.time() + 120
+        while "listening" not in log.read_text() and time.time() < deadline:
+            time.sleep(0.2)
+        env.capture_background()
+        cfg = SourceConfig(run="ri", runs_root=str(tmp_path), connect=(ep,), source_id="bridge-0",
+                           slot=9_999, episodes=2, max_steps=1, width=8, blocks=0)  # fmt: skip
+        stats = run_source(cfg, env, role="bridge", log=lambda s: None)
+        assert learner.wait(300) == 0, log.read_text()[-3000:]
+    finally:
+        if learner.poll() is None:
+            learner.kill()
+        env.close()
+        dev.close()
+    gap = dev.supervisor.heartbeat_gap
+    assert stats["episodes"] == 2 and stats["interrupted"] == 1 and len(told) == 1, (told, gap)
+    text = log.read_text()
+    assert "bridge-0 episode 0 is incomplete: recorded, not trained on" in text
+    first, second = (read_episode(p) for p in sorted((tmp_path / "ri").glob("episodes/*/*.mcap")))
+    assert not first["end"].complete
+    assert first["end"].ended.startswith("interrupted: blow: arm left: protective stop")
+    assert second["end"].complete and second["end"].ended == ""
+    notes = dict(second["end"].notes)
+    assert notes["recovered"].startswith("blow: arm left: protective stop")

@@ -112,3 +112,54 @@ def test_an_outbox_episode_cut_mid_record_is_closed_cleanly(tmp_path) -> None:
     assert box2.abandoned() == []
     assert box2.unacked() == [(e, [(TRANSITION, b"first"), (END, b"the-end")])]
     assert box2.ack(e) and box2.pending() == 0
+
+
+def test_a_camera_log_keeps_every_frame_its_depth_calibration_and_events(tmp_path) -> None:
+    """A robot episode's camera streams: colour (JPEG: within a few levels off the edges), depth
+    exactly,
+    the calibration once per camera, labels and events in time order; a truncated file's
+    whole chunks are read back by episodes.recover."""
+    from shared.recording.cameras import CameraLog, CameraModel, read_camera_log
+    from shared.recording.episodes import recover
+
+    rng = np.random.default_rng(0)
+    top = CameraModel((900.0, 901.0, 640.0, 400.0), (0.1, -0.05, 0.0, 0.0, 0.01),
+                      tuple(tuple(r) for r in np.eye(4)))  # fmt: skip
+    log = CameraLog(tmp_path / "cams", 1_001_900_003, {"top": top, "front": CameraModel(None)},
+                    {"who": "ada"})  # fmt: skip
+    frames = []
+    n = 24  # of 77 kB depth images each: several chunks
+    for k in range(n):
+        rgb = np.full((120, 160, 3), 10 * k, np.uint8)
+        rgb[10:30, 20:50] = (200, 30, 60)
+        depth = rng.uniform(0.5, 1.5, (120, 160)).astype(np.float32)
+        log.frame("top", rgb, depth, 1_000 + 10 * k, label=f"step {k}")
+        log.frame("front", rgb[:, ::-1].copy(), None, 1_000 + 10 * k, label=f"step {k}")
+        log.event(f"did {k}", 1_005 + 10 * k)
+        frames.append((rgb, depth))
+    with pytest.raises(ValueError, match="camera = 'side'"):
+        log.frame("side", rgb, None, 2_000)
+    with pytest.raises(ValueError, match=r"depth \(2, 2\)"):
+        log.frame("top", rgb, np.zeros((2, 2), np.float32), 2_000)
+    path = log.finish()
+    assert path.name == "1001900003.mcap"
+    got = read_camera_log(path)
+    assert [f["label"] for f in got["frames"]["top"]] == [f"step {k}" for k in range(n)]
+    for (rgb, depth), f in zip(frames, got["frames"]["top"], strict=True):
+        err = np.abs(f["rgb"].astype(int) - rgb)
+        assert err.mean() < 2 and err[14:26, 24:46].max() <= 12  # JPEG: off only at edges
+        assert np.array_equal(f["depth"], depth)
+    assert all(f["depth"] is None for f in got["frames"]["front"])
+    cal = got["calibration"]["top"]
+    assert list(cal.K) == [900.0, 0.0, 640.0, 0.0, 901.0, 400.0, 0.0, 0.0, 1.0]
+    assert list(cal.D) == pytest.approx([0.1, -0.05, 0.0, 0.0, 0.01])
+    assert (cal.width, cal.height) == (160, 120) and len(got["calibration"]["front"].K) == 0
+    assert [m for _t, m in got["events"]] == [f"did {k}" for k in range(n)]
+    assert got["metadata"]["episode"] == {"seed": "1001900003", "who": "ada"}
+    # A crash: the file cut short keeps its whole messages.
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    kept = recover(cut, tmp_path / "fixed.mcap")
+    assert 0 < kept < 3 * n + 1
+    part = read_camera_log(tmp_path / "fixed.mcap")
+    assert part["metadata"]["episode"]["who"] == "ada" and len(part["frames"]["top"]) >= 3

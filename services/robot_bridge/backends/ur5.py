@@ -244,6 +244,10 @@ class UR5Arm(Arm):
         self.arrive_tol = _check_number(f"{where} arrive_tol", arrive_tol, 0, 0.1, "m")
         self.stop_acc = _check_number(f"{where} stop_acc", stop_acc, 0, TOOL_ACC_MAX, "m/s^2")
         self._recv = self._ctrl = self._io = None
+        self._lock = threading.RLock()
+        """Held around every call of the control and IO interfaces: the supervisor's heartbeat
+        thread kicks the watchdog between the bridge's own calls (ur_rtde's interfaces are not
+        safe to call from two threads at once)."""
         self._wedged: str | None = None
         self._clock = _ArrivalClock()
         self._last_kick = 0.0
@@ -275,11 +279,12 @@ class UR5Arm(Arm):
 
         what = (f"connecting to the controller at {host} (RTDE 30004, dashboard 29999, script "
                 "30003)")  # fmt: skip
-        self._wedged = None
-        self._recv, self._ctrl, self._io = self._bounded(what, make, self.connect_timeout)
-        self._clock = _ArrivalClock()
-        self._configure()
-        self._last = self.state()
+        with self._lock:
+            self._wedged = None
+            self._recv, self._ctrl, self._io = self._bounded(what, make, self.connect_timeout)
+            self._clock = _ArrivalClock()
+            self._configure()
+            self._last = self.state()
 
     def _configure(self) -> None:
         if self.read_only:
@@ -296,9 +301,10 @@ class UR5Arm(Arm):
         """Disconnect the three interfaces, unless the controller is gone or the driver
         wedged (the IO interface's disconnect waits for an answer: see ``_keep``)."""
         live = self.state().connected
-        ifaces = [i for i in (self._ctrl, self._io, self._recv) if i is not None]
-        self._recv = self._ctrl = self._io = None
-        self._last = replace(self._last, connected=False)
+        with self._lock:
+            ifaces = [i for i in (self._ctrl, self._io, self._recv) if i is not None]
+            self._recv = self._ctrl = self._io = None
+            self._last = replace(self._last, connected=False)
         if live:
             _disconnect(ifaces, self.call_timeout)
 
@@ -346,10 +352,16 @@ class UR5Arm(Arm):
             why = ("a read-only connection (state only)" if self.read_only and self._recv
                    else "not connected (closed, or connect() failed)")  # fmt: skip
             raise NotConnected(f"arm {self.name}: {what}: {why}")
-        if self._wedged:
-            raise NotConnected(f"arm {self.name}: {what}: the driver is wedged "
-                               f"({self._wedged}): connect() again")  # fmt: skip
-        return self._bounded(what, getattr(target, method), self.call_timeout, *args)
+        with self._lock:
+            if self._wedged:
+                raise NotConnected(f"arm {self.name}: {what}: the driver is wedged "
+                                   f"({self._wedged}): connect() again")  # fmt: skip
+            return self._bounded(what, getattr(target, method), self.call_timeout, *args)
+
+    def _progress(self):
+        """The control interface's async operation progress (under the lock)."""
+        with self._lock:
+            return self._ctrl.getAsyncOperationProgressEx()
 
     def _expect(self, what: str, ok: object) -> None:
         """A command ur_rtde answered False: raise what the state says happened."""
@@ -472,7 +484,7 @@ class UR5Arm(Arm):
         rot = (self.frame.tool_down(self.tool_yaw) if orientation is None
                else self.frame.rotvec_in_base(orientation))  # fmt: skip
         poses = [[*self.frame.to_base(p).tolist(), *rot] for p in pts]
-        op0 = self._ctrl.getAsyncOperationProgressEx().operationId()
+        op0 = self._progress().operationId()
         if len(poses) == 1:
             ok = self._command(what, "moveL", poses[0], float(speed), float(acc), True)
         else:
@@ -489,7 +501,7 @@ class UR5Arm(Arm):
         start, seen = time.monotonic(), False
         while True:
             st = self._live(what)
-            status = self._ctrl.getAsyncOperationProgressEx()
+            status = self._progress()
             running = status.isAsyncOperationRunning()
             seen |= running
             near = float(np.linalg.norm(np.asarray(st.tcp) - target)) <= self.arrive_tol
@@ -539,11 +551,13 @@ class UR5Arm(Arm):
             pass  # the caller raises what went wrong first
 
     def heartbeat(self) -> None:
-        """Kick the controller's watchdog (with ``watchdog_hz``) if half its period passed."""
+        """Kick the controller's watchdog (with ``watchdog_hz``) if a fifth of its period passed
+        (the supervisor's heartbeat thread calls this four times a period, a move's wait loop
+        every poll)."""
         if self.watchdog_hz is None:
             return
         now = time.monotonic()
-        if now - self._last_kick >= 0.5 / self.watchdog_hz:
+        if now - self._last_kick >= 0.2 / self.watchdog_hz:
             self._last_kick = now
             self._command("kickWatchdog", "kickWatchdog")
 
@@ -613,7 +627,8 @@ class UR5Arm(Arm):
         self._expect("reuploadScript", self._command("reuploadScript", "reuploadScript"))
 
         def running(st: ArmState) -> bool:  # ur_rtde's commands check the control interface's
-            return st.program_running and self._ctrl.isProgramRunning()  # own copy of the state
+            with self._lock:  # own copy of the state
+                return st.program_running and self._ctrl.isProgramRunning()
 
         self._await("the control script to run", running, timeout)
         self._configure()

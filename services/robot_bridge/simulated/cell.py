@@ -98,7 +98,7 @@ class SimulatedCell:
             f'[grippers.left]\nkind = "wsg50"\nhost = "127.0.0.1"\nport = {self.wsg.address[1]}',
             '[grippers.right]\nkind = "rg2"\ntool_output = 0\nactuation_s = 0.2',
             "[limits]\nmax_state_age = 0.3  # shared cores: the simulated controllers' state "
-            "may be a little late",
+            "may be a little late\nwatchdog_hz = 0.25  # and the heartbeat thread too",
             f'[cameras.top]\nkind = "opencv"\ndevice = "{self.folder / "top_%03d.png"}"\n'
             f"intrinsics = {[float(x) for x in intrinsics]}\nextrinsics = {ext}",
             "[cloths]\n" + "\n".join(f"{k} = [{w}, {h}]" for k, (w, h) in cloths.items()),
