@@ -24,8 +24,9 @@ def extrinsics() -> np.ndarray:
     return t
 
 
-def render(polygons: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
-    """The camera's frame: each pixel's ray hits the table; cloth inside any polygon."""
+def _table_hits() -> tuple[np.ndarray, np.ndarray]:
+    """Each pixel's ray (camera frame (x, y, 1)) to the table: its parameter t (the depth) and
+    the (x, y) it hits."""
     fx, fy, cx, cy = K
     w, h = SIZE
     u, v = np.meshgrid(np.arange(w), np.arange(h))
@@ -35,7 +36,13 @@ def render(polygons: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
     )
     o = extrinsics()[:3, 3]
     t = -o[2] / d[..., 2]
-    xy = o[:2] + t[..., None] * d[..., :2]
+    return t, o[:2] + t[..., None] * d[..., :2]
+
+
+def render(polygons: list[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """The camera's frame: each pixel's ray hits the table; cloth inside any polygon."""
+    _t, xy = _table_hits()
+    w, h = SIZE
     img = np.empty((h, w, 3), np.float64)
     shade = 70 + 10 * np.sin(xy[..., 0] * 9) + 6 * np.cos(xy[..., 1] * 7)  # a wood-like table
     img[:] = shade[..., None] * np.array([1.0, 0.95, 0.8])
@@ -55,12 +62,4 @@ def rect(cx: float, cy: float, w: float, h: float, yaw_deg: float) -> np.ndarray
 
 def render_depth() -> np.ndarray:
     """The camera's depth image of the table (m along its optical axis, float32)."""
-    fx, fy, cx, cy = K
-    w, h = SIZE
-    u, v = np.meshgrid(np.arange(w), np.arange(h))
-    d = (
-        np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], axis=-1)
-        @ extrinsics()[:3, :3].T
-    )
-    o = extrinsics()[:3, 3]
-    return (-o[2] / d[..., 2]).astype(np.float32)  # the camera-frame ray has z = 1
+    return _table_hits()[0].astype(np.float32)  # the camera-frame ray has z = 1: t is depth
