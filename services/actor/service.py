@@ -96,7 +96,7 @@ def main(cfg: ActorConfig, args) -> int:
         return run_children([child_argv(argv, cfg, k) for k in range(cfg.envs)])
     stats = run_actor(cfg, log=lambda s: print(s, flush=True))
     print(json.dumps(stats), flush=True)
-    return 0
+    return 3 if stats.get("disk_full") else 0  # a full disk: stopped cleanly, not done
 
 
 def _with_rerun(argv: Sequence[str], target) -> list[str]:

@@ -19,6 +19,11 @@ Usage::
   (``progress {...}``) for ``dextairity launch``.
 - ``rerun``: every view as it arrives, every stored episode and the metrics stream to Rerun
   (one tab per actor that joined), from a worker that never holds the loop up.
+- A full disk: an episode that cannot be written is not acknowledged (its partial file is
+  removed), kept in memory and retried every ``RETRY_S`` s (and on each resend); the log says
+  so once per episode, the metrics count it (``unstored``, ``store_error``); a checkpoint or
+  a metrics record that cannot be written is skipped (the previous checkpoint stays whole)
+  and taken again later. It goes on by itself when space returns.
 - Checkpoints every ``checkpoint_every`` stored episodes and on SIGTERM/SIGINT; ``resume``
   continues from the last one and first stores any episode file on disk that the checkpoint
   does not hold (it was acknowledged after the checkpoint was taken).
@@ -71,6 +76,8 @@ if TYPE_CHECKING:
     from shared.viewing.live import LiveRerun
 
 METRICS_S = 2.0
+RETRY_S = 2.0
+"""How often episodes that could not be written (a full disk) are tried again, s."""
 UPDATES_PER_TURN = 4
 """Updates per network between two looks at the inbox and the stop signal."""
 QUARANTINE = "quarantine"
@@ -156,6 +163,9 @@ class LearnerService:
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
         self.pending: dict[tuple[str, int], dict] = {}
+        self.unstored: set[tuple[str, int]] = set()
+        """Episodes complete in memory whose file could not be written: retried, not acked."""
+        self.store_error = ""
         self.counts = {
             "transitions": 0, "duplicates": 0, "rejected": 0, "incomplete": 0, "quarantined": 0
         }  # fmt: skip
@@ -303,13 +313,9 @@ class LearnerService:
             or sorted(p["views"]) != list(range(end.views))
         ):
             return  # more to come
-        w = EpisodeWriter(self.dir / "episodes", ep[0], ep[1], run_config=asdict(self.cfg.learner))
-        for step in sorted(p["steps"]):
-            w.transition(p["steps"][step][0])
-        for index in sorted(p["views"]):
-            w.view(p["views"][index])
         stored_index = self.learner.episodes if end.complete else None
-        w.finish(end, stored=stored_index)
+        if not self._write(ep, p, end, stored_index):
+            return  # not acknowledged: the actor keeps it, and it is tried again
         if self.live:
             versions = [meta["weights_version"] for _p, _s, meta in p["steps"].values()]
             version = max(versions) if versions else -1
@@ -333,6 +339,41 @@ class LearnerService:
         if end.complete and self.learner.episodes % self.cfg.checkpoint_every == 0:
             self.checkpoint()
 
+    def _write(self, ep: tuple[str, int], p: dict, end, stored_index: int | None) -> bool:
+        """The episode's file; False (nothing left on disk) when it cannot be written."""
+        w = None
+        try:
+            w = EpisodeWriter(self.dir / "episodes", ep[0], ep[1],
+                              run_config=asdict(self.cfg.learner))  # fmt: skip
+            for step in sorted(p["steps"]):
+                w.transition(p["steps"][step][0])
+            for index in sorted(p["views"]):
+                w.view(p["views"][index])
+            w.finish(end, stored=stored_index)
+        except OSError as e:
+            if w is not None:
+                w.abandon()
+                w.path.unlink(missing_ok=True)
+            if ep not in self.unstored:
+                self.log(f"learner: could not store {ep[0]} episode {ep[1]}: {e}; not "
+                         f"acknowledged, kept in memory, tried again every {RETRY_S:g} s (free "
+                         f"space under {self.dir})")  # fmt: skip
+            self.unstored.add(ep)
+            self.store_error = str(e)
+            return False
+        if ep in self.unstored:
+            self.unstored.discard(ep)
+            self.log(f"learner: stored {ep[0]} episode {ep[1]} on a retry")
+            if not self.unstored:
+                self.store_error = ""
+        return True
+
+    def retry_unstored(self) -> None:
+        """Try again to write every episode a full disk held back."""
+        for ep in sorted(self.unstored):
+            if ep in self.pending:
+                self._try_store(ep)
+
     def _ack(self, ep: tuple[str, int]) -> None:
         self.session.put(
             keys.acks(self.run_id, ep[0]),
@@ -341,8 +382,23 @@ class LearnerService:
         )
 
     def checkpoint(self) -> None:
+        """Save the learner (atomically: a failed save leaves the previous checkpoint whole);
+        a full disk skips it, saying so (it is taken again at the next one)."""
         self.learner.extra["stored"] = sorted([s, e] for s, e in self.stored)
-        self.learner.save(self.ckpt)
+        from safetensors import SafetensorError  # what its writer raises for an I/O error
+
+        try:
+            self.learner.save(self.ckpt)
+            if not self.unstored:
+                self.store_error = ""  # the disk takes writes again
+        except (OSError, SafetensorError) as e:
+            import shutil
+
+            shutil.rmtree(Path(self.ckpt).with_name(Path(self.ckpt).name + ".new"),
+                          ignore_errors=True)  # fmt: skip
+            self.store_error = str(e)
+            self.log(f"learner: checkpoint not written: {e}; the previous one stays, the next "
+                     "is tried at the next checkpoint")  # fmt: skip
 
     # ---------------------------------------------------------------- weights & metrics
     @property
@@ -389,6 +445,8 @@ class LearnerService:
             "actor_ids": sorted(self.actors),
             "quarantined": self.counts["quarantined"],
             "source_roles": dict(sorted(self.actors.items())),
+            "unstored": len(self.unstored),
+            "store_error": self.store_error,
             "eps": {n: v for n, v in self.learner.eps().items() if n in self.learner.replays},
         }
 
@@ -452,7 +510,7 @@ class LearnerService:
             self.live = LiveRerun(self.cfg.rerun, run, log=self.log)
         where = f"connected to {list(self.cfg.connect)}" if not listen else f"on {listen}"
         self.log(f"learner: run {run} in {self.dir}, listening {where}")
-        last_metrics = 0.0
+        last_metrics = last_retry = 0.0
         try:
             while not stop.is_set():
                 if self.cfg.episodes is not None and self.learner.episodes >= self.cfg.episodes:
@@ -476,13 +534,19 @@ class LearnerService:
                     self.learner.train_due(limit=UPDATES_PER_TURN)
                     if self.learner.version != self._published:
                         self._publish_weights()
+                if self.unstored and time.time() - last_retry > RETRY_S:
+                    self.retry_unstored()
+                    last_retry = time.time()
                 if time.time() - last_metrics > METRICS_S:
                     m = self._report(pub_m, metrics_log)
                     last_metrics = time.time()
         finally:
             self.checkpoint()
             m = self._report(pub_m, metrics_log)
-            metrics_log.close()
+            try:
+                metrics_log.close()
+            except OSError as e:  # a full disk: the records before stay readable
+                self.log(f"learner: the metrics file could not be closed: {e}")
             if self.live:
                 self.live.close()
             token.undeclare()
@@ -496,7 +560,10 @@ class LearnerService:
         m = self.metrics()
         payload = encode_metrics(self.hdr.next(), **m)
         pub_m.put(payload)
-        metrics_log.write(payload)
+        try:
+            metrics_log.write(payload)
+        except OSError as e:  # a full disk: this record is lost, the next ones are tried
+            self.store_error = str(e)
         if self.live:
             self.live.metrics(payload)
         self.log("progress " + json.dumps(m))

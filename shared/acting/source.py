@@ -13,11 +13,14 @@ rates). A source announces itself with a liveliness token of its ``role`` ("acto
 "bridge"); the learner tells sources apart by their id and role only. It never waits for
 weights: it starts from fresh networks (eps = 1 explores at first anyway) or the learner's
 latest (asked once), and loads every newer version between episodes. SIGTERM/SIGINT leave the
-running episode at once; it is reported incomplete at the next start.
+running episode at once; it is reported incomplete at the next start. A full disk (the outbox
+cannot be written) stops it cleanly the same way, saying so (``stats["disk_full"]``): what the
+outbox holds stays, and is sent once the source starts again with space.
 """
 
 from __future__ import annotations
 
+import errno
 import signal
 import threading
 from collections.abc import Callable
@@ -165,6 +168,13 @@ def run_source(
         sender.drain(5.0, stop)  # a moment for the last acks (the rest stays on disk)
     except _Stopped:
         log(f"{cfg.source_id}: stopped; an episode in progress is reported incomplete next time")
+    except OSError as e:
+        if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        stats["disk_full"] = str(e)
+        log(f"{cfg.source_id}: stopped: its outbox cannot be written ({e}); the episodes in "
+            f"{sender.box.root} stay and are sent when it starts again with free space; "
+            "the episode in progress is reported incomplete then")  # fmt: skip
     finally:
         for sig in before:  # a second signal must not cut the clean-up short
             signal.signal(sig, signal.SIG_IGN)

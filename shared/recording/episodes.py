@@ -136,8 +136,12 @@ class EpisodeWriter:
         return self.path
 
     def abandon(self) -> None:
-        """Close without an end (the file stays, truncated: ``recover`` reads it)."""
-        self._file.close()
+        """Close without an end (the file stays, truncated: ``recover`` reads it). A close
+        that cannot write its last bytes (a full disk) still closes."""
+        try:
+            self._file.close()
+        except OSError:
+            pass  # the descriptor is closed; the file is cut short, as abandoned files are
 
 
 def read_episode(path: str | os.PathLike[str]) -> dict[str, Any]:
