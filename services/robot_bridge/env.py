@@ -13,7 +13,8 @@ Usage::
 What each primitive does (the simulator's numbers, ``shared.envs.unfold``):
 
 - Grasp: the edge-coincident grasp points from the top image (``edge_coincident_grasp``, the
-  simulator's function), each arm above its point, both down to GRASP_Z, grippers closed, up
+  simulator's function), each arm above its point, both down to ``close_z`` (1 cm into the
+  cloth's height where a depth camera measured it, at least GRASP_Z), grippers closed, up
   to LIFT_HEIGHT, onto the grippers' line (x = -+half the grasp points' distance, at most
   MAX_WIDTH), down to HOLD_HEIGHT; both arms move together. The front camera's stretch is not
   done yet: the cloth is held at its grasp width.
@@ -87,8 +88,18 @@ from shared.recording.cameras import CameraLog, CameraModel
 from shared.validation import ConfigError
 
 GRASP_Z = 0.01
-"""The fingertips' height when they close on the cloth, m (a colour-only top camera cannot
-see the cloth's height: at the table)."""
+"""The lowest height the fingertips close at, m (a colour-only top camera cannot see the
+cloth's height: they close there)."""
+GRASP_DEPTH = 0.01
+"""How far below the cloth's top surface the fingertips close, m."""
+
+
+def close_z(point) -> float:
+    """The fingertips' height for a grasp point (x, y, z: z the cloth's height measured by
+    the top camera's depth, 0 without one)."""
+    return max(GRASP_Z, float(point[2]) - GRASP_DEPTH)
+
+
 APPROACH_Z = 0.10
 """Height above a grasp point to come down from, m."""
 SPEED = 0.25
@@ -218,7 +229,7 @@ class RobotCell(Environment):
             for name, cam in self.cameras.items():
                 fr = top if name == "top" else cam.frame()
                 self.camera_log.frame(name, fr.rgb, fr.depth, t, label)
-        return self.view.observe(top.rgb, self.flat_area)
+        return self.view.observe(top.rgb, self.flat_area, top.depth)
 
     def _event(self, message: str) -> None:
         if self.camera_log is not None:
@@ -340,7 +351,7 @@ class RobotCell(Environment):
                     return why
                 left, right = points
                 for name, p in (("left", left), ("right", right)):
-                    self.sup.check_move(name, [(*p[:2], APPROACH_Z), (*p[:2], GRASP_Z)], SPEED,
+                    self.sup.check_move(name, [(*p[:2], APPROACH_Z), (*p[:2], close_z(p))], SPEED,
                                         ACC)  # fmt: skip
             elif isinstance(action, Blow):
                 self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], SPEED, ACC)
@@ -374,7 +385,7 @@ class RobotCell(Environment):
         for g in ("left", "right"):
             self.sup.gripper(g, "open")
         self._both([(*left[:2], APPROACH_Z)], [(*right[:2], APPROACH_Z)])
-        self._both([(*left[:2], GRASP_Z)], [(*right[:2], GRASP_Z)])
+        self._both([(*left[:2], close_z(left))], [(*right[:2], close_z(right))])
         for g in ("left", "right"):
             self.sup.gripper(g, "close")
         self._both([(*left[:2], LIFT_HEIGHT)], [(*right[:2], LIFT_HEIGHT)])

@@ -18,7 +18,10 @@ drops sensor noise); the policy's image is background-substituted as the paper's
 pixels get the simulator's table colour. Coverage is ``coverage_from_mask`` over the table
 grid, the same function as the simulator's. Depth: a colour-only camera gives the table's
 distance everywhere (the grasp then closes at the table: ``Observation.depth`` is
-``camera_height``); a depth camera's frame is resampled the same way.
+``camera_height``); a depth camera's frame (m along its optical axis, 0 where it has none) is
+sampled at the same table points: the point where each one's ray meets what the camera saw
+gives the height above the table, and the simulator's depth is ``camera_height - height`` on
+the cloth (the table's distance elsewhere), so grasp points carry the cloth's height.
 """
 
 from __future__ import annotations
@@ -61,7 +64,13 @@ class TopView:
         r, half = self.cams.config.resolution, 0.5 * self.cams.config.workspace
         s = self.cams.top_pixel_size
         centres = (np.arange(r) + 0.5) * s
-        self._top = self._maps(_grid(centres - half, half - centres))
+        top_pts = _grid(centres - half, half - centres)
+        self._top = self._maps(top_pts)
+        # Each top pixel's table point in the camera frame: its ray and its depth along the
+        # optical axis (a depth reading d along that ray is the point P_cam * d / P_cam_z).
+        cam_pts = top_pts.reshape(-1, 3) @ self.cam_from_cell[:3, :3].T + self.cam_from_cell[:3, 3]
+        self._top_cam = cam_pts.reshape(r, r, 3)
+        self._cell_from_cam = np.asarray(spec.extrinsics, np.float64)
         t: CoverageConfig = self.cams.table_config
         n = int(round(t.extent / t.cell))
         c = (np.arange(n) + 0.5) * t.cell
@@ -105,9 +114,31 @@ class TopView:
         diff = cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         return diff.astype(bool) & seen
 
-    def observe(self, rgb: npt.NDArray[np.uint8], flat_area: float) -> Observation:
-        """The observation of camera frame ``rgb`` (H, W, 3): the policy's image (background
-        substituted), depth, cloth mask, coverage of a cloth of ``flat_area`` m^2."""
+    def heights(self, depth: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+        """Height above the table, m, of what the camera's ``depth`` frame (m along its
+        optical axis; 0 or NaN: none) saw along each top pixel's ray (NaN where it saw none)."""
+        import cv2
+
+        mx, my, front = self._top
+        d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0)
+        h, w = d.shape
+        # Nearest, not linear: a cloth's edge must not blend with the table behind it.
+        dd = cv2.remap(d, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+        seen = front & (dd > 0) & (mx >= 0) & (my >= 0) & (mx <= w - 1) & (my <= h - 1)
+        scale = dd / np.where(self._top_cam[..., 2] > 0, self._top_cam[..., 2], 1.0)
+        q = self._top_cam * scale[..., None]  # the point seen, camera frame
+        z = q @ self._cell_from_cam[2, :3] + self._cell_from_cam[2, 3]
+        return np.where(seen, z, np.nan).astype(np.float32)
+
+    def observe(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        flat_area: float,
+        depth: npt.NDArray[np.floating] | None = None,
+    ) -> Observation:
+        """The observation of camera frame ``rgb`` (H, W, 3) and, from a depth camera, its
+        ``depth`` frame: the policy's image (background substituted), depth, cloth mask,
+        coverage of a cloth of ``flat_area`` m^2."""
         if self._bg is None:
             raise RuntimeError(f"camera {self.name}: set_background(the empty table) first")
         top, seen_top = self._sample(rgb, self._top)
@@ -117,7 +148,12 @@ class TopView:
         out[:] = np.asarray(self.cams.config.table_rgb, np.uint8)
         out[mask] = top[mask]
         r = self.cams.config.resolution
-        depth = np.full((r, r), self.cams.config.camera_height, np.float32)
+        cam_h = self.cams.config.camera_height
+        out_depth = np.full((r, r), cam_h, np.float32)
+        if depth is not None:
+            z = self.heights(depth)
+            on = mask & np.isfinite(z)
+            out_depth[on] = cam_h - np.clip(z[on], 0.0, cam_h)
         cov = coverage_from_mask(self._mask(table, self._bg[1], seen_table),
                                  self.cams.table_cell**2, flat_area)  # fmt: skip
-        return Observation(out, depth, mask, cov)
+        return Observation(out, out_depth, mask, cov)

@@ -60,6 +60,16 @@ def rect(cx: float, cy: float, w: float, h: float, yaw_deg: float) -> np.ndarray
     return pts @ np.array([[c, s], [-s, c]]) + (cx, cy)
 
 
-def render_depth() -> np.ndarray:
-    """The camera's depth image of the table (m along its optical axis, float32)."""
-    return _table_hits()[0].astype(np.float32)  # the camera-frame ray has z = 1: t is depth
+def render_depth(polygons: list[np.ndarray] = (), height: float = 0.0) -> np.ndarray:
+    """The camera's depth image (m along its optical axis, float32): the table, and flat
+    cloths ``height`` above it inside ``polygons`` (each ray tested against that plane)."""
+    t, _xy = _table_hits()  # the camera-frame ray has z = 1: its parameter t is the depth
+    if polygons and height > 0:
+        o = extrinsics()[:3, 3]
+        th = t * (o[2] - height) / o[2]  # the same ray, at the cloth's plane
+        xy = o[:2] + (_table_hits()[1] - o[:2]) * (th / t)[..., None]
+        up = np.zeros(t.shape, bool)
+        for poly in polygons:
+            up |= Polygon(poly).contains_points(xy.reshape(-1, 2)).reshape(t.shape)
+        t = np.where(up, th, t)
+    return t.astype(np.float32)

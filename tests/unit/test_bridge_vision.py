@@ -13,7 +13,7 @@ from services.robot_bridge.cell_file import CameraSpec
 from services.robot_bridge.vision import TopView
 from shared.sim.render import Cameras
 from shared.validation import ConfigError
-from tests.support.camera_frames import K, extrinsics, rect, render
+from tests.support.camera_frames import K, extrinsics, rect, render, render_depth
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +38,36 @@ def test_a_flat_cloth_covers_its_own_area(view) -> None:
     assert obs.depth.shape == obs.mask.shape and np.all(obs.depth == cams.config.camera_height)
     # The mask's area on the policy's grid agrees with the coverage grid's.
     assert obs.mask.sum() * cams.top_pixel_size**2 == pytest.approx(0.27, rel=0.03)
+
+
+def test_a_depth_camera_gives_the_cloths_height_and_the_grasp_closes_there(view) -> None:
+    """A towel lying 5 cm above the table (on a pile), seen with depth: on the cloth the
+    simulator's depth is camera_height - 0.05 (within 2 mm, away from its edges, where colour
+    and depth see it from slightly different points), the table's elsewhere; a grasp point
+    there carries the height and the fingertips close 1 cm below it."""
+    import cv2
+
+    from services.robot_bridge.env import GRASP_Z, close_z
+    from shared.envs.grasp import edge_coincident_grasp
+
+    towel = rect(0.05, -0.12, 0.6, 0.45, 20.0)
+    depth = render_depth([towel], height=0.05)
+    obs = view.observe(render([towel], np.random.default_rng(4)), 0.27, depth)
+    cams = Cameras()
+    cam_h = cams.config.camera_height
+    inner = cv2.erode(obs.mask.astype(np.uint8), np.ones((11, 11), np.uint8)).astype(bool)
+    assert inner.sum() > 0.6 * obs.mask.sum()
+    assert np.abs(obs.depth[inner] - (cam_h - 0.05)).max() < 0.002
+    assert np.all(obs.depth[~obs.mask] == cam_h)
+    # Without depth, the table's distance everywhere (a colour-only camera).
+    flat = view.observe(render([towel], np.random.default_rng(4)), 0.27)
+    assert np.all(flat.depth == cam_h)
+    u, v = np.floor(cams.world_to_top_pixel([0.05, -0.12]))
+    g = edge_coincident_grasp(obs.mask, obs.depth, cams, (float(u), float(v)), 0.0)
+    assert g.ok, g.reason
+    for p in g.points:
+        assert 0.03 < p[2] <= 0.051 and close_z(p) == pytest.approx(p[2] - 0.01)
+    assert close_z((0.0, 0.0, 0.0)) == GRASP_Z
 
 
 def test_a_folded_cloth_covers_the_fraction_it_shows(view) -> None:
