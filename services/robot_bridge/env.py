@@ -16,8 +16,10 @@ What each primitive does (the simulator's numbers, ``shared.envs.unfold``):
   simulator's function), each arm above its point, both down to ``close_z`` (1 cm into the
   cloth's height where a depth camera measured it, at least GRASP_Z), grippers closed, up
   to LIFT_HEIGHT, onto the grippers' line (x = -+half the grasp points' distance, at most
-  MAX_WIDTH), down to HOLD_HEIGHT; both arms move together. The front camera's stretch is not
-  done yet: the cloth is held at its grasp width.
+  MAX_WIDTH), stretched by the front camera (with a ``front`` view: 1 cm wider a side at a
+  time until it sees the top edge straight, ``sensing.top_edge_sag`` as in the simulator, at
+  most MAX_WIDTH), down to HOLD_HEIGHT; both arms move together. Without a front camera the
+  cloth is held at its grasp width.
 - Blow: the nozzle to the blow pose (``unfold.blower_pose``: p_x along x, r_z about z, the
   paper's pitch), the pump on, BLOW_S of air (the supervisor ticks meanwhile); it stays on for
   the next blow step, the nozzle moving inside the blow zone.
@@ -66,7 +68,7 @@ from services.robot_bridge.devices import (
     ProtectiveStop,
 )
 from services.robot_bridge.safety import Supervisor
-from services.robot_bridge.vision import TopView
+from services.robot_bridge.vision import FrontView, TopView
 from shared.envs.cell import GRIPPER_LINE_Y, nozzle_rotation
 from shared.envs.contract import (
     Action,
@@ -83,6 +85,7 @@ from shared.envs.contract import (
     kind_of,
 )
 from shared.envs.grasp import edge_coincident_grasp
+from shared.envs.sensing import STRAIGHT
 from shared.envs.unfold import BLOW_PX, BLOW_RZ, HOLD_HEIGHT, LIFT_HEIGHT, MAX_WIDTH, blower_pose
 from shared.recording.cameras import CameraLog, CameraModel
 from shared.validation import ConfigError
@@ -139,6 +142,7 @@ class RobotCell(Environment):
         attend: Attend | None = None,
         cameras: dict[str, Camera] | None = None,
         record_to: str | Path | None = None,
+        front: tuple[Camera, FrontView] | None = None,
     ) -> None:
         if cloth not in cell.cloths:
             raise ConfigError(
@@ -154,6 +158,10 @@ class RobotCell(Environment):
         """Every recovery: what stopped, which arms were recovered, when."""
         self.cameras = {"top": top, **{n: c for n, c in (cameras or {}).items() if n != "top"}}
         """Every camera the cell reads (the top one's frames also feed the policy)."""
+        self.front = front
+        """The front camera and its view onto the simulator's front grid (the stretch)."""
+        self.stretches = 0
+        """1 cm widenings of the last grasp's stretch."""
         self.record_to = None if record_to is None else Path(record_to)
         self.camera_log: CameraLog | None = None
         """The current episode's camera streams (``record_to``/SEED.mcap), or None."""
@@ -196,6 +204,8 @@ class RobotCell(Environment):
         """The empty table (every arm home, no cloth): what the cloth is told apart from."""
         self._home(["left", "right", "blower"])
         self.view.set_background(self.top.frame().rgb)
+        if self.front is not None:
+            self.front[1].set_background(self.front[0].frame().rgb)
 
     def reset(self, seed: int) -> Observation:
         """The operator lays a crumpled cloth down (``seed`` is recorded, not used: a person
@@ -391,9 +401,27 @@ class RobotCell(Environment):
         self._both([(*left[:2], LIFT_HEIGHT)], [(*right[:2], LIFT_HEIGHT)])
         half = 0.5 * min(float(np.linalg.norm(right[:2] - left[:2])), MAX_WIDTH)
         self._both([(-half, GRIPPER_LINE_Y, LIFT_HEIGHT)], [(half, GRIPPER_LINE_Y, LIFT_HEIGHT)])
+        half = self._stretch(half)
         self._both([(-half, GRIPPER_LINE_Y, HOLD_HEIGHT)], [(half, GRIPPER_LINE_Y, HOLD_HEIGHT)])
         self.half_width, self._holding = half, True
         return {"points": (left, right), "width": 2 * half}
+
+    def _stretch(self, half: float) -> float:
+        """Widen 1 cm a side at a time until the front camera sees the top edge straight
+        (the simulator's ``UnfoldEnv._stretch``), at most MAX_WIDTH."""
+        self.stretches = 0
+        if self.front is None:
+            return half
+        cam, view = self.front
+        while half < 0.5 * MAX_WIDTH:
+            grips = [self.sup.tcp("left"), self.sup.tcp("right")]
+            if view.sag(cam.frame().rgb, grips) <= STRAIGHT:
+                break
+            half = min(half + 0.01, 0.5 * MAX_WIDTH)
+            self._both([(-half, GRIPPER_LINE_Y, LIFT_HEIGHT)],
+                       [(half, GRIPPER_LINE_Y, LIFT_HEIGHT)])  # fmt: skip
+            self.stretches += 1
+        return half
 
     def _blow(self, action: Blow) -> dict[str, Any]:
         pose = blower_pose(action.px, action.rz)

@@ -87,7 +87,7 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
     from services.robot_bridge.cell_file import load_cell_file
     from services.robot_bridge.connect import connect_cell
     from services.robot_bridge.env import RobotCell
-    from services.robot_bridge.vision import TopView
+    from services.robot_bridge.vision import FrontView, TopView
     from shared.acting.source import run_source
 
     cell = load_cell_file(cfg.cell)
@@ -102,10 +102,15 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
 
         run_dir = resolve_run(cfg.source.run, cfg.source.runs_root).dir
         record_to = run_dir / "actors" / cfg.source.source_id / "cameras"
+        front = None
+        if "front" in cell.cameras:  # the stretch by the front camera
+            front = (dev.cameras["front"], FrontView(cell.cameras["front"],
+                                                     threshold=cfg.threshold))  # fmt: skip
         env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
                         operator_prompt(cfg, cfg.cloth, log),
                         attend=operator_attend(cfg, log), cameras=dev.cameras,
-                        record_to=record_to if cfg.record_cameras else None)  # fmt: skip
+                        record_to=record_to if cfg.record_cameras else None,
+                        front=front)  # fmt: skip
         try:
             if cfg.wait:
                 log("bridge: clear the table (no cloth), then press Enter")

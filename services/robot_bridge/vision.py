@@ -6,6 +6,9 @@ Usage::
     view = TopView(cell.cameras["top"])            # needs intrinsics and extrinsics (calibrate)
     view.set_background(empty_table_rgb)           # the table with no cloth on it
     obs = view.observe(frame_rgb, flat_area=0.36)  # Observation: rgb, depth, mask, coverage
+    front = FrontView(cell.cameras["front"])       # the held cloth, for the stretch
+    front.set_background(front_rgb_without_cloth)
+    sag = front.sag(front_rgb, grips)              # m the held top edge sags below the grippers
 
 Each pixel of the simulator's top-down image (``shared.sim.render.Cameras``: the workspace
 square, u along x, v along -y) and each cell of its coverage grid (the wider table image,
@@ -30,7 +33,9 @@ import numpy as np
 import numpy.typing as npt
 
 from services.robot_bridge.cell_file import CameraSpec
+from shared.envs.cell import GRIPPER_LINE_Y
 from shared.envs.contract import Observation
+from shared.envs.sensing import top_edge_sag
 from shared.sim.config import CoverageConfig
 from shared.sim.coverage import coverage_from_mask
 from shared.sim.render import Cameras
@@ -43,11 +48,12 @@ def _grid(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64]) -> npt.NDArr
     return np.stack([gx, gy, np.zeros_like(gx)], axis=-1)
 
 
-class TopView:
-    def __init__(
-        self, spec: CameraSpec, cams: Cameras | None = None, threshold: float = 40.0,
-        name: str = "top",
-    ) -> None:  # fmt: skip
+class _PlaneView:
+    """A calibrated camera's image resampled at known points of the cell (a plane's grid),
+    and the cloth told from the empty background there."""
+
+    def __init__(self, spec: CameraSpec, cams: Cameras | None, threshold: float,
+                 name: str) -> None:  # fmt: skip
         if spec.intrinsics is None:
             raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
         if spec.extrinsics is None:
@@ -61,21 +67,6 @@ class TopView:
         self.k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         self.dist = np.zeros(5) if spec.distortion is None else np.asarray(spec.distortion)
         self.cam_from_cell = np.linalg.inv(np.asarray(spec.extrinsics, np.float64))
-        r, half = self.cams.config.resolution, 0.5 * self.cams.config.workspace
-        s = self.cams.top_pixel_size
-        centres = (np.arange(r) + 0.5) * s
-        top_pts = _grid(centres - half, half - centres)
-        self._top = self._maps(top_pts)
-        # Each top pixel's table point in the camera frame: its ray and its depth along the
-        # optical axis (a depth reading d along that ray is the point P_cam * d / P_cam_z).
-        cam_pts = top_pts.reshape(-1, 3) @ self.cam_from_cell[:3, :3].T + self.cam_from_cell[:3, 3]
-        self._top_cam = cam_pts.reshape(r, r, 3)
-        self._cell_from_cam = np.asarray(spec.extrinsics, np.float64)
-        t: CoverageConfig = self.cams.table_config
-        n = int(round(t.extent / t.cell))
-        c = (np.arange(n) + 0.5) * t.cell
-        self._table = self._maps(_grid(c - 0.5 * t.extent, 0.5 * t.extent - c))
-        self._bg: tuple[np.ndarray, np.ndarray] | None = None
 
     def _maps(self, pts: npt.NDArray[np.float64]):
         """cv2.remap's maps of table points ``pts`` (H, W, 3), and where they are in view."""
@@ -101,18 +92,76 @@ class TopView:
         out = cv2.remap(rgb, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         return out, seen
 
-    def set_background(self, rgb: npt.NDArray[np.uint8]) -> None:
-        """The empty table (no cloth), as this camera sees it."""
-        top, _ = self._sample(rgb, self._top)
-        table, _ = self._sample(rgb, self._table)
-        self._bg = (top.astype(np.int16), table.astype(np.int16))
-
     def _mask(self, img: np.ndarray, bg: np.ndarray, seen: np.ndarray) -> np.ndarray:
         import cv2
 
         diff = np.abs(img.astype(np.int16) - bg).max(axis=-1) > self.threshold
         diff = cv2.morphologyEx(diff.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         return diff.astype(bool) & seen
+
+
+class FrontView(_PlaneView):
+    """The front camera's image resampled onto the simulator's front view (an orthographic
+    view along +y of ``side_extent``: u along x, v down z) at the plane the held cloth hangs
+    in (y = GRIPPER_LINE_Y), so the stretch reads the same picture in both cells and asks the
+    simulator's own ``top_edge_sag``."""
+
+    def __init__(
+        self, spec: CameraSpec, cams: Cameras | None = None, threshold: float = 40.0,
+        name: str = "front", y: float = GRIPPER_LINE_Y,
+    ) -> None:  # fmt: skip
+        super().__init__(spec, cams, threshold, name)
+        (ew, eh), (w, h) = self.cams.config.side_extent, self.cams.config.side_resolution
+        xs = (np.arange(w) + 0.5) * ew / w - 0.5 * ew
+        zs = eh - (np.arange(h) + 0.5) * eh / h
+        gx, gz = np.meshgrid(xs, zs)
+        self._front = self._maps(np.stack([gx, np.full_like(gx, y), gz], axis=-1))
+        self._bg: np.ndarray | None = None
+
+    def set_background(self, rgb: npt.NDArray[np.uint8]) -> None:
+        """What the front camera sees with no cloth held (the arms home)."""
+        self._bg = self._sample(rgb, self._front)[0].astype(np.int16)
+
+    def mask(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
+        """The held cloth on the simulator's front grid."""
+        if self._bg is None:
+            raise RuntimeError(f"camera {self.name}: set_background(no cloth held) first")
+        img, seen = self._sample(rgb, self._front)
+        return self._mask(img, self._bg, seen)
+
+    def sag(self, rgb: npt.NDArray[np.uint8], grips) -> float:
+        """How far (m) the held top edge sags below the grippers (``top_edge_sag``)."""
+        return top_edge_sag(self.mask(rgb), [np.asarray(g) for g in grips],
+                            self.cams.config.side_extent)  # fmt: skip
+
+
+class TopView(_PlaneView):
+    def __init__(
+        self, spec: CameraSpec, cams: Cameras | None = None, threshold: float = 40.0,
+        name: str = "top",
+    ) -> None:  # fmt: skip
+        super().__init__(spec, cams, threshold, name)
+        r, half = self.cams.config.resolution, 0.5 * self.cams.config.workspace
+        s = self.cams.top_pixel_size
+        centres = (np.arange(r) + 0.5) * s
+        top_pts = _grid(centres - half, half - centres)
+        self._top = self._maps(top_pts)
+        # Each top pixel's table point in the camera frame: its ray and its depth along the
+        # optical axis (a depth reading d along that ray is the point P_cam * d / P_cam_z).
+        cam_pts = top_pts.reshape(-1, 3) @ self.cam_from_cell[:3, :3].T + self.cam_from_cell[:3, 3]
+        self._top_cam = cam_pts.reshape(r, r, 3)
+        self._cell_from_cam = np.asarray(spec.extrinsics, np.float64)
+        t: CoverageConfig = self.cams.table_config
+        n = int(round(t.extent / t.cell))
+        c = (np.arange(n) + 0.5) * t.cell
+        self._table = self._maps(_grid(c - 0.5 * t.extent, 0.5 * t.extent - c))
+        self._bg: tuple[np.ndarray, np.ndarray] | None = None
+
+    def set_background(self, rgb: npt.NDArray[np.uint8]) -> None:
+        """The empty table (no cloth), as this camera sees it."""
+        top, _ = self._sample(rgb, self._top)
+        table, _ = self._sample(rgb, self._table)
+        self._bg = (top.astype(np.int16), table.astype(np.int16))
 
     def heights(self, depth: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
         """Height above the table, m, of what the camera's ``depth`` frame (m along its

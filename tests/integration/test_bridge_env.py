@@ -338,3 +338,49 @@ def test_an_interrupted_bridge_episode_reaches_the_learner_incomplete(sim, tmp_p
     assert second["end"].complete and second["end"].ended == ""
     notes = dict(second["end"].notes)
     assert notes["recovered"].startswith("blow: arm left: protective stop")
+
+
+def test_the_front_camera_stretches_the_held_cloth_until_its_edge_is_straight(tmp_path) -> None:
+    """A cell with a front camera (a recorded sequence: no cloth, then the held cloth's top
+    edge sagging 8, 5 and 3 cm, then straight): after lifting onto the grippers' line the
+    grasp widens 1 cm a side three times, and holds the cloth that much wider."""
+    import cv2
+
+    from services.robot_bridge.vision import FrontView
+    from shared.envs.unfold import MAX_WIDTH
+    from tests.support.camera_frames import FRONT_K, front_extrinsics, held_cloth, render_front
+
+    rng = np.random.default_rng(1)
+    folder = tmp_path / "cell"
+    folder.mkdir()
+    fronts = [render_front([], rng)]
+    fronts += [render_front([held_cloth(0.35, 0.30, s)], rng) for s in (0.08, 0.05, 0.03, 0.0)]
+    for i, f in enumerate(fronts):
+        cv2.imwrite(str(folder / f"front_{i:03d}.png"), np.ascontiguousarray(f[..., ::-1]))
+    ext = [[float(x) for x in row] for row in front_extrinsics()]
+    extra = (f'[cameras.front]\nkind = "opencv"\ndevice = "{folder / "front_%03d.png"}"\n'
+             f"intrinsics = {list(FRONT_K)}\nextrinsics = {ext}\n")  # fmt: skip
+    tops = [render([], rng)] + [render([CLOTH], rng) for _ in range(2)]
+    with SimulatedCell(folder, tops, K, extrinsics(), first_host=81, extra=extra) as s:
+        cell = load_cell_file(s.cell_path)
+        dev = connect_cell(cell)
+        env = RobotCell(cell, dev.supervisor, dev.cameras["top"], TopView(cell.cameras["top"]),
+                        "towel", operator=lambda seed: {"who": "tester"},
+                        front=(dev.cameras["front"], FrontView(cell.cameras["front"])))  # fmt: skip
+        try:
+            env.capture_background()
+            env.reset(1_000_010)
+            centre = env.cams.world_to_top_pixel([0.05, -0.1])
+            out = env.step(Grasp((float(centre[0]), float(centre[1])), 0.0))
+            assert out.ok, out.refused
+            left, right = out.executed["points"]
+            grasped = min(float(np.linalg.norm(right[:2] - left[:2])), MAX_WIDTH)
+            assert env.stretches == 3
+            assert out.executed["width"] == pytest.approx(grasped + 0.06, abs=1e-9)
+            half = 0.5 * out.executed["width"]
+            for arm, x in (("left", -half), ("right", half)):
+                assert np.allclose(tcp(s, arm), (x, GRIPPER_LINE_Y, HOLD_HEIGHT), atol=0.003)
+            assert env.step(Place()).ok
+        finally:
+            env.close()
+            dev.close()

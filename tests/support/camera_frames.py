@@ -73,3 +73,45 @@ def render_depth(polygons: list[np.ndarray] = (), height: float = 0.0) -> np.nda
             up |= Polygon(poly).contains_points(xy.reshape(-1, 2)).reshape(t.shape)
         t = np.where(up, th, t)
     return t.astype(np.float32)
+
+
+FRONT_K = (700.0, 700.0, 640.0, 360.0)
+FRONT_SIZE = (1280, 720)
+
+
+def front_extrinsics() -> np.ndarray:
+    """The front camera to the cell: 1.1 m in front of the grippers' line (at y = -1.5), 0.35 m
+    up, looking along +y (its x along the cell's x, its y down)."""
+    t = np.eye(4)
+    t[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    t[:3, 3] = (0.0, -1.5, 0.35)
+    return t
+
+
+def held_cloth(half: float, top: float, sag: float) -> np.ndarray:
+    """A cloth hanging from grippers at x = -+half, height ``top``, its top edge a V sagging
+    ``sag`` in the middle, down to the table: (x, z) corners in the grippers' plane."""
+    return np.array([[-half, top], [0.0, top - sag], [half, top], [half, 0.0], [-half, 0.0]])
+
+
+def render_front(polygons: list[np.ndarray], rng: np.random.Generator,
+                 plane_y: float = -0.40) -> np.ndarray:  # fmt: skip
+    """The front camera's frame: a textured backdrop, and cloths (x, z polygons) in the plane
+    y = plane_y."""
+    fx, fy, cx, cy = FRONT_K
+    w, h = FRONT_SIZE
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    t_cam = front_extrinsics()
+    d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], axis=-1) @ t_cam[:3, :3].T
+    o = t_cam[:3, 3]
+    img = np.empty((h, w, 3), np.float64)
+    shade = 90 + 12 * np.sin(d[..., 0] * 40) + 8 * np.cos(d[..., 2] * 30)  # a backdrop
+    img[:] = shade[..., None] * np.array([0.8, 0.9, 1.0])
+    t = (plane_y - o[1]) / d[..., 1]
+    xz = np.stack([o[0] + t * d[..., 0], o[2] + t * d[..., 2]], axis=-1)
+    inside = np.zeros((h, w), bool)
+    for poly in polygons:
+        inside |= Polygon(poly).contains_points(xz.reshape(-1, 2)).reshape(h, w)
+    img[inside] = np.array(CLOTH_RGB)
+    img += rng.normal(0, 2.0, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)

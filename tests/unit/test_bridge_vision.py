@@ -85,3 +85,32 @@ def test_an_uncalibrated_camera_and_a_missing_background_are_refused() -> None:
                       intrinsics=K)  # fmt: skip
     with pytest.raises(RuntimeError, match="set_background"):
         TopView(spec).observe(np.zeros((800, 1280, 3), np.uint8), 1.0)
+
+
+def test_the_front_view_measures_the_held_edges_sag_as_the_simulator_does() -> None:
+    """A cloth held at x = -+0.35 m, 0.3 m up, its top edge a V: the front camera's frame
+    resampled onto the simulator's front grid gives the sag (top_edge_sag) within 1 cm; a
+    straight edge reads below STRAIGHT; no background is refused."""
+    from services.robot_bridge.vision import FrontView
+    from shared.envs.sensing import STRAIGHT
+    from tests.support.camera_frames import (
+        FRONT_K,
+        front_extrinsics,
+        held_cloth,
+        render_front,
+    )
+
+    spec = CameraSpec(kind="opencv", device="1", intrinsics=FRONT_K,
+                      extrinsics=tuple(map(tuple, front_extrinsics())))  # fmt: skip
+    front = FrontView(spec)
+    with pytest.raises(RuntimeError, match="set_background"):
+        front.sag(render_front([], np.random.default_rng(0)), [(-0.35, -0.4, 0.3)] * 2)
+    front.set_background(render_front([], np.random.default_rng(5)))
+    grips = [np.array([-0.35, -0.40, 0.30]), np.array([0.35, -0.40, 0.30])]
+    for sag in (0.0, 0.04, 0.08):
+        frame = render_front([held_cloth(0.35, 0.30, sag)], np.random.default_rng(6))
+        got = front.sag(frame, grips)
+        if sag == 0.0:
+            assert got < STRAIGHT
+        else:
+            assert got == pytest.approx(sag, abs=0.01)
