@@ -70,8 +70,8 @@ class Row:
 
 
 ROWS = (
-    Row("Pick&Place", "pick-place"),
-    Row("FlingBot", "flingbot"),
+    Row("Pick&Place", "pick-place", checkpoint="weights/pick-place-normal-rect", stop=True),
+    Row("FlingBot", "flingbot", checkpoint="weights/flingbot-normal-rect", stop=True),
     Row("FlingBot+", "flingbot-plus", grasp_checkpoint="weights/grasp-flingbot-plus-normal-rect",
         stop=True),
     Row("DextAIRity-fixed", "dextairity-fixed", grasp_checkpoint="weights/grasp-normal-rect",
@@ -83,7 +83,7 @@ ROWS = (
 )  # fmt: skip
 """Table I's rows, in the paper's order, and an ablation: DextAIRity's own grasp network with
 the fixed blow (what the learned blow adds, the grasp held the same). Pick&Place and FlingBot
-act with their heuristic policies until trained networks of theirs are shipped."""
+act with their own networks, trained from scratch on normal-rect (weights/README.md)."""
 PAIRS = (("dextairity", "dextairity-fixed-same-grasp"), ("dextairity", "dextairity-fixed"))
 """Rows compared episode by episode (the same seeds) in the table's paired section."""
 COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")

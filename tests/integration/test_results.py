@@ -47,7 +47,10 @@ def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
     assert fixed["config"]["policy"] == "learned grasp" and fixed["config"]["stop"] is True
     assert len(fixed["nets_sha256"]["grasp_checkpoint"]["grasp"]) == 64
     table = (out / "table1.md").read_text()
-    assert "| FlingBot | heuristic |" in table and "| DextAIRity-fixed | learned grasp |" in table
+    assert "| FlingBot | learned |" in table and "| DextAIRity-fixed | learned grasp |" in table
+    fling = next(c for c in cells if c["config"]["method"] == "flingbot")
+    assert fling["config"]["checkpoint"] == "weights/flingbot-normal-rect"
+    assert len(fling["nets_sha256"]["checkpoint"]["fling"]) == 64
     assert (out / "table1.png").stat().st_size > 10_000
 
     # The same command again keeps every cell (same config, same networks) and runs nothing.
