@@ -93,8 +93,12 @@ def test_a_learner_on_a_full_disk_acknowledges_nothing_it_did_not_store(tmp_path
                 p.kill()
     text = llog.read_text()
     assert "stored actor-0 episode 0 on a retry" in text
-    files = stored_files(disk / "fd")
-    assert sorted(p.name for p in files) == ["000000.mcap", "000001.mcap", "000002.mcap"]
+    # Every episode the actor sent while the disk was full is stored on a retry (three or more:
+    # how many the actor made meanwhile), each once.
+    names = sorted(p.name for p in stored_files(disk / "fd"))
+    assert len(names) >= 3 and names == [f"{k:06d}.mcap" for k in range(len(names))]
+    for k in range(len(names)):
+        assert text.count(f"stored actor-0 episode {k} (") == 1
     assert progress(llog)["unstored"] == 0 and progress(llog)["store_error"] == ""
     assert not {0, 1, 2} & {e for e, _ in box.unacked()}  # all three acknowledged
 
