@@ -39,10 +39,9 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.reader import make_reader
-from mcap.well_known import MessageEncoding
 from mcap.writer import Writer as McapWriter
-from mcap_protobuf.schema import register_schema
 
+from shared.recording.episodes import write_proto
 from shared.validation import check_id
 
 CHUNK_BYTES = 256 << 10
@@ -93,17 +92,9 @@ class CameraLog:
         })  # fmt: skip
 
     def _write(self, topic: str, msg: Any, t_ns: int) -> None:
-        if topic not in self._channels:
-            name = type(msg).DESCRIPTOR.full_name
-            if name not in self._schemas:
-                self._schemas[name] = register_schema(self._w, type(msg))
-            self._channels[topic] = self._w.register_channel(
-                topic, MessageEncoding.Protobuf, self._schemas[name]
-            )
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
-        self._w.add_message(self._channels[topic], int(t_ns), msg.SerializeToString(), int(t_ns),
-                            seq)  # fmt: skip
+        write_proto(self._w, self._schemas, self._channels, topic, msg, int(t_ns), seq)
 
     def _calibration(self, name: str, width: int, height: int, t_ns: int) -> None:
         m = self.cameras[name]

@@ -56,6 +56,18 @@ def episode_path(root: str | os.PathLike[str], source: str, episode: int) -> Pat
     return Path(root) / source / f"{int(episode):06d}.mcap"
 
 
+def write_proto(w: McapWriter, schemas: dict[str, int], channels: dict[str, int], topic: str,
+                msg: Any, t: int, seq: int) -> None:  # fmt: skip
+    """One protobuf message on ``topic`` of MCAP writer ``w``, its schema and channel
+    registered on first use (``schemas`` and ``channels``: the writer's ids so far)."""
+    if topic not in channels:
+        name = type(msg).DESCRIPTOR.full_name
+        if name not in schemas:
+            schemas[name] = register_schema(w, type(msg))
+        channels[topic] = w.register_channel(topic, MessageEncoding.Protobuf, schemas[name])
+    w.add_message(channels[topic], t, msg.SerializeToString(), t, seq)
+
+
 class EpisodeWriter:
     def __init__(
         self,
@@ -76,14 +88,7 @@ class EpisodeWriter:
         self._w.add_metadata("run_config", cfg)
 
     def _write(self, topic: str, msg: Any, t: int, seq: int) -> None:
-        if topic not in self._channels:
-            name = type(msg).DESCRIPTOR.full_name
-            if name not in self._schemas:
-                self._schemas[name] = register_schema(self._w, type(msg))
-            self._channels[topic] = self._w.register_channel(
-                topic, MessageEncoding.Protobuf, self._schemas[name]
-            )
-        self._w.add_message(self._channels[topic], t, msg.SerializeToString(), t, seq)
+        write_proto(self._w, self._schemas, self._channels, topic, msg, t, seq)
 
     def transition(self, payload: bytes) -> None:
         """Record one transition, as its (validated) payload arrived."""
