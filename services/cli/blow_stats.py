@@ -37,6 +37,13 @@ def main(cfg: BlowStatsConfig, args) -> int:
         "columns": [*ID_COLUMNS, *STEP_COLUMNS],
         "rows": [[*i, *r] for i, r in zip(ids, np.round(steps, 4).tolist(), strict=True)],
     }
+    episodes: dict[tuple[str, str], dict] = {}  # every episode's blow steps, in file order
+    for (src, ep, seed, step), r in zip(ids, steps.tolist(), strict=True):
+        e = episodes.setdefault((src, ep), {"source": src, "episode": ep, "seed": seed,
+                                            "blow_steps": []})  # fmt: skip
+        e["blow_steps"].append({"step": step, "blow": int(r[0]) + 1,
+                                "gain": round(r[4] - r[3], 4), "greedy": bool(r[5])})  # fmt: skip
+    st["per_episode"] = list(episodes.values())
     out = Path(cfg.out) if cfg.out else folder / "blow_stats.json"
     out.write_text(json.dumps(st, separators=(",", ":")))
     print(f"wrote {out}")

@@ -384,3 +384,6 @@ def test_blow_stats_file_names_the_episode_and_step_of_every_row(tmp_path: Path)
         assert g[5:] == pytest.approx(w_[5:], abs=1e-4)
     greedy = [r[cols.index("greedy")] for r in rows]
     assert greedy == [1.0, 0.0, 1.0] * 2
+    eps = st["per_episode"]
+    assert [(e["source"], e["seed"], len(e["blow_steps"])) for e in eps] == [
+        ("actor-0", 17, 3), ("actor-1", 100_021, 3)]  # fmt: skip
