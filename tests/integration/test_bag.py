@@ -1,0 +1,166 @@
+"""The bag and the air inside it (shared/sim/bag.py): scenes that would look wrong if the
+model were wrong. Poses are in the bag cell's frame (the module's docstring): the mouth's
+centre at y = 0, z = 0.6 m for the reference grip, the blower on the -y side."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.sim.bag import (
+    BAGS,
+    BagAirConfig,
+    BagScene,
+    BlowAction,
+    bag_asset,
+    open_area,
+    open_threshold,
+    reference_pose,
+)
+
+pytestmark = pytest.mark.slow
+TRAIN = BAGS["bag-train"]
+INTO = BlowAction(p_y=-0.35, p_z=0.85, r_x=math.radians(-40.0))
+"""Aimed down into the mouth from 0.35 m behind and 0.25 m above it."""
+
+
+def scene(**kw) -> BagScene:
+    return BagScene(TRAIN, seed=0, pose=reference_pose(TRAIN), **kw)
+
+
+@pytest.fixture(scope="module")
+def into_the_mouth() -> dict:
+    """The bag under INTO for 2 s, measured for 2 s, then 2 s with the blower off."""
+    sc = scene()
+    closed_volume = sc.air_model.volume
+    sc.set_blower(INTO)
+    first_open = None
+    for f in range(200):
+        sc.step(1)
+        if first_open is None and f % 5 == 4 and sc.side_area() >= open_threshold(TRAIN):
+            first_open = sc.time
+    pressure, inflow = sc.air_model.dp, sc.air_model.inflow_count
+    blown = sc.measure(2.0)
+    open_volume = sc.air_model.volume
+    sc.set_blower(None)
+    sc.run(2.0)
+    return {
+        "closed_volume": closed_volume,
+        "first_open": first_open,
+        "pressure": pressure,
+        "inflow": inflow,
+        "blown": blown,
+        "open_volume": open_volume,
+        "after": sc.side_area(),
+        "after_volume": sc.air_model.volume,
+    }
+
+
+def test_a_jet_into_the_mouth_opens_the_bag_within_seconds(into_the_mouth) -> None:
+    r = into_the_mouth
+    thr = open_threshold(TRAIN)
+    assert r["first_open"] is not None and r["first_open"] <= 1.5
+    assert r["blown"] >= thr, (r["blown"], thr)
+    # Open, not swung: the inside holds many times the closed bag's air, under pressure fed
+    # by the jet's air crossing the mouth.
+    assert r["open_volume"] > 5.0 * r["closed_volume"]
+    assert r["pressure"] > 1.0 and r["inflow"] > 0
+
+
+def test_the_bag_sags_closed_after_the_blower_stops(into_the_mouth) -> None:
+    r = into_the_mouth
+    closed, _ = open_area(TRAIN)
+    assert r["after"] < open_threshold(TRAIN)
+    assert r["after"] < 1.6 * closed
+    assert r["after_volume"] < 0.35 * r["open_volume"]
+
+
+def test_without_the_pressure_term_the_same_jet_does_not_open_it() -> None:
+    """The jet's particles alone push where they hit; only the inside's pressure inflates."""
+    sc = scene(air=BagAirConfig(pressure=False))
+    sc.set_blower(INTO)
+    sc.run(2.0)
+    assert sc.measure(1.0) < open_threshold(TRAIN)
+    assert sc.air_model.volume < 0.5 * 14e-3
+
+
+def test_a_jet_at_an_outer_panel_flattens_it() -> None:
+    sc = scene()
+    closed = sc.air_model.volume
+    sc.set_blower(BlowAction(p_y=-0.30, p_z=0.35, r_x=0.0))
+    volumes = []
+    for _ in range(40):
+        sc.step(10)
+        volumes.append(sc.air_model.volume)
+    assert max(volumes[10:]) < 1.6 * closed  # pressed shut (it swings away, it does not fill)
+    assert sc.air_model.inflow_count == 0
+    assert sc.measure(1.0) < open_threshold(TRAIN)
+
+
+def test_success_is_a_band_of_poses_and_a_grazing_jet_does_little() -> None:
+    """From one place, pitched in steps: the pitch that aims into the mouth opens it best, the
+    flatter ones pass over the mouth (the horizontal one leaves the bag as it was)."""
+    thr = open_threshold(TRAIN)
+    closed, _ = open_area(TRAIN)
+    areas = {}
+    for deg in (-60, -40, -20, 0):
+        sc = scene()
+        sc.set_blower(BlowAction(p_y=-0.35, p_z=0.85, r_x=math.radians(deg)))
+        sc.run(1.5)
+        areas[deg] = sc.measure(1.0)
+    assert areas[-40] >= thr, areas  # into the mouth
+    assert areas[-20] < thr and areas[0] < thr, areas  # over it
+    assert areas[-40] > max(areas[-60], areas[-20], areas[0]), areas
+    assert abs(areas[0] - closed) < 0.1 * closed, areas
+
+
+def test_the_bags_volume_is_a_property_of_its_shape() -> None:
+    """The inside's volume (the pressure's control volume) moves with the bag: unchanged by a
+    rigid motion, small when closed, large when held inflated."""
+    sc = scene()
+    am = sc.air_model
+    x = sc.sim.positions(0).copy()
+    v = am._volume(x)
+    c, s = math.cos(0.7), math.sin(0.7)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    assert am._volume(x @ rot.T + np.array([0.3, -0.2, 0.1])) == pytest.approx(v, rel=1e-9)
+    assert v < 3e-3
+    am.forced_dp = 10.0
+    sc.run(1.0)
+    assert am.volume > 4 * v
+    # W x H x (a fifth of W) as a scale: an inflated 0.37 x 0.41 m bag holds ~10-20 litres.
+    assert 6e-3 < am.volume < 25e-3
+
+
+def test_a_bag_is_two_panels_sewn_on_three_sides_open_at_the_mouth() -> None:
+    asset, topo = bag_asset(TRAIN)
+    mesh = asset.mesh
+    assert asset.mass == pytest.approx(TRAIN.mass, rel=1e-9)
+    # The rim: the front's top row and the back's, sharing only the two corners.
+    top = mesh.pattern[:, 1].max()
+    on_top = np.nonzero(np.isclose(mesh.pattern[:, 1], top))[0]
+    assert sorted(topo.rim.tolist()) == sorted(on_top.tolist())
+    assert len(set(topo.rim.tolist())) == len(topo.rim)
+    assert set(topo.corners.tolist()) <= set(topo.rim.tolist())
+    # Sewn: one particle for both panels on the sides and the bottom, two (front and back)
+    # everywhere else, the mouth's row included.
+    s = mesh.spacing
+    cells = {}
+    for a, b in mesh.pattern:
+        key = (round(a / s * 2), round(b / s * 2))
+        cells[key] = cells.get(key, 0) + 1
+    xs = sorted({k[0] for k in cells})
+    ys = sorted({k[1] for k in cells})
+    for (i, j), n in cells.items():
+        seam = i in (xs[0], xs[-1]) or j == ys[0]
+        assert n == (1 if seam else 2), ((i, j), n)
+    assert len(topo.band_front) == len(topo.band_back) > 0
+
+
+def test_a_bad_blow_is_refused_naming_the_field() -> None:
+    with pytest.raises(ValueError, match=r"BlowAction.r_x = 1.0"):
+        BlowAction(p_y=-0.35, p_z=0.8, r_x=1.0)
+    with pytest.raises(ValueError, match=r"BlowAction.p_y = nan"):
+        BlowAction(p_y=float("nan"), p_z=0.8, r_x=-0.3)
