@@ -91,6 +91,11 @@ class Limits:
     """Tool speed cap of ordinary moves, m/s (the driver allows 3.0)."""
     max_tcp_acc: float = 1.2
     """Tool acceleration cap, m/s^2."""
+    move_tcp_speed: float = 0.25
+    """The tool speed the bridge's ordinary moves are made at, m/s (at most max_tcp_speed;
+    half the simulator's for a first real cell: raise it once the cell is trusted)."""
+    move_tcp_acc: float = 1.0
+    """Their acceleration, m/s^2 (at most max_tcp_acc)."""
     fling_tcp_speed: float = 1.6
     """Tool speed cap of the fling profile, m/s."""
     fling_tcp_acc: float = 8.0
@@ -312,9 +317,14 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
         raise _fail(f"{path}: arms", f"hosts {hosts}: expected one controller per arm")
     limits = _section(Limits, f"{path}: limits", raw.get("limits", {}))
     for name in ("min_clearance", "reach_max", "max_tcp_speed", "max_tcp_acc", "fling_tcp_speed",
-                 "fling_tcp_acc", "max_joint_speed", "max_state_age", "path_step"):  # fmt: skip
+                 "fling_tcp_acc", "max_joint_speed", "max_state_age", "path_step",
+                 "move_tcp_speed", "move_tcp_acc"):  # fmt: skip
         if getattr(limits, name) <= 0:
             raise _fail(f"{path}: limits.{name}", f"{getattr(limits, name)}: expected > 0")
+    for name, cap in (("move_tcp_speed", "max_tcp_speed"), ("move_tcp_acc", "max_tcp_acc")):
+        if getattr(limits, name) > getattr(limits, cap):
+            raise _fail(f"{path}: limits.{name}", f"{getattr(limits, name)}: expected at most "
+                        f"limits.{cap} = {getattr(limits, cap)}")  # fmt: skip
     if not 0 <= limits.watchdog_hz <= 25.0:
         raise _fail(f"{path}: limits.watchdog_hz", f"{limits.watchdog_hz}: expected 0 (off) to "
                     "25 Hz (the heartbeat thread kicks at four times the rate)")  # fmt: skip

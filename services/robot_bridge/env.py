@@ -105,9 +105,6 @@ def close_z(point) -> float:
 
 APPROACH_Z = 0.10
 """Height above a grasp point to come down from, m."""
-SPEED = 0.25
-"""Tool speed of the bridge's moves, m/s (half the simulator's: a first real cell)."""
-ACC = 1.0
 BLOW_S = 1.5
 """One blow step, s (the paper)."""
 SETTLE_S = 1.0
@@ -150,6 +147,8 @@ class RobotCell(Environment):
                 f"{sorted(cell.cloths)} ([cloths] NAME = [width, length], m)"
             )
         self.cell, self.sup, self.top, self.view = cell, supervisor, top, view
+        self._motion = (cell.limits.move_tcp_speed, cell.limits.move_tcp_acc)
+        """Speed and acceleration of every ordinary move (the cell file's limits)."""
         self.cloth, self.operator, self._sleep = cloth, operator, sleep
         self.attend: Attend = attend or (lambda message: None)
         self.fault = ""
@@ -361,10 +360,11 @@ class RobotCell(Environment):
                     return why
                 left, right = points
                 for name, p in (("left", left), ("right", right)):
-                    self.sup.check_move(name, [(*p[:2], APPROACH_Z), (*p[:2], close_z(p))], SPEED,
-                                        ACC)  # fmt: skip
+                    self.sup.check_move(
+                        name, [(*p[:2], APPROACH_Z), (*p[:2], close_z(p))], *self._motion
+                    )
             elif isinstance(action, Blow):
-                self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], SPEED, ACC)
+                self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], *self._motion)
         except OutOfLimits as e:
             return str(e)
         return ""
@@ -385,10 +385,10 @@ class RobotCell(Environment):
                 up = self.sup.tcp(n).copy()
                 up[2] = max(up[2], home[2])
                 rot = nozzle_rotation(0.0) if n == "blower" else None
-                self.sup.move_linear(n, [up, home], SPEED, ACC, orientation=rot)
+                self.sup.move_linear(n, [up, home], *self._motion, orientation=rot)
 
     def _both(self, left, right) -> None:
-        self.sup.move_together({"left": left, "right": right}, SPEED, ACC)
+        self.sup.move_together({"left": left, "right": right}, *self._motion)
 
     def _grasp(self, action: Grasp, obs: Observation) -> dict[str, Any]:
         (left, right), _ = self._grasp_points(action, obs)
@@ -428,8 +428,8 @@ class RobotCell(Environment):
         rot = nozzle_rotation(action.rz)
         if not self._blowing:  # from home: above the pose first, then down onto it
             above = pose[0] + (0.0, 0.0, 0.1)
-            self.sup.move_linear("blower", [above], SPEED, ACC, orientation=rot)
-        self.sup.move_linear("blower", [pose[0]], SPEED, ACC, orientation=rot)
+            self.sup.move_linear("blower", [above], *self._motion, orientation=rot)
+        self.sup.move_linear("blower", [pose[0]], *self._motion, orientation=rot)
         if not self._blowing:
             self.sup.set_pump(True)
             self._blowing = True

@@ -147,12 +147,16 @@ def test_an_action_the_cell_cannot_do_is_refused_before_anything_moves(sim) -> N
         dev.close()
 
 
-def test_bridge_run_streams_a_real_cell_episode_to_the_learner_as_a_bridge(sim, tmp_path):
-    """`dextairity bridge run` on the simulated cell into a learner over Zenoh on loopback:
-    the learner stores the episode under the bridge's id with its role, the operator's reset
-    in the episode's notes; the arms moved (not a dry run) and came home."""
+def test_bridge_run_streams_real_cell_episodes_to_the_learner_through_a_stop(sim, tmp_path):
+    """`dextairity bridge run` on the simulated cell into a learner over Zenoh on loopback,
+    two episodes; the left arm (holding the cloth) is protectively stopped from outside while
+    the pump blows in the first. The learner stores both under the bridge's id with its
+    role: episode 0 incomplete, with why (recorded, not trained on), episode 1 complete,
+    starting with the recovery (its notes say from what) and the operator's reset; the arms
+    moved (not a dry run) and came home; every camera frame of episode 1 is in its log."""
     import subprocess
     import sys
+    import threading
     import time
 
     from shared.recording.episodes import read_episode
@@ -165,38 +169,63 @@ def test_bridge_run_streams_a_real_cell_episode_to_the_learner_as_a_bridge(sim, 
     learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
                                 "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
                                stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    done = threading.Event()
+    stopped: list[float] = []
+
+    def stop_the_left_arm_mid_blow() -> None:
+        """A protective stop of the left arm at the first moment the pump is on."""
+        blower, left = sim.controllers["blower"], sim.controllers["left"]
+        while not done.is_set():
+            if blower.fault("state")["digital_output_bits"] >> 5 & 1:
+                left.fault("pstop")
+                stopped.append(time.time())
+                return
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=stop_the_left_arm_mid_blow, daemon=True)
     try:
         deadline = time.time() + 120
         while "listening" not in log.read_text() and time.time() < deadline:
             time.sleep(0.2)
+        watcher.start()
         res = subprocess.run([sys.executable, "-m", "services.cli", "bridge", "run", *common,
                               "--connect", ep, "--cell", str(sim.cell_path), "--cloth", "towel",
-                              "--no-wait", "--operator", "ada", "--episodes", "1",
+                              "--no-wait", "--operator", "ada", "--episodes", "2",
                               "--max-steps", "1", *nets], capture_output=True, text=True,
                              timeout=400)  # fmt: skip
         assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
         assert learner.wait(300) == 0, log.read_text()[-3000:]
     finally:
+        done.set()
         if learner.poll() is None:
             learner.kill()
+    assert len(stopped) == 1
+    told = [ln for ln in res.stdout.splitlines() if "protective stop" in ln]
+    assert told and "arm left: protective stop" in told[0], res.stdout[-3000:]  # told
     text = log.read_text()
     assert "learner: bridge bridge-0 joined" in text
-    (path,) = sorted((tmp_path / "rb").glob("episodes/*/*.mcap"))
-    assert path.parent.name == "bridge-0"
-    got = read_episode(path)
+    assert "bridge-0 episode 0 is incomplete: recorded, not trained on" in text
+    paths = sorted((tmp_path / "rb").glob("episodes/*/*.mcap"))
+    assert [p.parent.name for p in paths] == ["bridge-0", "bridge-0"]
+    first, got = (read_episode(p) for p in paths)
+    assert not first["end"].complete
+    assert first["end"].ended.startswith("interrupted: blow: arm left: protective stop")
     end = got["end"]
+    assert end.complete and end.ended == ""
+    assert dict(end.notes)["recovered"].startswith("blow: arm left: protective stop")
     assert end.task == "towel" and dict(end.notes)["who"] == "ada"
     assert dict(end.notes)["dry_run"] == "false" and dict(end.notes)["when"].endswith("Z")
     assert end.coverage[0] == pytest.approx(1.0, abs=0.02) and len(got["transitions"]) >= 1
     stats = json.loads(res.stdout.strip().splitlines()[-1])
-    assert stats["episodes"] == 1 and stats["sent"] > 10 and stats["events"] == []
+    assert stats["episodes"] == 2 and stats["interrupted"] == 1 and stats["sent"] > 10
     cell = load_cell_file(sim.cell_path)
     for arm in ("left", "right", "blower"):
         assert np.allclose(tcp(sim, arm), cell.arms[arm].home, atol=0.003)
+    assert sim.controllers["left"].fault("state")["safety_mode"] == 1  # recovered
     # Every camera frame the bridge read, in the episode's camera log beside its outbox.
     from shared.recording.cameras import read_camera_log
 
-    (cams,) = stats["camera_logs"]
+    cams = stats["camera_logs"][-1]
     folder = tmp_path / "rb" / "actors" / "bridge-0" / "cameras"
     assert cams == str(folder / f"{end.seed:010d}.mcap")
     log = read_camera_log(cams)
@@ -283,61 +312,6 @@ def test_a_protective_stop_mid_blow_interrupts_the_episode_and_reset_recovers(si
     finally:
         env.close()
         dev.close()
-
-
-def test_an_interrupted_bridge_episode_reaches_the_learner_incomplete(sim, tmp_path) -> None:
-    """The shared source loop on the real cell, into a learner over Zenoh: a protective stop
-    in episode 0's first blow makes it incomplete (recorded with why, not trained on); episode
-    1 starts with the recovery (its notes say from what) and is stored complete."""
-    import subprocess
-    import sys
-    import time
-
-    from shared.acting.source import SourceConfig, run_source
-    from shared.recording.episodes import read_episode
-    from shared.transport.session import free_port
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    common = ["--run", "ri", "--runs-root", str(tmp_path)]
-    log = tmp_path / "learner.log"
-    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
-                                "--listen", ep, "--episodes", "1", "--min-replay", "1",
-                                "--width", "8", "--blocks", "0"],
-                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
-    blows = {"n": 0}
-
-    def sleep(s: float) -> None:
-        if blows["n"] == 0 and env.fault == "" and env._blowing:
-            blows["n"] = 1
-            sim.controllers["left"].fault("pstop")
-        time.sleep(s)
-
-    told: list[str] = []
-    dev, env = cell_env(sim, dry_run=False, who=[], sleep=sleep, attend=told.append)
-    try:
-        deadline = time.time() + 120
-        while "listening" not in log.read_text() and time.time() < deadline:
-            time.sleep(0.2)
-        env.capture_background()
-        cfg = SourceConfig(run="ri", runs_root=str(tmp_path), connect=(ep,), source_id="bridge-0",
-                           slot=9_999, episodes=2, max_steps=1, width=8, blocks=0)  # fmt: skip
-        stats = run_source(cfg, env, role="bridge", log=lambda s: None)
-        assert learner.wait(300) == 0, log.read_text()[-3000:]
-    finally:
-        if learner.poll() is None:
-            learner.kill()
-        env.close()
-        dev.close()
-    gap = dev.supervisor.heartbeat_gap
-    assert stats["episodes"] == 2 and stats["interrupted"] == 1 and len(told) == 1, (told, gap)
-    text = log.read_text()
-    assert "bridge-0 episode 0 is incomplete: recorded, not trained on" in text
-    first, second = (read_episode(p) for p in sorted((tmp_path / "ri").glob("episodes/*/*.mcap")))
-    assert not first["end"].complete
-    assert first["end"].ended.startswith("interrupted: blow: arm left: protective stop")
-    assert second["end"].complete and second["end"].ended == ""
-    notes = dict(second["end"].notes)
-    assert notes["recovered"].startswith("blow: arm left: protective stop")
 
 
 def test_the_front_camera_stretches_the_held_cloth_until_its_edge_is_straight(tmp_path) -> None:

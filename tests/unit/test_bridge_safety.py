@@ -125,6 +125,9 @@ def test_a_minimal_cell_file_takes_the_papers_cell_and_a_bad_one_names_the_field
         ({"arms": {"left": {"host": "a"}}}, "arms.right: missing"),
         ({**MINIMAL, "limits": {"max_tcp_sped": 0.3}}, "limits.max_tcp_sped: unknown key"),
         ({**MINIMAL, "limits": {"max_tcp_speed": 5.0}}, "above 3.0 m/s"),
+        ({**MINIMAL, "limits": {"move_tcp_speed": 0.6}},
+         "limits.move_tcp_speed: 0.6: expected at most limits.max_tcp_speed = 0.5"),
+        ({**MINIMAL, "limits": {"move_tcp_acc": -1.0}}, "limits.move_tcp_acc: -1.0: expected > 0"),
         (
             {**MINIMAL, "limits": {"max_state_age": "0.1"}},
             "limits.max_state_age: '0.1': expected a finite number",
