@@ -48,6 +48,7 @@ GROUPS: dict[str, tuple[str, str]] = {
         "the real cell: check its devices, calibrate its cameras",
         "services.cli.bridge:COMMANDS",
     ),
+    "bag": ("bag opening on the simulated bags", "services.cli.bag:COMMANDS"),
 }
 """Command groups: name -> (help, ``module:attribute`` of {subcommand: Command})."""
 

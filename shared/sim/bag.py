@@ -66,6 +66,8 @@ MAX_TILT = math.radians(30.0)
 """The grippers tilt the mouth about x by U(0, 30 deg), toward the blower's side (-y)."""
 BLOW_BOX = ((-0.55, -0.25), (0.35, 0.95), (math.radians(-75.0), math.radians(15.0)))
 """The blower's action space: p_y, p_z (m) and r_x (rad) ranges (the paper's Fig. 2c, blue)."""
+INFLOW_FED = 1e-3
+"""m^3/s of jet air entering the mouth below which the bag counts as unfed (BagAir)."""
 BAG_THRUST = 0.8
 """The bag cell's jet thrust in N: an inflator-class pump (~1100 L/min through a 2.5 cm
 nozzle, U0 ~ 37 m/s: ../shared/reference/air-and-bag-notes.md), what a UR5 carries."""
@@ -303,6 +305,8 @@ class BagAir:
         """Pa inside the bag over ambient (filtered)."""
         self.dp_target = 0.0
         self.q_in = 0.0
+        self.q_in_mean = 0.0
+        """The same over ``time_constant`` (what the balance uses)."""
         """m^3/s of the jet's air that crossed into the mouth last frame."""
         self.inflow_count = 0
         self.volume = self._volume(sim.positions(c))
@@ -347,7 +351,8 @@ class BagAir:
         rim, centre, area = self._cap(x)
         self.mouth_area = area
         vol = self._volume(x)
-        self.dvdt += (((vol - self.volume) / dt) - self.dvdt) * min(1.0, dt / cfg.time_constant)
+        dvdt_now = (vol - self.volume) / dt
+        self.dvdt += (dvdt_now - self.dvdt) * min(1.0, dt / cfg.time_constant)
         self.volume = vol
         q_in, count = 0.0, 0
         if self._x0 is not None and (s.blower_on[c] or self._life0.max() > 0):
@@ -360,6 +365,9 @@ class BagAir:
                 )  # fmt: skip
                 q_in = flow / s.air.particles_per_step
         self.q_in, self.inflow_count = q_in, count
+        # The particles cross in bursts: the balance uses the inflow over the time constant.
+        self.q_in_mean += (q_in - self.q_in_mean) * min(1.0, dt / cfg.time_constant)
+        q_in = self.q_in_mean
         if not cfg.pressure and self.forced_dp is None:
             s.set_external_force(c, None)
             return
@@ -372,6 +380,12 @@ class BagAir:
         cap = 0.5 * self.rho * u_c * u_c if s.blower_on[c] else 0.5 * self.rho * (net / a_eff) ** 2
         self.dp_target = float(np.clip(target, -cap, cap))
         self.dp += (self.dp_target - self.dp) * min(1.0, dt / cfg.time_constant)
+        # Without the jet's air coming in, the inside only resists its panels' motion (air
+        # pushed out of or drawn into the mouth): it pushes out only while the volume shrinks
+        # and pulls in only while it grows. A filtered pressure that outlived its flow would
+        # pump the bag up by itself (it did, shaken: 0.12 m^2 of side area from nothing).
+        if q_in < INFLOW_FED and self.dp * (q_in - dvdt_now) < 0.0:
+            self.dp = 0.0
         if self.forced_dp is not None:
             self.dp = self.forced_dp
         f = self._pressure_forces(x, self.dp)
@@ -560,8 +574,9 @@ def side_area(mask: npt.NDArray[np.bool_], cameras: Cameras) -> float:
 
 REFERENCE_PRESSURE = 10.0
 """Pa held inside a bag to measure its open side area (the threshold's calibration)."""
-OPEN_FRACTION = 0.6
-"""A bag counts as open when its side area reaches this fraction of its open area."""
+OPEN_FRACTION = 0.8
+"""A bag counts as open when its side area reaches this fraction of its open area: nearly
+fully open (docs/simulator.md, "Bags": how it was chosen)."""
 
 
 def reference_pose(spec: BagSpec) -> GraspPose:

@@ -164,3 +164,55 @@ def test_a_bad_blow_is_refused_naming_the_field() -> None:
         BlowAction(p_y=-0.35, p_z=0.8, r_x=1.0)
     with pytest.raises(ValueError, match=r"BlowAction.p_y = nan"):
         BlowAction(p_y=float("nan"), p_z=0.8, r_x=-0.3)
+
+
+def test_bag_eval_runs_shake_and_the_fixed_blow_and_writes_table_iii(tmp_path) -> None:
+    """`dextairity bag eval`: the same grips for both methods; shaking never opens the bag
+    (the paper: 0.00) and leaves it below its threshold; a fixed-blow episode blows at most
+    four times and stops at the first blow that opens it; every episode is in the file with
+    the config and the commit."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "bag"
+    res = subprocess.run(
+        [sys.executable, "-m", "services.cli", "bag", "eval", "--bag", "bag-train",
+         "--episodes", "2", "--workers", "2", "--out", str(out), "--quiet"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "validation split" in res.stdout and "dextairity-fixed" in res.stdout
+    data = json.loads((out / "results.json").read_text())
+    assert data["commit"] and data["config"]["bags"] == ["bag-train"]
+    rows = {r["method"]: r for r in data["results"]}
+    assert set(rows) == {"shake", "dextairity-fixed"}
+    for r in rows.values():
+        assert [e["seed"] for e in r["per_episode"]] == [1_000_000, 1_000_001]
+        assert 0.0 <= r["normalized_area"]["mean"] <= 1.0
+    grips = [[e["grip"] for e in r["per_episode"]] for r in rows.values()]
+    assert grips[0] == grips[1]
+    shake = rows["shake"]
+    assert shake["success_rate"]["mean"] == 0.0 and shake["normalized_area"]["mean"] < 0.8
+    for e in rows["dextairity-fixed"]["per_episode"]:
+        assert 1 <= len(e["areas"]) <= 4
+        assert all(a < e["threshold"] for a in e["areas"][:-1])  # it stopped once open
+        assert e["success"] == (e["areas"][-1] >= e["threshold"])
+        assert e["opened_at"] == (len(e["areas"]) if e["success"] else None)
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert (out / "success.png").stat().st_size > 1000
+
+
+def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "services.cli", "bag", "eval", *args,
+                               "--out", str(tmp_path)], capture_output=True, text=True,
+                              timeout=120)  # fmt: skip
+
+    res = run("--seed", "5")
+    assert res.returncode == 2 and "training" in res.stderr, res.stderr
+    res = run("--bag", "bag-green")
+    assert res.returncode == 2 and "bag-green" in res.stderr, res.stderr

@@ -1,0 +1,174 @@
+"""``dextairity bag eval``: the bag-opening methods on the simulated bags, summarised as the
+paper's Table III (success rate / normalised area) and Fig. 8 (success vs blow step).
+
+Usage::
+
+    rows = run_bag_eval(BagEvalConfig(bags=("bag-small",), episodes=20, out="bag_eval"))
+
+Writes ``out/episodes.jsonl`` (one line per episode as it finishes: nothing lost if cut
+short), ``out/results.json`` (the config, the code's commit and machine, and per bag and
+method ``success_rate`` and ``normalized_area`` each with ``mean`` and ``ci95`` (mean +- 1.96
+standard errors), ``success_per_blow`` (the fraction open after 1..4 blows), CPU seconds, and
+``per_episode``) and ``out/success.png`` (success vs blow step per bag). Every method sees the
+same grips (seeds ``seed, seed + 1, ...``: validation seeds; training seeds are refused).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from shared.envs.bag import BAG_METHODS, BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.options import config_dict, opt
+from shared.provenance import provenance
+from shared.seeds import VALIDATION, check_eval_seeds
+from shared.validation import check_range
+
+
+@dataclass(frozen=True)
+class BagEvalConfig:
+    bags: tuple[str, ...] = opt(("bag-train",), flag="--bag", choices=BAG_TASKS)
+    """The bags (the paper's training bag and its three test bags)."""
+    methods: tuple[str, ...] = opt(BAG_METHODS, flag="--method", choices=BAG_METHODS)
+    """The methods, each on the same grips."""
+    episodes: int = opt(20)
+    """Episodes per bag and method."""
+    seed: int = opt(VALIDATION.start)
+    """The first seed (validation seeds: shared.seeds)."""
+    workers: int = opt(2)
+    """Worker processes."""
+    out: str = opt("bag_eval")
+    """Output folder."""
+    allow_test: bool = opt(False, cli=False)
+
+    def __post_init__(self) -> None:
+        if not self.bags or not self.methods:
+            raise ValueError("bags and methods: expected at least one of each")
+        check_range("episodes", self.episodes, lo=1, hi=100_000)
+        check_range("workers", self.workers, lo=1, hi=256)
+        check_eval_seeds(self.seed, self.episodes, self.allow_test)
+
+
+def _init_worker() -> None:
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def _job(bag: str, method: str, seed: int) -> dict[str, object]:
+    return run_bag_episode(BagTask(bag), method, seed).to_dict()
+
+
+def _stat(values: list[float]) -> dict[str, object]:
+    a = np.asarray(values, np.float64)
+    half = 1.96 * float(a.std(ddof=1)) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
+    m = float(a.mean())
+    return {"mean": m, "ci95": [m - half, m + half], "n": len(a)}
+
+
+def summarise_bag(bag: str, method: str, episodes: list[dict[str, object]]) -> dict[str, object]:
+    eps = sorted(episodes, key=lambda e: e["seed"])
+    steps = 1 if method == "shake" else MAX_BLOWS
+    per_blow = [
+        float(np.mean([e["opened_at"] is not None and e["opened_at"] <= k for e in eps]))
+        for k in range(1, steps + 1)
+    ]
+    return {
+        "bag": bag,
+        "method": method,
+        "episodes": len(eps),
+        "success_rate": _stat([float(e["success"]) for e in eps]),
+        "normalized_area": _stat([e["normalized_area"] for e in eps]),
+        "success_per_blow": per_blow,
+        "threshold_m2": eps[0]["threshold"] if eps else None,
+        "cpu_s_per_episode": float(np.mean([e["cpu_s"] for e in eps])),
+        "per_episode": eps,
+    }
+
+
+def format_table3(rows: list[dict[str, object]]) -> str:
+    bags = list(dict.fromkeys(r["bag"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    cell = {(r["bag"], r["method"]): r for r in rows}
+    lines = [f"{'method':<18} " + " ".join(f"{b:>24}" for b in bags)]
+    for m in methods:
+        parts = []
+        for b in bags:
+            r = cell.get((b, m))
+            parts.append(
+                f"{r['success_rate']['mean']:>5.2f} / {r['normalized_area']['mean']:.2f} "
+                f"(n={r['episodes']})".rjust(24)
+                if r
+                else " " * 24
+            )
+        lines.append(f"{m:<18} " + " ".join(parts))
+    lines.append("(success rate / normalised area; 95% intervals in results.json)")
+    return "\n".join(lines)
+
+
+def plot_success(rows: list[dict[str, object]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bags = list(dict.fromkeys(r["bag"] for r in rows))
+    fig, axes = plt.subplots(1, len(bags), figsize=(3.2 * len(bags), 3.0), squeeze=False)
+    for ax, bag in zip(axes[0], bags, strict=True):
+        for r in rows:
+            if r["bag"] != bag:
+                continue
+            ys = r["success_per_blow"]
+            if r["method"] == "shake":
+                ax.axhline(ys[0], ls="--", color="grey", label="shake")
+            else:
+                ax.plot(range(1, len(ys) + 1), ys, marker="o", label=r["method"])
+        ax.set_title(bag)
+        ax.set_xlabel("blow step")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xticks(range(1, MAX_BLOWS + 1))
+    axes[0][0].set_ylabel("success rate")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, object]]:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [
+        (b, m, cfg.seed + k) for b in cfg.bags for m in cfg.methods for k in range(cfg.episodes)
+    ]
+    done: dict[tuple[str, str], list[dict[str, object]]] = {
+        (b, m): [] for b in cfg.bags for m in cfg.methods
+    }
+    bar = tqdm(total=len(jobs), desc="bag eval", unit="episode", disable=not progress)
+    with (
+        (out / "episodes.jsonl").open("w") as log,
+        ProcessPoolExecutor(
+            cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
+        ) as pool,
+    ):
+        futures = [pool.submit(_job, *j) for j in jobs]
+        for fut in as_completed(futures):
+            ep = fut.result()
+            done[(ep["task"], ep["method"])].append(ep)
+            log.write(json.dumps(ep) + "\n")
+            log.flush()
+            bar.set_postfix_str(f"{ep['task']} {ep['method']} {'open' if ep['success'] else '-'}")
+            bar.update(1)
+    bar.close()
+    rows = [summarise_bag(b, m, done[(b, m)]) for b in cfg.bags for m in cfg.methods]
+    (out / "results.json").write_text(
+        json.dumps({"config": config_dict(cfg), "results": rows, **provenance()}, indent=2)
+    )
+    plot_success(rows, out / "success.png")
+    return rows
