@@ -172,3 +172,114 @@ def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, ob
     )
     plot_success(rows, out / "success.png")
     return rows
+
+
+# ------------------------------------------------------------------------------ the sweep
+SWEEP_P_Y = (-0.5, -0.35)
+SWEEP_P_Z = (0.55, 0.7, 0.85)
+SWEEP_R_X_DEG = (-60.0, -40.0, -20.0, 0.0)
+
+
+@dataclass(frozen=True)
+class BagSweepConfig:
+    bag: str = opt("bag-train", choices=BAG_TASKS)
+    """The bag, held at its reference grip (the grasp box's centre, the middle spacing, no
+    tilt)."""
+    pressure: bool = opt(True)
+    """The control-volume pressure on (off: the jet's particles alone)."""
+    p_y: tuple[float, ...] = opt(SWEEP_P_Y)
+    """Nozzle positions along y, m."""
+    p_z: tuple[float, ...] = opt(SWEEP_P_Z)
+    """Nozzle heights, m."""
+    r_x: tuple[float, ...] = opt(SWEEP_R_X_DEG, metavar="DEG")
+    """Nozzle pitches, degrees (negative: down)."""
+    workers: int = opt(2)
+    out: str = opt("bag_sweep")
+    """Output folder: sweep.json and sweep.png."""
+
+    def __post_init__(self) -> None:
+        check_range("workers", self.workers, lo=1, hi=256)
+        from shared.sim.bag import BlowAction
+
+        for py in self.p_y:  # each pose in the action space, or refused naming the field
+            for pz in self.p_z:
+                for rx in self.r_x:
+                    BlowAction(py, pz, math.radians(rx))
+
+
+def _sweep_job(bag: str, pressure: bool, p_y: float, p_z: float, r_x: float) -> dict:
+    from shared.envs.bag import BLOW_ON_S, FPS, MEASURE_S
+    from shared.sim.bag import (
+        BagAirConfig,
+        BagScene,
+        BlowAction,
+        bag_spec,
+        open_threshold,
+        reference_pose,
+    )
+
+    spec = bag_spec(bag)
+    sc = BagScene(spec, seed=0, pose=reference_pose(spec), air=BagAirConfig(pressure=pressure))
+    closed = sc.air_model.volume
+    sc.set_blower(BlowAction(p_y, p_z, r_x))
+    sc.run(BLOW_ON_S)
+    area = sc.measure(MEASURE_S, FPS)
+    thr = open_threshold(spec)
+    return {"p_y": p_y, "p_z": p_z, "r_x": r_x, "area_m2": area, "open": area >= thr,
+            "threshold_m2": thr, "volume_m3": sc.air_model.volume, "closed_volume_m3": closed,
+            "pressure_pa": sc.air_model.dp}  # fmt: skip
+
+
+def run_bag_sweep(cfg: BagSweepConfig, progress: bool = True) -> dict[str, object]:
+    """The fixed blow's grid of poses at the reference grip: the area each opens (the band of
+    poses that opens a bag, and how ``FIXED_BLOW`` was chosen)."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(cfg.bag, cfg.pressure, py, pz, math.radians(rx))
+            for py in cfg.p_y for pz in cfg.p_z for rx in cfg.r_x]  # fmt: skip
+    rows = []
+    bar = tqdm(total=len(jobs), desc="bag sweep", unit="pose", disable=not progress)
+    with ProcessPoolExecutor(
+        cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
+    ) as pool:
+        for fut in as_completed([pool.submit(_sweep_job, *j) for j in jobs]):
+            rows.append(fut.result())
+            bar.update(1)
+    bar.close()
+    rows.sort(key=lambda r: (r["p_y"], r["p_z"], r["r_x"]))
+    best = max(rows, key=lambda r: r["area_m2"])
+    report = {"config": config_dict(cfg), "poses": rows, "best": best,
+              "opened": sum(r["open"] for r in rows), **provenance()}  # fmt: skip
+    (out / "sweep.json").write_text(json.dumps(report, indent=2))
+    _plot_sweep(rows, out / "sweep.png", cfg)
+    return report
+
+
+def _plot_sweep(rows: list[dict], path: Path, cfg: BagSweepConfig) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cfg.p_y), figsize=(3.4 * len(cfg.p_y), 3.0), squeeze=False)
+    axes = list(axes[0])
+    thr = rows[0]["threshold_m2"]
+    for ax, py in zip(axes, cfg.p_y, strict=True):
+        grid = np.array([[next(r["area_m2"] for r in rows if r["p_y"] == py and r["p_z"] == pz
+                               and math.isclose(r["r_x"], math.radians(rx)))
+                          for rx in cfg.r_x] for pz in cfg.p_z])  # fmt: skip
+        im = ax.imshow(grid / thr, origin="lower", vmin=0.0, vmax=1.5, cmap="viridis")
+        for i in range(grid.shape[0]):
+            for j in range(grid.shape[1]):
+                ax.text(j, i, f"{grid[i, j] / thr:.2f}", ha="center", va="center",
+                        color="w" if grid[i, j] < thr else "k", fontsize=8)  # fmt: skip
+        ax.set_xticks(range(len(cfg.r_x)), [f"{r:.0f}" for r in cfg.r_x])
+        ax.set_yticks(range(len(cfg.p_z)), [f"{z:.2f}" for z in cfg.p_z])
+        ax.set_xlabel("r_x (deg)")
+        ax.set_title(f"p_y = {py} m")
+    axes[0].set_ylabel("p_z (m)")
+    fig.colorbar(im, ax=axes, label="area / threshold")
+    fig.suptitle(f"{cfg.bag}, reference grip, pressure {'on' if cfg.pressure else 'off'}",
+                 fontsize=9)  # fmt: skip
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

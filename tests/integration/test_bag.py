@@ -99,21 +99,34 @@ def test_a_jet_at_an_outer_panel_flattens_it() -> None:
     assert sc.measure(1.0) < open_threshold(TRAIN)
 
 
-def test_success_is_a_band_of_poses_and_a_grazing_jet_does_little() -> None:
-    """From one place, pitched in steps: the pitch that aims into the mouth opens it best, the
-    flatter ones pass over the mouth (the horizontal one leaves the bag as it was)."""
+def test_success_is_a_band_of_poses_and_a_grazing_jet_does_little(tmp_path) -> None:
+    """`dextairity bag sweep` from one place, pitched in steps: the pitch that aims into the
+    mouth opens it best, the flatter ones pass over the mouth (the horizontal one leaves the
+    bag as it was)."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep"
+    res = subprocess.run(
+        [sys.executable, "-m", "services.cli", "bag", "sweep", "--p-y", "-0.35", "--p-z", "0.85",
+         *[a for deg in (-60, -40, -20, 0) for a in ("--r-x", str(deg))], "--out", str(out),
+         "--quiet"], capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((out / "sweep.json").read_text())
+    poses = {round(math.degrees(p["r_x"])): p for p in data["poses"]}
+    areas = {deg: p["area_m2"] for deg, p in poses.items()}
     thr = open_threshold(TRAIN)
-    closed, _ = open_area(TRAIN)
-    areas = {}
-    for deg in (-60, -40, -20, 0):
-        sc = scene()
-        sc.set_blower(BlowAction(p_y=-0.35, p_z=0.85, r_x=math.radians(deg)))
-        sc.run(1.5)
-        areas[deg] = sc.measure(1.0)
+    assert data["poses"][0]["threshold_m2"] == pytest.approx(thr)
     assert areas[-40] >= thr, areas  # into the mouth
     assert areas[-20] < thr and areas[0] < thr, areas  # over it
     assert areas[-40] > max(areas[-60], areas[-20], areas[0]), areas
-    assert abs(areas[0] - closed) < 0.1 * closed, areas
+    assert data["best"]["r_x"] == pytest.approx(math.radians(-40)) and data["opened"] == 1
+    graze = poses[0]
+    assert abs(graze["volume_m3"] - graze["closed_volume_m3"]) < 0.2 * graze["closed_volume_m3"]
+    assert (out / "sweep.png").stat().st_size > 1000
+    assert f"1 of 4 poses open {TRAIN.name}" in res.stdout
 
 
 def test_the_bags_volume_is_a_property_of_its_shape() -> None:
