@@ -31,6 +31,9 @@ pytestmark = [
                        reason='ur_rtde is not installed: pip install -e ".[robot]"'),
 ]  # fmt: skip
 
+SPEEDUP = 4.0
+"""The simulated arms move 4x faster than the wall clock (the bridge's own timing, its blows
+and settles, is real): the same commands, a quarter of the waiting."""
 CLOTH = rect(0.05, -0.1, 0.7, 0.5, 10.0)
 """A 0.7 x 0.5 m towel lying flat, turned 10 deg."""
 
@@ -40,7 +43,7 @@ def sim(tmp_path_factory):
     rng = np.random.default_rng(0)
     frames = [render([], rng)] + [render([CLOTH], rng) for _ in range(2)]
     with SimulatedCell(tmp_path_factory.mktemp("cell"), frames, K, extrinsics(),
-                       first_host=71) as s:  # fmt: skip
+                       first_host=71, motion_speedup=SPEEDUP) as s:  # fmt: skip
         yield s
 
 
@@ -335,7 +338,8 @@ def test_the_front_camera_stretches_the_held_cloth_until_its_edge_is_straight(tm
     extra = (f'[cameras.front]\nkind = "opencv"\ndevice = "{folder / "front_%03d.png"}"\n'
              f"intrinsics = {list(FRONT_K)}\nextrinsics = {ext}\n")  # fmt: skip
     tops = [render([], rng)] + [render([CLOTH], rng) for _ in range(2)]
-    with SimulatedCell(folder, tops, K, extrinsics(), first_host=81, extra=extra) as s:
+    with SimulatedCell(folder, tops, K, extrinsics(), first_host=81, extra=extra,
+                       motion_speedup=SPEEDUP) as s:  # fmt: skip
         cell = load_cell_file(s.cell_path)
         dev = connect_cell(cell)
         env = RobotCell(cell, dev.supervisor, dev.cameras["top"], TopView(cell.cameras["top"]),

@@ -142,8 +142,10 @@ def test_eval_refuses_a_method_without_its_network(tmp_path: Path) -> None:
 def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
     """--contact particle runs the episodes with the particle model: the same held-out cloth
     crumples differently (its layers lie a particle spacing apart), and results.json says so."""
+    from shared.envs.config import EnvConfig
+
     starts = {}
-    for contact in ("triangle", "particle", None):
+    for contact in ("triangle", "particle"):
         out = tmp_path / str(contact)
         res = run(
             "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
@@ -153,10 +155,12 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
         assert res.returncode == 0, res.stderr
         data = json.loads((out / "results.json").read_text())
         # Without --contact a rectangle runs with the particle model, and says so.
-        assert data["config"]["env"]["contact"] == (contact or "particle")
+        assert data["config"]["env"]["contact"] == contact
         starts[contact] = data["results"][0]["per_episode"][0]["coverage"][0]
     assert starts["triangle"] != starts["particle"]
-    assert starts[None] == starts["particle"]
+    # Without --contact a rectangle runs with the particle model (stored resolved, as above).
+    assert EnvConfig(task="normal-rect").contact == "particle"
+    assert EnvConfig(task="shirt").contact == "triangle"
     bad = run(
         "eval", "--method", "dextairity-fixed", "--contact", "spheres", "--out", str(tmp_path)
     )

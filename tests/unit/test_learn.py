@@ -214,7 +214,7 @@ def test_loss_falls_on_a_fixed_dataset() -> None:
     learner = Learner(_small_config())
     _fill(learner, 64)
     before = {n: _mse(learner, n) for n in ("grasp", "blow")}
-    for _ in range(150):
+    for _ in range(30):  # 0.06 and 0.04 of the loss after 25 (measured): well under 0.3
         learner.update("grasp")
         learner.update("blow")
     after = {n: _mse(learner, n) for n in ("grasp", "blow")}

@@ -71,6 +71,7 @@ class SimulatedCell:
         first_host: int = 61,
         cloths: dict[str, tuple[float, float]] | None = None,
         extra: str = "",
+        motion_speedup: float = 1.0,
     ) -> None:
         import cv2
 
@@ -86,7 +87,9 @@ class SimulatedCell:
             for n, host in self.hosts.items():
                 rot = nozzle_rotation(0.0) if n == "blower" else tool_down(_DEFAULT_YAW[n])
                 q0 = joints_for(_DEFAULT_BASES[n], _DEFAULT_YAW[n], _DEFAULT_HOME[n], rot)
-                self.controllers[n] = ControllerProcess(host, q0=q0, unlock_delay=0.3)
+                self.controllers[n] = ControllerProcess(
+                    host, q0=q0, unlock_delay=0.3, motion_speedup=motion_speedup
+                )
             self.wsg = SimWSG50(host="127.0.0.1", port=0, default_speed=400.0).start()
         except BaseException:
             self.stop()

@@ -854,8 +854,12 @@ class SimulatedController:
         q0: Sequence[float] = DEFAULT_Q0,
         unlock_delay: float = 5.0,
         verbose: bool = False,
+        motion_speedup: float = 1.0,
     ) -> None:
         self.host, self.unlock_delay, self.verbose = host, unlock_delay, verbose
+        self.motion_speedup = float(motion_speedup)
+        """The arm's motion runs this many times faster than the wall clock (its speed and
+        joint-speed checks in its own time): a test's moves take less time; 1 is real."""
         self.robot = Robot(q0)
         self.inputs: dict[str, object] = {n: _zero(k) for n, k in INPUT_TYPES.items()}
         self.input_stamp: dict[str, float] = {}
@@ -1027,7 +1031,7 @@ class SimulatedController:
                 self.stop_program(f"runtime error: {e}")
             if self.program is not None and not self.program.running:
                 self.stop_program("stopScript (command 255)")
-        fault = self.robot.step(dt)
+        fault = self.robot.step(dt * self.motion_speedup)
         if fault:
             self.protective_stop(fault)
         if self.watchdog is not None:
@@ -1205,10 +1209,12 @@ class ControllerProcess:
         verbose: bool = False,
         start_timeout: float = 30.0,
         keep_log: bool = False,
+        motion_speedup: float = 1.0,
     ) -> None:
         self.host, self.keep_log = host, keep_log
         args = [sys.executable, "-m", "services.robot_bridge.simulated.ur_controller",
-                "--host", host, "--unlock-delay", str(unlock_delay)]  # fmt: skip
+                "--host", host, "--unlock-delay", str(unlock_delay),
+                "--motion-speedup", str(motion_speedup)]  # fmt: skip
         if q0 is not None:
             args += ["--q0", ",".join(repr(float(x)) for x in q0)]
         if verbose:
@@ -1306,8 +1312,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--unlock-delay", type=float, default=5.0,
                    help="s after a protective stop before it can be unlocked")  # fmt: skip
     p.add_argument("--verbose", action="store_true", help="log the protocol to stderr")
+    p.add_argument("--motion-speedup", type=float, default=1.0,
+                   help="the arm moves this many times faster than real time (tests)")  # fmt: skip
     a = p.parse_args(argv)
-    ctl = SimulatedController(a.host, a.q0, a.unlock_delay, a.verbose)
+    if not 0.1 <= a.motion_speedup <= 20.0:
+        p.error(f"--motion-speedup {a.motion_speedup}: expected 0.1 to 20")
+    ctl = SimulatedController(a.host, a.q0, a.unlock_delay, a.verbose, a.motion_speedup)
     try:
         ctl.listen()
     except OSError as e:
