@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from shared.evaluation.bag_eval import (
     BagEvalConfig,
     BagSweepConfig,
     format_table3,
+    render_table3,
     run_bag_eval,
     run_bag_sweep,
 )
-from shared.options import Command, quiet_flag
+from shared.options import Command, opt, quiet_flag
 from shared.seeds import split_of
+from shared.validation import ConfigError
 
 
 def eval_main(cfg: BagEvalConfig, args) -> int:
@@ -22,7 +25,27 @@ def eval_main(cfg: BagEvalConfig, args) -> int:
     )
     rows = run_bag_eval(cfg, progress=not args.quiet)
     print(format_table3(rows))
-    print(f"wrote {cfg.out}/results.json, {cfg.out}/success.png, {cfg.out}/episodes.jsonl")
+    print(
+        f"wrote {cfg.out}/results.json, {cfg.out}/table3.md, {cfg.out}/success.png, "
+        f"{cfg.out}/episodes.jsonl"
+    )
+    return 0
+
+
+@dataclass(frozen=True)
+class TableConfig:
+    results: str = opt(positional=True, metavar="RESULTS.json")
+    """A results.json that `dextairity bag eval` wrote."""
+
+
+def table_main(cfg: TableConfig, args) -> int:
+    from pathlib import Path
+
+    if not Path(cfg.results).is_file():
+        raise ConfigError(f"results = {cfg.results!r}: no such file (a bag eval's results.json)")
+    path = render_table3(cfg.results)
+    print(path.read_text(), end="")
+    print(f"wrote {path} and {path.parent / 'success.png'}")
     return 0
 
 
@@ -49,6 +72,12 @@ COMMANDS = {
         "fixed blow): the paper's Table III (success rate / normalised area, 95% intervals) "
         "and Fig. 8 (success vs blow step), results.json, success.png, episodes.jsonl.",
         extra=quiet_flag,
+    ),
+    "table": Command(
+        "bag table",
+        "render Table III (markdown) and the success plot from a bag eval's results.json",
+        TableConfig,
+        table_main,
     ),
     "sweep": Command(
         "bag sweep",

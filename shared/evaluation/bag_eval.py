@@ -67,10 +67,23 @@ def _job(bag: str, method: str, seed: int) -> dict[str, object]:
 
 
 def _stat(values: list[float]) -> dict[str, object]:
+    """Mean and 95% interval (mean +- 1.96 standard errors, within [0, 1]: both measures are
+    fractions)."""
     a = np.asarray(values, np.float64)
     half = 1.96 * float(a.std(ddof=1)) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
     m = float(a.mean())
-    return {"mean": m, "ci95": [m - half, m + half], "n": len(a)}
+    return {"mean": m, "ci95": [max(m - half, 0.0), min(m + half, 1.0)], "n": len(a)}
+
+
+def _rate(successes: list[bool]) -> dict[str, object]:
+    """A success rate and its 95% Wilson score interval (sound at 0 or n successes, where the
+    normal interval collapses to a point)."""
+    n, k = len(successes), int(sum(successes))
+    p, z = k / n, 1.96
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return {"mean": p, "ci95": [max(centre - half, 0.0), min(centre + half, 1.0)], "n": n,
+            "interval": "wilson"}  # fmt: skip
 
 
 def summarise_bag(bag: str, method: str, episodes: list[dict[str, object]]) -> dict[str, object]:
@@ -84,7 +97,7 @@ def summarise_bag(bag: str, method: str, episodes: list[dict[str, object]]) -> d
         "bag": bag,
         "method": method,
         "episodes": len(eps),
-        "success_rate": _stat([float(e["success"]) for e in eps]),
+        "success_rate": _rate([bool(e["success"]) for e in eps]),
         "normalized_area": _stat([e["normalized_area"] for e in eps]),
         "success_per_blow": per_blow,
         "threshold_m2": eps[0]["threshold"] if eps else None,
@@ -111,6 +124,48 @@ def format_table3(rows: list[dict[str, object]]) -> str:
         lines.append(f"{m:<18} " + " ".join(parts))
     lines.append("(success rate / normalised area; 95% intervals in results.json)")
     return "\n".join(lines)
+
+
+PAPER_TABLE_III = {
+    "shake": {"bag-small": (0.00, 0.56), "bag-yellow": (0.00, 0.68), "bag-blue": (0.00, 0.65)},
+    "dextairity-fixed": {"bag-small": (0.40, 0.86), "bag-yellow": (0.52, 0.92),
+                         "bag-blue": (0.56, 0.94)},
+    "dextairity": {"bag-small": (0.98, 0.99), "bag-yellow": (0.94, 0.99),
+                   "bag-blue": (0.84, 0.99)},
+}  # fmt: skip
+"""The paper's Table III (real bags): success rate / normalised area per method and bag."""
+
+
+def table3_markdown(rows: list[dict[str, object]], source: str = "") -> str:
+    """Table III as markdown: success rate and normalised area with 95% intervals per bag and
+    method, and the paper's real-bag figures beside them."""
+    bags = list(dict.fromkeys(r["bag"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    cell = {(r["bag"], r["method"]): r for r in rows}
+    lines = ["| method | " + " | ".join(bags) + " |", "|---|" + "---|" * len(bags)]
+    for m in methods:
+        parts = []
+        for b in bags:
+            r = cell.get((b, m))
+            if r is None:
+                parts.append("")
+                continue
+            s, a = r["success_rate"], r["normalized_area"]
+            paper = PAPER_TABLE_III.get(m, {}).get(b)
+            ref = f" (paper {paper[0]:.2f} / {paper[1]:.2f})" if paper else ""
+            parts.append(
+                f"{s['mean']:.2f} [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}] / {a['mean']:.2f} "
+                f"[{a['ci95'][0]:.2f}, {a['ci95'][1]:.2f}]{ref}"
+            )
+        lines.append(f"| {m} | " + " | ".join(parts) + " |")
+    n = sorted({r["episodes"] for r in rows})
+    lines.append("")
+    lines.append(
+        f"Success rate / normalised area, mean [95% interval], {'/'.join(map(str, n))} "
+        "episodes per cell; the paper's figures are its real bags (its bag-train has none)."
+        + (f" From {source}." if source else "")
+    )
+    return "\n".join(lines) + "\n"
 
 
 def plot_success(rows: list[dict[str, object]], path: Path) -> None:
@@ -171,7 +226,19 @@ def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, ob
         json.dumps({"config": config_dict(cfg), "results": rows, **provenance()}, indent=2)
     )
     plot_success(rows, out / "success.png")
+    (out / "table3.md").write_text(table3_markdown(rows, str(out / "results.json")))
     return rows
+
+
+def render_table3(results: str | Path) -> Path:
+    """table3.md (and success.png) beside a results.json that ``run_bag_eval`` wrote, every
+    cell summarised again from its episodes (``per_episode``) by this code."""
+    path = Path(results)
+    rows = [summarise_bag(r["bag"], r["method"], r["per_episode"])
+            for r in json.loads(path.read_text())["results"]]  # fmt: skip
+    (path.parent / "table3.md").write_text(table3_markdown(rows, str(path)))
+    plot_success(rows, path.parent / "success.png")
+    return path.parent / "table3.md"
 
 
 # ------------------------------------------------------------------------------ the sweep

@@ -183,7 +183,7 @@ def test_bag_eval_runs_shake_and_the_fixed_blow_and_writes_table_iii(tmp_path) -
     """`dextairity bag eval`: the same grips for both methods; shaking never opens the bag
     (the paper: 0.00) and leaves it below its threshold; a fixed-blow episode blows at most
     four times and stops at the first blow that opens it; every episode is in the file with
-    the config and the commit."""
+    the config and the commit; Table III rendered from it (by the eval and by `bag table`)."""
     import json
     import subprocess
     import sys
@@ -214,6 +214,15 @@ def test_bag_eval_runs_shake_and_the_fixed_blow_and_writes_table_iii(tmp_path) -
         assert e["opened_at"] == (len(e["areas"]) if e["success"] else None)
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
     assert (out / "success.png").stat().st_size > 1000
+    # Table III in markdown, and again from the file alone by `bag table`.
+    table = (out / "table3.md").read_text()
+    assert "| method | bag-train |" in table and "| shake | 0.00 [0.00, " in table
+    (out / "table3.md").unlink()
+    res = subprocess.run([sys.executable, "-m", "services.cli", "bag", "table",
+                          str(out / "results.json")], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert (out / "table3.md").read_text() == table
 
 
 def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
