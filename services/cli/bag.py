@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 
@@ -13,9 +14,16 @@ from shared.evaluation.bag_eval import (
     run_bag_eval,
     run_bag_sweep,
 )
+from shared.learning.bag_learner import BagTrainConfig, train_bag
 from shared.options import Command, opt, quiet_flag
 from shared.seeds import split_of
 from shared.validation import ConfigError
+
+
+def train_main(cfg: BagTrainConfig, args) -> int:
+    out = train_bag(cfg, progress=not args.quiet)
+    print(json.dumps(out))
+    return 0
 
 
 def eval_main(cfg: BagEvalConfig, args) -> int:
@@ -63,6 +71,17 @@ def sweep_main(cfg: BagSweepConfig, args) -> int:
 
 
 COMMANDS = {
+    "train": Command(
+        "bag train",
+        "train the bag network (the learned closed-loop blow) on simulated training bags",
+        BagTrainConfig,
+        train_main,
+        description="Episodes of the closed-loop policy on training-split grips of one bag, "
+        "eps-greedy over 64 candidate poses per blow; every blow a sample (top depth, pose, "
+        "open after it); binary cross-entropy. The run's bag/ checkpoint (every "
+        "--checkpoint-every episodes and at the end) and bag_metrics.jsonl; --resume goes on.",
+        extra=quiet_flag,
+    ),
     "eval": Command(
         "bag eval",
         "run the bag-opening methods on simulated bags: success rate and normalised area",

@@ -15,11 +15,12 @@ reaches the bag's threshold (``open_threshold``); up to ``MAX_BLOWS`` blows, sto
 open. The methods (the paper's names):
 
 - ``dextairity-fixed``: every blow at ``FIXED_BLOW``.
+- ``dextairity``: the learned closed-loop blow: before every blow the policy scores candidate
+  poses on the top camera's depth (``observe``) and blows at the best.
 - ``shake``: no air; the grippers rock the bag back and forth along y (the paper rotates the
   last joint; the simulated grippers translate, so the rocking is their fingertips' motion,
   ``SHAKE_AMPLITUDE`` at ``SHAKE_HZ`` for ``SHAKE_S``) and the largest area seen counts.
 
-The learned closed-loop bag policy (``dextairity``) comes with the bag network.
 """
 
 from __future__ import annotations
@@ -27,8 +28,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from shared.sim.bag import (
     BAG_THRUST,
@@ -40,9 +43,14 @@ from shared.sim.bag import (
     open_area,
     open_threshold,
 )
+from shared.sim.config import RenderConfig
+from shared.sim.render import Cameras
 
 BAG_TASKS = tuple(BAGS)
-BAG_METHODS = ("shake", "dextairity-fixed")
+BAG_METHODS = ("shake", "dextairity-fixed", "dextairity")
+"""``dextairity`` (the learned closed-loop blow) needs a policy (``shared.policies.bag``)."""
+TOP_VIEW = RenderConfig(workspace=0.64, resolution=64)
+"""The policy's top-down depth image: 0.64 m square over the grasp box, 1 cm pixels."""
 MAX_BLOWS = 4
 """The paper: up to four blows, or until the bag is open."""
 BLOW_ON_S = 2.0
@@ -111,6 +119,15 @@ class BagTask:
         self.air = air or BagAirConfig()
         self.thrust_n = float(thrust_n)
         self.scene: BagScene | None = None
+        self._top_cams = Cameras(TOP_VIEW)
+
+    def observe(self) -> npt.NDArray[np.float32]:
+        """The top camera's heights (m above the table; 0 where it sees only the table) over
+        ``TOP_VIEW``: the policy's input, (64, 64)."""
+        sc = self._scene()
+        cams = self._top_cams
+        view = cams.top(sc.sim.positions(0), sc.sim.triangles(0), sc.spec.color)
+        return np.where(view.mask, cams.config.camera_height - view.depth, 0.0).astype(np.float32)
 
     @property
     def threshold(self) -> float:
@@ -158,10 +175,31 @@ class BagTask:
         return best
 
 
-def run_bag_episode(task: BagTask, method: str, seed: int) -> BagEpisode:
-    """One episode of ``method`` (``BAG_METHODS``) on a bag hung from ``seed``."""
+class BagChooser(Protocol):
+    """What the learned method asks before each blow (``shared.policies.bag.BagPolicy``)."""
+
+    def choose(
+        self, heights: npt.NDArray[np.float32], rng: np.random.Generator
+    ) -> tuple[BlowAction, dict[str, object]]: ...
+
+
+def run_bag_episode(
+    task: BagTask,
+    method: str,
+    seed: int,
+    policy: BagChooser | None = None,
+    rng: np.random.Generator | None = None,
+    keep: list | None = None,
+    max_blows: int = MAX_BLOWS,
+) -> BagEpisode:
+    """One episode of ``method`` (``BAG_METHODS``) on a bag hung from ``seed``. ``dextairity``
+    asks ``policy`` before every blow (its top-down heights); ``keep`` (a list) receives each
+    blow's (heights, action, open) for training. At most ``max_blows`` blows."""
     if method not in BAG_METHODS:
         raise ValueError(f"method = {method!r}: the bag task has {list(BAG_METHODS)}")
+    if method == "dextairity" and policy is None:
+        raise ValueError("method 'dextairity' needs a policy (a trained bag network)")
+    rng = rng if rng is not None else np.random.default_rng(seed)
     t0 = time.process_time()
     sc = task.reset(seed)
     ep = BagEpisode(
@@ -171,10 +209,17 @@ def run_bag_episode(task: BagTask, method: str, seed: int) -> BagEpisode:
     if method == "shake":
         ep.areas.append(task.shake())
     else:
-        for _ in range(MAX_BLOWS):
-            ep.actions.append(FIXED_BLOW.as_tuple())
-            ep.areas.append(task.blow(FIXED_BLOW))
-            if ep.areas[-1] >= ep.threshold:
+        for _ in range(max_blows):
+            heights = task.observe() if (policy is not None or keep is not None) else None
+            action = FIXED_BLOW
+            if method == "dextairity":
+                action, _info = policy.choose(heights, rng)
+            ep.actions.append(action.as_tuple())
+            ep.areas.append(task.blow(action))
+            opened = ep.areas[-1] >= ep.threshold
+            if keep is not None:
+                keep.append((heights, action.as_tuple(), opened))
+            if opened:
                 break
     ep.cpu_s = time.process_time() - t0
     return ep

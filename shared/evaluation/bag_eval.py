@@ -36,14 +36,21 @@ from shared.validation import check_range
 class BagEvalConfig:
     bags: tuple[str, ...] = opt(("bag-train",), flag="--bag", choices=BAG_TASKS)
     """The bags (the paper's training bag and its three test bags)."""
-    methods: tuple[str, ...] = opt(BAG_METHODS, flag="--method", choices=BAG_METHODS)
-    """The methods, each on the same grips."""
+    methods: tuple[str, ...] = opt(("shake", "dextairity-fixed"), flag="--method",
+                                   choices=BAG_METHODS)  # fmt: skip
+    """The methods, each on the same grips (``dextairity`` needs --checkpoint)."""
+    checkpoint: str | None = opt(None, metavar="RUN")
+    """A `dextairity bag train` run (or its bag/ checkpoint folder): ``dextairity`` blows
+    with its network, greedily."""
+    runs_root: str = opt("runs")
     episodes: int = opt(20)
     """Episodes per bag and method."""
     seed: int = opt(VALIDATION.start)
     """The first seed (validation seeds: shared.seeds)."""
     workers: int = opt(2)
     """Worker processes."""
+    max_blows: int = opt(MAX_BLOWS)
+    """Blows per episode at most (the paper: 4)."""
     out: str = opt("bag_eval")
     """Output folder."""
     allow_test: bool = opt(False, cli=False)
@@ -54,6 +61,18 @@ class BagEvalConfig:
         check_range("episodes", self.episodes, lo=1, hi=100_000)
         check_range("workers", self.workers, lo=1, hi=256)
         check_eval_seeds(self.seed, self.episodes, self.allow_test)
+        check_range("max_blows", self.max_blows, lo=1, hi=MAX_BLOWS)
+        if "dextairity" in self.methods and self.checkpoint is None:
+            raise ValueError("method 'dextairity' needs --checkpoint RUN (a bag train run)")
+        if self.checkpoint is not None:
+            from shared.learning.bag_learner import bag_folder, read_bag_state
+
+            folder = bag_folder(self.checkpoint, self.runs_root)
+            read_bag_state(folder)  # refused naming what is missing
+            object.__setattr__(self, "checkpoint", str(folder))
+
+
+_NETS: dict[str, object] = {}
 
 
 def _init_worker() -> None:
@@ -62,8 +81,18 @@ def _init_worker() -> None:
     numba.set_num_threads(1)
 
 
-def _job(bag: str, method: str, seed: int) -> dict[str, object]:
-    return run_bag_episode(BagTask(bag), method, seed).to_dict()
+def _job(
+    bag: str, method: str, seed: int, checkpoint: str | None, max_blows: int
+) -> dict[str, object]:
+    policy = None
+    if method == "dextairity":
+        from shared.learning.bag_learner import load_bag_net
+        from shared.policies.bag import BagPolicy
+
+        if checkpoint not in _NETS:
+            _NETS[checkpoint] = load_bag_net(checkpoint)[0]
+        policy = BagPolicy(_NETS[checkpoint], eps=0.0)
+    return run_bag_episode(BagTask(bag), method, seed, policy, max_blows=max_blows).to_dict()
 
 
 def _stat(values: list[float]) -> dict[str, object]:
@@ -88,7 +117,7 @@ def _rate(successes: list[bool]) -> dict[str, object]:
 
 def summarise_bag(bag: str, method: str, episodes: list[dict[str, object]]) -> dict[str, object]:
     eps = sorted(episodes, key=lambda e: e["seed"])
-    steps = 1 if method == "shake" else MAX_BLOWS
+    steps = 1 if method == "shake" else max([len(e["areas"]) for e in eps] + [1])
     per_blow = [
         float(np.mean([e["opened_at"] is not None and e["opened_at"] <= k for e in eps]))
         for k in range(1, steps + 1)
@@ -200,7 +229,10 @@ def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, ob
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [
-        (b, m, cfg.seed + k) for b in cfg.bags for m in cfg.methods for k in range(cfg.episodes)
+        (b, m, cfg.seed + k, cfg.checkpoint, cfg.max_blows)
+        for b in cfg.bags
+        for m in cfg.methods
+        for k in range(cfg.episodes)
     ]
     done: dict[tuple[str, str], list[dict[str, object]]] = {
         (b, m): [] for b in cfg.bags for m in cfg.methods
@@ -222,8 +254,18 @@ def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, ob
             bar.update(1)
     bar.close()
     rows = [summarise_bag(b, m, done[(b, m)]) for b in cfg.bags for m in cfg.methods]
+    nets = {}
+    if cfg.checkpoint is not None:
+        from shared.learning.bag_learner import read_bag_state
+
+        st = read_bag_state(Path(cfg.checkpoint))
+        nets = {"checkpoint": cfg.checkpoint, "sha256": st["sha256"]["nets.safetensors"],
+                "episodes": st["episodes"], "trained_commit": st["commit"]}  # fmt: skip
     (out / "results.json").write_text(
-        json.dumps({"config": config_dict(cfg), "results": rows, **provenance()}, indent=2)
+        json.dumps(
+            {"config": config_dict(cfg), "network": nets, "results": rows, **provenance()},
+            indent=2,
+        )
     )
     plot_success(rows, out / "success.png")
     (out / "table3.md").write_text(table3_markdown(rows, str(out / "results.json")))

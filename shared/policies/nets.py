@@ -221,20 +221,27 @@ class PickPlaceNet(RotatedValueNet):
 class BlowNet(nn.Module):
     """DextAIRity's blow value: the coverage after a blow step, from the top-down image and the
     blow action (p_x, r_z normalised to [-1, 1]). The image encoder has normalisation and
-    nonlinearities (the original's had none); M candidate actions are scored in one batch."""
+    nonlinearities (the original's had none); M candidate actions are scored in one batch.
+    The bag task's network is the same with ``channels=1`` (a depth image) and ``actions=3``
+    (p_y, p_z, r_x), its output a logit of the bag being open after the blow."""
 
-    def __init__(self, image: int = 128, width: int = 16, embed: int = 256) -> None:
+    def __init__(
+        self, image: int = 128, width: int = 16, embed: int = 256, channels: int = 3,
+        actions: int = 2,
+    ) -> None:  # fmt: skip
         super().__init__()
         check_range("BlowNet.image", image, lo=16, hi=1024)
-        self.image = image
+        check_range("BlowNet.channels", channels, lo=1, hi=16)
+        check_range("BlowNet.actions", actions, lo=1, hi=16)
+        self.image, self.channels, self.actions = image, channels, actions
         layers: list[nn.Module] = []
-        c, cin, side = width, 3, image
+        c, cin, side = width, channels, image
         while side > 4:
             layers += [nn.Conv2d(cin, c, 3, 2, 1, bias=False), _norm(c), nn.ReLU()]
             cin, c, side = c, min(2 * c, 128), (side + 1) // 2
         self.encoder = nn.Sequential(*layers, nn.Flatten(), nn.Linear(cin * side * side, embed))
         self.action = nn.Sequential(
-            nn.Linear(2, 128), nn.ReLU(), nn.Linear(128, 128), nn.ReLU(), nn.Linear(128, 128)
+            nn.Linear(actions, 128), nn.ReLU(), nn.Linear(128, 128), nn.ReLU(), nn.Linear(128, 128)
         )
         self.head = nn.Sequential(
             nn.ReLU(),
@@ -246,8 +253,8 @@ class BlowNet(nn.Module):
         )
 
     def forward(self, images: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """images (B, 3, S, S) and actions (B, 2) -> (B,); or one image (1, ...) and M actions
-        (M, 2) -> (M,), the image encoded once."""
+        """images (B, C, S, S) and actions (B, A) -> (B,); or one image (1, ...) and M actions
+        (M, A) -> (M,), the image encoded once."""
         z = self.encoder(images)
         if z.shape[0] == 1 and actions.shape[0] != 1:
             z = z.expand(actions.shape[0], -1)

@@ -238,3 +238,51 @@ def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
     assert res.returncode == 2 and "training" in res.stderr, res.stderr
     res = run("--bag", "bag-green")
     assert res.returncode == 2 and "bag-green" in res.stderr, res.stderr
+
+
+def test_bag_train_resumes_and_its_network_blows_in_bag_eval(tmp_path) -> None:
+    """`dextairity bag train`: training-split grips, every blow a sample, a checkpoint that
+    says what it holds; a second start without --resume is refused, with it the run goes on;
+    `bag eval --method dextairity --checkpoint RUN` blows with that network (its hash in the
+    results)."""
+    import hashlib
+    import json
+    import subprocess
+    import sys
+
+    from shared.policies.bag import denormalise, normalise
+    from shared.seeds import training_seed
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "services.cli", "bag", *args],
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
+
+    run = str(tmp_path / "bagrun")
+    train = ["train", "--run", run, "--min-replay", "2", "--updates-per-episode", "2",
+             "--checkpoint-every", "1", "--max-blows", "1", "--quiet"]  # fmt: skip
+    res = cli(*train, "--episodes", "2")
+    assert res.returncode == 0, res.stderr[-3000:]
+    again = cli(*train, "--episodes", "3")
+    assert again.returncode == 2 and "--resume continues it" in again.stderr
+    res = cli(*train, "--episodes", "3", "--resume")
+    assert res.returncode == 0 and "resuming" in res.stdout, res.stderr[-3000:]
+    folder = tmp_path / "bagrun" / "bag"
+    state = json.loads((folder / "state.json").read_text())
+    lines = [json.loads(x) for x in (tmp_path / "bagrun" / "bag_metrics.jsonl").open()]
+    assert [m["seed"] for m in lines] == [training_seed(0, e) for e in range(3)]
+    assert state["episodes"] == 3 and state["task"] == "bag-train"
+    assert state["added"] == sum(m["blows"] for m in lines) == 3  # every blow a sample
+    assert lines[0]["eps"] == 1.0 and state["updates"] >= 2
+    digest = hashlib.sha256((folder / "nets.safetensors").read_bytes()).hexdigest()
+    assert state["sha256"]["nets.safetensors"] == digest
+    out = tmp_path / "ev"
+    res = cli("eval", "--method", "dextairity", "--checkpoint", run, "--episodes", "1",
+              "--workers", "1", "--max-blows", "2", "--out", str(out), "--quiet")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((out / "results.json").read_text())
+    assert data["network"]["sha256"] == digest and data["network"]["episodes"] == 3
+    (ep,) = data["results"][0]["per_episode"]
+    for a in ep["actions"]:  # blows the network chose, inside the action space
+        assert np.allclose(denormalise(normalise(a)).as_tuple(), a)
+        assert np.all(np.abs(normalise(a)) <= 1.0 + 1e-6)
+    assert cli("eval", "--method", "dextairity", "--out", str(out)).returncode == 2

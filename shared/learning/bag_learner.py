@@ -1,0 +1,299 @@
+"""``dextairity bag train``: the bag network trained on simulated bag episodes, in-process.
+
+Usage::
+
+    state = train_bag(BagTrainConfig(run="bag1", episodes=300))     # runs/bag1/bag/
+    net = load_bag_net("runs/bag1")                                  # for bag eval
+
+Each episode hangs a training-split bag (``shared.seeds.training_seed(slot, episode)``) and
+runs the closed-loop policy: before each of up to four blows, eps-greedy over 64 candidate
+poses scored by the network on the top camera's depth; every blow is a sample (depth, pose,
+open after it). The network (``shared.policies.bag.bag_net``) is trained with binary
+cross-entropy on minibatches from the replay, ``updates_per_episode`` after each episode once
+``min_replay`` samples are in. eps falls linearly from ``eps_start`` to ``eps_end`` over
+``eps_episodes``.
+
+The run folder's ``bag/`` holds a checkpoint (``nets.safetensors``, ``optim.safetensors``,
+``replay.safetensors``, ``state.json`` with the config, the counters, the code's commit and the
+files' SHA-256), written every ``checkpoint_every`` episodes and at the end, atomically (a new
+folder renamed over the old), and ``metrics.jsonl`` (one line per episode: seed, eps, blows,
+open, loss). ``--resume`` continues a run from its checkpoint to ``episodes`` in total.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors.numpy
+import safetensors.torch
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from shared.envs.bag import BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.options import opt
+from shared.policies.bag import BAG_IMAGE, BagPolicy, bag_net, normalise
+from shared.provenance import commit
+from shared.runs import DEFAULT_ROOT, resolve_run
+from shared.seeds import training_seed
+from shared.validation import ConfigError, check_range
+
+FORMAT = "dextairity-bag-checkpoint-1"
+FILES = ("nets.safetensors", "optim.safetensors", "replay.safetensors", "state.json")
+
+
+@dataclass(frozen=True)
+class BagTrainConfig:
+    run: str = opt("bag")
+    """The run (an id under --runs-root, or a folder): its bag/ holds the checkpoint."""
+    runs_root: str = opt(DEFAULT_ROOT)
+    bag: str = opt("bag-train", choices=BAG_TASKS)
+    """The bag trained on (the paper: its training bag only)."""
+    episodes: int = opt(300)
+    """Episodes in total (a resumed run goes on to this many)."""
+    slot: int = opt(0)
+    """The training slot whose seeds hang the bags (shared.seeds)."""
+    eps_start: float = opt(1.0)
+    eps_end: float = opt(0.1)
+    eps_episodes: int = opt(200)
+    """Episodes over which eps falls from eps_start to eps_end."""
+    lr: float = opt(3e-4)
+    batch: int = opt(32)
+    updates_per_episode: int = opt(8)
+    min_replay: int = opt(32)
+    """Samples in the replay before the first update."""
+    capacity: int = opt(20_000)
+    """Replay samples kept (oldest dropped)."""
+    width: int = opt(16)
+    """The network's first convolution's channels."""
+    checkpoint_every: int = opt(10)
+    max_blows: int = opt(MAX_BLOWS)
+    """Blows per episode at most (the paper: 4)."""
+    seed: int = opt(0)
+    """Seeds the network's initialisation, the exploration and the minibatches."""
+    resume: bool = opt(False)
+    """Continue the run from its checkpoint (the same config but for ``episodes``)."""
+
+    def __post_init__(self) -> None:
+        check_range("episodes", self.episodes, lo=1, hi=10_000_000)
+        for name in ("eps_start", "eps_end"):
+            check_range(name, getattr(self, name), lo=0.0, hi=1.0)
+        check_range("eps_episodes", self.eps_episodes, lo=1)
+        check_range("lr", self.lr, lo=0.0, lo_open=True, hi=1.0)
+        check_range("batch", self.batch, lo=1, hi=4096)
+        check_range("updates_per_episode", self.updates_per_episode, lo=0, hi=10_000)
+        check_range("min_replay", self.min_replay, lo=1)
+        check_range("capacity", self.capacity, lo=1)
+        check_range("width", self.width, lo=4, hi=128)
+        check_range("checkpoint_every", self.checkpoint_every, lo=1)
+        check_range("max_blows", self.max_blows, lo=1, hi=MAX_BLOWS)
+
+    def eps(self, episode: int) -> float:
+        f = min(1.0, episode / self.eps_episodes)
+        return self.eps_start + f * (self.eps_end - self.eps_start)
+
+
+class BagLearner:
+    """The network, its optimiser and the replay."""
+
+    def __init__(self, cfg: BagTrainConfig) -> None:
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.net = bag_net(cfg.width)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=cfg.lr)
+        n = cfg.capacity
+        self.obs = np.zeros((n, BAG_IMAGE, BAG_IMAGE), np.float16)
+        self.act = np.zeros((n, 3), np.float32)
+        self.label = np.zeros(n, np.float32)
+        self.added = 0
+        self.episodes = 0
+        self.updates = 0
+        self.last_loss = float("nan")
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+
+    @property
+    def size(self) -> int:
+        return min(self.added, self.cfg.capacity)
+
+    def add(self, heights: np.ndarray, action: tuple[float, float, float], opened: bool) -> None:
+        k = self.added % self.cfg.capacity
+        self.obs[k] = heights
+        self.act[k] = normalise(action)
+        self.label[k] = float(opened)
+        self.added += 1
+
+    def update(self) -> float:
+        idx = torch.randint(self.size, (min(self.cfg.batch, self.size),), generator=self.gen)
+        i = idx.numpy()
+        x = torch.from_numpy(self.obs[i].astype(np.float32))[:, None]
+        logits = self.net(x, torch.from_numpy(self.act[i]))
+        loss = F.binary_cross_entropy_with_logits(logits, torch.from_numpy(self.label[i]))
+        self.opt.zero_grad()
+        loss.backward()
+        self.opt.step()
+        self.updates += 1
+        self.last_loss = float(loss.detach())
+        return self.last_loss
+
+    # ------------------------------------------------------------------ checkpoints
+    def save(self, folder: Path) -> Path:
+        tmp, old = folder.with_name(folder.name + ".new"), folder.with_name(folder.name + ".old")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        safetensors.torch.save_file(
+            {k: v.contiguous() for k, v in self.net.state_dict().items()},
+            str(tmp / "nets.safetensors"),
+        )
+        optim = {}
+        for i, st in self.opt.state_dict()["state"].items():
+            for k, v in st.items():
+                optim[f"{i}.{k}"] = v.contiguous() if torch.is_tensor(v) else torch.tensor(v)
+        safetensors.torch.save_file(optim, str(tmp / "optim.safetensors"))
+        n = self.size
+        safetensors.numpy.save_file(
+            {"obs": self.obs[:n], "act": self.act[:n], "label": self.label[:n]},
+            str(tmp / "replay.safetensors"),
+        )
+        state = {
+            "format": FORMAT,
+            "task": self.cfg.bag,
+            "config": asdict(self.cfg),
+            "episodes": self.episodes,
+            "updates": self.updates,
+            "added": self.added,
+            "last_loss": self.last_loss,
+            "generator": self.gen.get_state().tolist(),
+            "commit": commit(),
+            "sha256": {f: _sha256(tmp / f) for f in FILES[:3]},
+            "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        }
+        (tmp / "state.json").write_text(json.dumps(state, indent=1))
+        shutil.rmtree(old, ignore_errors=True)
+        if folder.exists():
+            folder.rename(old)
+        tmp.rename(folder)
+        shutil.rmtree(old, ignore_errors=True)
+        return folder
+
+    def load(self, folder: Path) -> dict[str, Any]:
+        state = read_bag_state(folder)
+        self.net.load_state_dict(safetensors.torch.load_file(str(folder / "nets.safetensors")))
+        optim = safetensors.torch.load_file(str(folder / "optim.safetensors"))
+        sd = self.opt.state_dict()
+        for key, v in optim.items():
+            i, k = key.split(".", 1)
+            sd["state"].setdefault(int(i), {})[k] = v
+        self.opt.load_state_dict(sd)
+        rep = safetensors.numpy.load_file(str(folder / "replay.safetensors"))
+        n = len(rep["label"])
+        keep = min(n, self.cfg.capacity)
+        self.obs[:keep], self.act[:keep] = rep["obs"][-keep:], rep["act"][-keep:]
+        self.label[:keep] = rep["label"][-keep:]
+        self.added = keep if state["added"] > self.cfg.capacity else state["added"]
+        self.episodes, self.updates = state["episodes"], state["updates"]
+        self.last_loss = state["last_loss"]
+        self.gen.set_state(torch.tensor(state["generator"], dtype=torch.uint8))
+        return state
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def bag_folder(run: str, runs_root: str = DEFAULT_ROOT) -> Path:
+    """The checkpoint folder of a run (or of a path to a checkpoint folder itself)."""
+    p = Path(run)
+    if (p / "state.json").is_file():
+        return p
+    return resolve_run(run, runs_root).dir / "bag"
+
+
+def read_bag_state(folder: Path) -> dict[str, Any]:
+    path = folder / "state.json"
+    if not path.is_file():
+        raise ConfigError(f"bag checkpoint {str(folder)!r}: no state.json (train one with "
+                          "`dextairity bag train --run RUN`)")  # fmt: skip
+    state = json.loads(path.read_text())
+    if state.get("format") != FORMAT:
+        raise ConfigError(f"{path}: format {state.get('format')!r}, expected {FORMAT!r}")
+    return state
+
+
+def load_bag_net(run: str, runs_root: str = DEFAULT_ROOT) -> tuple[torch.nn.Module, dict]:
+    """The trained bag network of a run (its checkpoint) and the checkpoint's state."""
+    folder = bag_folder(run, runs_root)
+    state = read_bag_state(folder)
+    net = bag_net(state["config"]["width"])
+    net.load_state_dict(safetensors.torch.load_file(str(folder / "nets.safetensors")))
+    net.eval()
+    return net, state | {"folder": str(folder)}
+
+
+def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str, Any]:
+    """Train (or, with ``resume``, continue) the bag network; see the module docstring."""
+    folder = bag_folder(cfg.run, cfg.runs_root)
+    learner = BagLearner(cfg)
+    if (folder / "state.json").is_file():
+        if not cfg.resume:
+            raise ConfigError(f"run {cfg.run!r} already has a bag checkpoint at {folder}: "
+                              "--resume continues it, or choose another --run")  # fmt: skip
+        old = learner.load(folder)
+        for k in ("bag", "width", "seed", "slot"):
+            if old["config"][k] != getattr(cfg, k):
+                raise ConfigError(f"--resume with {k} = {getattr(cfg, k)!r}: the run was "
+                                  f"trained with {old['config'][k]!r}")  # fmt: skip
+        log(f"bag train: resuming {folder} at episode {learner.episodes}")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    metrics = (folder.parent / "bag_metrics.jsonl").open("a")
+    task = BagTask(cfg.bag)
+    bar = tqdm(total=cfg.episodes, initial=learner.episodes, desc="bag train", unit="episode",
+               disable=not progress)  # fmt: skip
+    recent: list[bool] = []
+    try:
+        while learner.episodes < cfg.episodes:
+            e = learner.episodes
+            eps = cfg.eps(e)
+            seed = training_seed(cfg.slot, e)
+            learner.net.eval()
+            samples: list = []
+            ep = run_bag_episode(task, "dextairity", seed, BagPolicy(learner.net, eps),
+                                 np.random.default_rng([cfg.seed, e]), keep=samples,
+                                 max_blows=cfg.max_blows)  # fmt: skip
+            learner.net.train()
+            for heights, action, opened in samples:
+                learner.add(heights, action, opened)
+            losses = []
+            if learner.size >= cfg.min_replay:
+                losses = [learner.update() for _ in range(cfg.updates_per_episode)]
+            learner.episodes += 1
+            recent = (recent + [ep.success])[-20:]
+            metrics.write(json.dumps({
+                "episode": e, "seed": seed, "eps": eps, "blows": len(ep.areas),
+                "open": ep.success, "opened_at": ep.opened_at, "areas": ep.areas,
+                "threshold": ep.threshold, "loss": float(np.mean(losses)) if losses else None,
+                "replay": learner.size, "cpu_s": ep.cpu_s,
+            }) + "\n")  # fmt: skip
+            metrics.flush()
+            bar.set_postfix_str(f"eps {eps:.2f} open(20) {np.mean(recent):.2f} "
+                                f"loss {learner.last_loss:.3f}")  # fmt: skip
+            bar.update(1)
+            if learner.episodes % cfg.checkpoint_every == 0:
+                learner.save(folder)
+    finally:
+        bar.close()
+        metrics.close()
+        if learner.episodes:
+            learner.save(folder)
+    return {"folder": str(folder), "episodes": learner.episodes, "updates": learner.updates,
+            "replay": learner.size, "last_loss": learner.last_loss}  # fmt: skip
