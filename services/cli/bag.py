@@ -42,16 +42,19 @@ def eval_main(cfg: BagEvalConfig, args) -> int:
 
 @dataclass(frozen=True)
 class TableConfig:
-    results: str = opt(positional=True, metavar="RESULTS.json")
-    """A results.json that `dextairity bag eval` wrote."""
+    results: tuple[str, ...] = opt(positional=True, nargs="+", parse=tuple, metavar="RESULTS.json")
+    """results.json files that `dextairity bag eval` wrote (their cells on the same grips)."""
+    out: str | None = opt(None, metavar="DIR")
+    """Where table3.md and success.png go (default: beside the first file)."""
 
 
 def table_main(cfg: TableConfig, args) -> int:
     from pathlib import Path
 
-    if not Path(cfg.results).is_file():
-        raise ConfigError(f"results = {cfg.results!r}: no such file (a bag eval's results.json)")
-    path = render_table3(cfg.results)
+    for f in cfg.results:
+        if not Path(f).is_file():
+            raise ConfigError(f"results = {f!r}: no such file (a bag eval's results.json)")
+    path = render_table3(list(cfg.results), cfg.out)
     print(path.read_text(), end="")
     print(f"wrote {path} and {path.parent / 'success.png'}")
     return 0

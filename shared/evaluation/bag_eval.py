@@ -29,7 +29,7 @@ from shared.envs.bag import BAG_METHODS, BAG_TASKS, MAX_BLOWS, BagTask, run_bag_
 from shared.options import config_dict, opt
 from shared.provenance import provenance
 from shared.seeds import VALIDATION, check_eval_seeds
-from shared.validation import check_range
+from shared.validation import ConfigError, check_range
 
 
 @dataclass(frozen=True)
@@ -272,15 +272,33 @@ def run_bag_eval(cfg: BagEvalConfig, progress: bool = True) -> list[dict[str, ob
     return rows
 
 
-def render_table3(results: str | Path) -> Path:
-    """table3.md (and success.png) beside a results.json that ``run_bag_eval`` wrote, every
-    cell summarised again from its episodes (``per_episode``) by this code."""
-    path = Path(results)
-    rows = [summarise_bag(r["bag"], r["method"], r["per_episode"])
-            for r in json.loads(path.read_text())["results"]]  # fmt: skip
-    (path.parent / "table3.md").write_text(table3_markdown(rows, str(path)))
-    plot_success(rows, path.parent / "success.png")
-    return path.parent / "table3.md"
+def render_table3(results: str | Path | list[str | Path], out: str | Path | None = None) -> Path:
+    """table3.md (and success.png) from one or more results.json files that ``run_bag_eval``
+    wrote (beside the first, or in ``out``), every cell summarised again from its episodes
+    (``per_episode``) by this code. Cells of several files must be on the same seeds per bag
+    (the same grips), and no cell may come twice."""
+    paths = [Path(p) for p in (results if isinstance(results, list) else [results])]
+    rows, seeds, seen = [], {}, set()
+    for path in paths:
+        for r in json.loads(path.read_text())["results"]:
+            key = (r["bag"], r["method"])
+            if key in seen:
+                raise ConfigError(f"{path}: {key[1]} on {key[0]} again: each cell once")
+            seen.add(key)
+            got = [e["seed"] for e in r["per_episode"]]
+            if seeds.setdefault(r["bag"], got) != got:
+                raise ConfigError(
+                    f"{path}: {r['method']} on {r['bag']} ran seeds {got[0]}..{got[-1]} "
+                    f"({len(got)}), the other cells {seeds[r['bag']][0]}.."
+                    f"{seeds[r['bag']][-1]} ({len(seeds[r['bag']])}): not the same grips"
+                )
+            rows.append(summarise_bag(r["bag"], r["method"], r["per_episode"]))
+    folder = Path(out) if out is not None else paths[0].parent
+    folder.mkdir(parents=True, exist_ok=True)
+    source = ", ".join(map(str, paths))
+    (folder / "table3.md").write_text(table3_markdown(rows, source))
+    plot_success(rows, folder / "success.png")
+    return folder / "table3.md"
 
 
 # ------------------------------------------------------------------------------ the sweep

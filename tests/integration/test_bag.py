@@ -223,6 +223,10 @@ def test_bag_eval_runs_shake_and_the_fixed_blow_and_writes_table_iii(tmp_path) -
                          timeout=120)  # fmt: skip
     assert res.returncode == 0, res.stderr
     assert (out / "table3.md").read_text() == table
+    twice = subprocess.run([sys.executable, "-m", "services.cli", "bag", "table",
+                            str(out / "results.json"), str(out / "results.json")],
+                           capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert twice.returncode == 2 and "again: each cell once" in twice.stderr
 
 
 def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
