@@ -60,6 +60,30 @@ def table_main(cfg: TableConfig, args) -> int:
     return 0
 
 
+@dataclass(frozen=True)
+class ExportConfig:
+    run: str = opt(positional=True, metavar="RUN")
+    """A `dextairity bag train` run (or its bag/ checkpoint folder)."""
+    out: str = opt("weights/bag-train", metavar="DIR")
+    half: bool = opt(True)
+    """Store the network and its optimiser as float16 (half the bytes)."""
+    max_mb: float = opt(1.9)
+    """Split each file into parts of at most this many MB (git's file-size limits)."""
+    runs_root: str = opt("runs")
+
+
+def export_main(cfg: ExportConfig, args) -> int:
+    from shared.learning.bag_learner import export_bag
+
+    dst = export_bag(cfg.run, cfg.out, cfg.half, cfg.max_mb, cfg.runs_root)
+    st = json.loads((dst / "state.json").read_text())
+    size = sum((dst / f).stat().st_size for f in st["export"]["files"])
+    print(f"wrote {dst}: the bag network after {st['episodes']} episodes ({size / 1e6:.1f} MB); "
+          f"continue it with: dextairity bag train --run NEW --init {dst} --episodes "
+          f"{st['episodes'] + 200}")  # fmt: skip
+    return 0
+
+
 def sweep_main(cfg: BagSweepConfig, args) -> int:
     report = run_bag_sweep(cfg, progress=not args.quiet)
     b = report["best"]
@@ -94,6 +118,12 @@ COMMANDS = {
         "fixed blow): the paper's Table III (success rate / normalised area, 95% intervals) "
         "and Fig. 8 (success vs blow step), results.json, success.png, episodes.jsonl.",
         extra=quiet_flag,
+    ),
+    "export": Command(
+        "bag export",
+        "a bag train run's network and optimiser as a small folder to ship (weights/)",
+        ExportConfig,
+        export_main,
     ),
     "table": Command(
         "bag table",

@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shared.envs.bag import BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.learning.learner import _narrowed, read_tensors, write_tensors
 from shared.options import opt
 from shared.policies.bag import BAG_IMAGE, BagPolicy, bag_net, normalise
 from shared.provenance import commit
@@ -80,6 +81,9 @@ class BagTrainConfig:
     """Seeds the network's initialisation, the exploration and the minibatches."""
     resume: bool = opt(False)
     """Continue the run from its checkpoint (the same config but for ``episodes``)."""
+    init: str | None = opt(None, metavar="EXPORT")
+    """Start a new run from a `dextairity bag export` folder (e.g. weights/bag-train): its
+    network, optimiser and episode count, a fresh replay."""
 
     def __post_init__(self) -> None:
         check_range("episodes", self.episodes, lo=1, hi=10_000_000)
@@ -184,22 +188,24 @@ class BagLearner:
 
     def load(self, folder: Path) -> dict[str, Any]:
         state = read_bag_state(folder)
-        self.net.load_state_dict(safetensors.torch.load_file(str(folder / "nets.safetensors")))
-        optim = safetensors.torch.load_file(str(folder / "optim.safetensors"))
+        self.net.load_state_dict(_float32(read_tensors(folder, "nets")))
+        optim = _float32(read_tensors(folder, "optim"))
         sd = self.opt.state_dict()
         for key, v in optim.items():
             i, k = key.split(".", 1)
             sd["state"].setdefault(int(i), {})[k] = v
         self.opt.load_state_dict(sd)
+        self.episodes, self.updates = state["episodes"], state["updates"]
+        self.last_loss = state["last_loss"]
+        self.gen.set_state(torch.tensor(state["generator"], dtype=torch.uint8))
+        if not (folder / "replay.safetensors").is_file():  # an export: a fresh replay
+            return state
         rep = safetensors.numpy.load_file(str(folder / "replay.safetensors"))
         n = len(rep["label"])
         keep = min(n, self.cfg.capacity)
         self.obs[:keep], self.act[:keep] = rep["obs"][-keep:], rep["act"][-keep:]
         self.label[:keep] = rep["label"][-keep:]
         self.added = keep if state["added"] > self.cfg.capacity else state["added"]
-        self.episodes, self.updates = state["episodes"], state["updates"]
-        self.last_loss = state["last_loss"]
-        self.gen.set_state(torch.tensor(state["generator"], dtype=torch.uint8))
         return state
 
 
@@ -230,14 +236,55 @@ def read_bag_state(folder: Path) -> dict[str, Any]:
     return state
 
 
+def _float32(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v.float() if v.is_floating_point() else v for k, v in tensors.items()}
+
+
 def load_bag_net(run: str, runs_root: str = DEFAULT_ROOT) -> tuple[torch.nn.Module, dict]:
-    """The trained bag network of a run (its checkpoint) and the checkpoint's state."""
+    """The trained bag network of a run (its checkpoint) or of an export, and its state."""
     folder = bag_folder(run, runs_root)
     state = read_bag_state(folder)
     net = bag_net(state["config"]["width"])
-    net.load_state_dict(safetensors.torch.load_file(str(folder / "nets.safetensors")))
+    net.load_state_dict(_float32(read_tensors(folder, "nets")))
     net.eval()
     return net, state | {"folder": str(folder)}
+
+
+def export_bag(
+    run: str, out: str | Path, half: bool = True, max_mb: float | None = 1.9,
+    runs_root: str = DEFAULT_ROOT,
+) -> Path:  # fmt: skip
+    """A run's bag network (and its optimiser, to continue it) as a small folder to ship:
+    ``nets*.safetensors`` and ``optim*.safetensors`` (with ``half`` float16 and bfloat16;
+    parts of at most ``max_mb`` MB), ``state.json`` (the checkpoint's, with ``export``: where
+    it came from, every file's SHA-256). The replay is not shipped: a run continued from an export
+    (``bag train --init``) starts a fresh one."""
+    src = bag_folder(run, runs_root)
+    state = read_bag_state(src)
+    dst = Path(out)
+    tmp = dst.with_name(dst.name + ".new")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    max_bytes = None if max_mb is None else int(max_mb * 1e6)
+    files = []
+    for stem in ("nets", "optim"):
+        t = read_tensors(src, stem)
+        if half:
+            # The network as float16; the optimiser's moments as bfloat16 (Adam's squared
+            # gradients, ~1e-10, vanish in float16: a run continued from such an export took
+            # steps a million times too large); its step counts exact.
+            dtype = torch.float16 if stem == "nets" else torch.bfloat16
+            t = {k: v if k.endswith(".step") else _narrowed(k, v, dtype)
+                 for k, v in t.items()}  # fmt: skip
+        files += write_tensors(t, tmp, stem, max_bytes)
+    state = dict(state)
+    state["sha256"] = {f: _sha256(tmp / f) for f in files}
+    state["export"] = {"from": str(src), "half": half, "replay": "not shipped",
+                       "files": files, "commit": commit()}  # fmt: skip
+    (tmp / "state.json").write_text(json.dumps(state, indent=1))
+    shutil.rmtree(dst, ignore_errors=True)
+    tmp.rename(dst)
+    return dst
 
 
 def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str, Any]:
@@ -254,6 +301,14 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
                 raise ConfigError(f"--resume with {k} = {getattr(cfg, k)!r}: the run was "
                                   f"trained with {old['config'][k]!r}")  # fmt: skip
         log(f"bag train: resuming {folder} at episode {learner.episodes}")
+    elif cfg.init is not None:
+        src = bag_folder(cfg.init, cfg.runs_root)
+        old = learner.load(src)
+        if old["config"]["width"] != cfg.width:
+            raise ConfigError(f"--init {cfg.init}: its network has width "
+                              f"{old['config']['width']}, --width is {cfg.width}")  # fmt: skip
+        learner.added = 0
+        log(f"bag train: from {src} (episode {learner.episodes}, a fresh replay)")
     folder.parent.mkdir(parents=True, exist_ok=True)
     metrics = (folder.parent / "bag_metrics.jsonl").open("a")
     task = BagTask(cfg.bag)

@@ -244,10 +244,11 @@ def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
     assert res.returncode == 2 and "bag-green" in res.stderr, res.stderr
 
 
-def test_bag_train_resumes_and_its_network_blows_in_bag_eval(tmp_path) -> None:
+def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(tmp_path) -> None:
     """`dextairity bag train`: training-split grips, every blow a sample, a checkpoint that
     says what it holds; a second start without --resume is refused, with it the run goes on;
-    `bag eval --method dextairity --checkpoint RUN` blows with that network (its hash in the
+    `bag export` ships it, `bag train --init` continues from the export and `bag eval
+    --method dextairity --checkpoint EXPORT` blows with that network (its hash in the
     results)."""
     import hashlib
     import json
@@ -279,12 +280,27 @@ def test_bag_train_resumes_and_its_network_blows_in_bag_eval(tmp_path) -> None:
     assert lines[0]["eps"] == 1.0 and state["updates"] >= 2
     digest = hashlib.sha256((folder / "nets.safetensors").read_bytes()).hexdigest()
     assert state["sha256"]["nets.safetensors"] == digest
+    # Shipped as an export (float16 network, bfloat16 optimiser, no replay), it evaluates and
+    # a new run continues from it.
+    export = tmp_path / "export"
+    res = cli("export", run, "--out", str(export))
+    assert res.returncode == 0 and f"--init {export}" in res.stdout, res.stderr[-3000:]
+    exported = json.loads((export / "state.json").read_text())
+    assert exported["episodes"] == 3 and exported["export"]["replay"] == "not shipped"
+    for f, sha in exported["sha256"].items():
+        assert hashlib.sha256((export / f).read_bytes()).hexdigest() == sha
+    res = cli("train", "--run", str(tmp_path / "cont"), "--init", str(export), "--episodes", "4",
+              "--min-replay", "1", "--max-blows", "1", "--quiet")  # fmt: skip
+    assert res.returncode == 0 and "episode 3, a fresh replay" in res.stdout, res.stderr[-3000:]
+    cont = json.loads((tmp_path / "cont" / "bag" / "state.json").read_text())
+    assert cont["episodes"] == 4 and cont["added"] == 1 and cont["last_loss"] < 5.0
     out = tmp_path / "ev"
-    res = cli("eval", "--method", "dextairity", "--checkpoint", run, "--episodes", "1",
+    res = cli("eval", "--method", "dextairity", "--checkpoint", str(export), "--episodes", "1",
               "--workers", "1", "--max-blows", "2", "--out", str(out), "--quiet")  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     data = json.loads((out / "results.json").read_text())
-    assert data["network"]["sha256"] == digest and data["network"]["episodes"] == 3
+    assert data["network"]["sha256"] == exported["sha256"]["nets.safetensors"]
+    assert data["network"]["episodes"] == 3
     (ep,) = data["results"][0]["per_episode"]
     for a in ep["actions"]:  # blows the network chose, inside the action space
         assert np.allclose(denormalise(normalise(a)).as_tuple(), a)
