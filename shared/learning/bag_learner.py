@@ -16,8 +16,9 @@ cross-entropy on minibatches from the replay, ``updates_per_episode`` after each
 The run folder's ``bag/`` holds a checkpoint (``nets.safetensors``, ``optim.safetensors``,
 ``replay.safetensors``, ``state.json`` with the config, the counters, the code's commit and the
 files' SHA-256), written every ``checkpoint_every`` episodes and at the end, atomically (a new
-folder renamed over the old), and ``metrics.jsonl`` (one line per episode: seed, eps, blows,
-open, loss). ``--resume`` continues a run from its checkpoint to ``episodes`` in total.
+folder renamed over the old), ``bag_metrics.jsonl`` beside it (one line per episode: seed,
+eps, blows, open, loss) and ``bag_curve.png`` (the training curve, redrawn at each
+checkpoint). ``--resume`` continues a run from its checkpoint to ``episodes`` in total.
 """
 
 from __future__ import annotations
@@ -287,6 +288,39 @@ def export_bag(
     return dst
 
 
+def plot_bag_curve(metrics: Path, png: Path, window: int = 25) -> None:
+    """The run's training curve from bag_metrics.jsonl: the share of episodes that opened the
+    bag (and at the first blow) over a moving window, eps, and the loss."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in metrics.read_text().splitlines() if x.strip()]
+    if not rows:
+        return
+    ep = np.array([r["episode"] for r in rows])
+    opened = np.array([float(r["open"]) for r in rows])
+    first = np.array([float(r["opened_at"] == 1) for r in rows])
+    k = np.ones(min(window, len(rows))) / min(window, len(rows))
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
+    a.plot(ep[len(k) - 1 :], np.convolve(opened, k, "valid"), label="opened (within 4 blows)")
+    a.plot(ep[len(k) - 1 :], np.convolve(first, k, "valid"), label="opened at the first blow")
+    a.plot(ep, [r["eps"] for r in rows], "k:", lw=1, label="eps")
+    a.set_ylim(-0.02, 1.02)
+    a.set_ylabel(f"share (last {len(k)})")
+    a.legend(fontsize=7)
+    loss = [(r["episode"], r["loss"]) for r in rows if r["loss"] is not None]
+    if loss:
+        b.plot(*zip(*loss, strict=True), lw=0.8)
+    b.set_yscale("log")
+    b.set_ylabel("BCE loss")
+    b.set_xlabel("episode")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
 def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str, Any]:
     """Train (or, with ``resume``, continue) the bag network; see the module docstring."""
     folder = bag_folder(cfg.run, cfg.runs_root)
@@ -345,10 +379,12 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
             bar.update(1)
             if learner.episodes % cfg.checkpoint_every == 0:
                 learner.save(folder)
+                plot_bag_curve(folder.parent / "bag_metrics.jsonl", folder.parent / "bag_curve.png")
     finally:
         bar.close()
         metrics.close()
         if learner.episodes:
             learner.save(folder)
+            plot_bag_curve(folder.parent / "bag_metrics.jsonl", folder.parent / "bag_curve.png")
     return {"folder": str(folder), "episodes": learner.episodes, "updates": learner.updates,
             "replay": learner.size, "last_loss": learner.last_loss}  # fmt: skip

@@ -278,6 +278,7 @@ def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(t
     assert state["episodes"] == 3 and state["task"] == "bag-train"
     assert state["added"] == sum(m["blows"] for m in lines) == 3  # every blow a sample
     assert lines[0]["eps"] == 1.0 and state["updates"] >= 2
+    assert (tmp_path / "bagrun" / "bag_curve.png").stat().st_size > 1000
     digest = hashlib.sha256((folder / "nets.safetensors").read_bytes()).hexdigest()
     assert state["sha256"]["nets.safetensors"] == digest
     # Shipped as an export (float16 network, bfloat16 optimiser, no replay), it evaluates and
