@@ -80,6 +80,9 @@ class BagTrainConfig:
     """Blows per episode at most (the paper: 4)."""
     seed: int = opt(0)
     """Seeds the network's initialisation, the exploration and the minibatches."""
+    threads: int = opt(1)
+    """Threads for the simulator and torch (1: one core; more spin more than they gain on a
+    single bag: measured at 1.94 cores busy for the same episodes)."""
     resume: bool = opt(False)
     """Continue the run from its checkpoint (the same config but for ``episodes``)."""
     init: str | None = opt(None, metavar="EXPORT")
@@ -99,6 +102,7 @@ class BagTrainConfig:
         check_range("width", self.width, lo=4, hi=128)
         check_range("checkpoint_every", self.checkpoint_every, lo=1)
         check_range("max_blows", self.max_blows, lo=1, hi=MAX_BLOWS)
+        check_range("threads", self.threads, lo=1, hi=256)
 
     def eps(self, episode: int) -> float:
         f = min(1.0, episode / self.eps_episodes)
@@ -323,6 +327,10 @@ def plot_bag_curve(metrics: Path, png: Path, window: int = 25) -> None:
 
 def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str, Any]:
     """Train (or, with ``resume``, continue) the bag network; see the module docstring."""
+    import numba
+
+    numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
+    torch.set_num_threads(cfg.threads)
     folder = bag_folder(cfg.run, cfg.runs_root)
     learner = BagLearner(cfg)
     if (folder / "state.json").is_file():
@@ -344,7 +352,18 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
         learner.added = 0
         log(f"bag train: from {src} (episode {learner.episodes}, a fresh replay)")
     folder.parent.mkdir(parents=True, exist_ok=True)
-    metrics = (folder.parent / "bag_metrics.jsonl").open("a")
+    path = folder.parent / "bag_metrics.jsonl"
+    if path.is_file():  # episodes after the checkpoint (a kill) run again: keep them once
+        kept = [x for x in path.read_text().splitlines()
+                if x.strip() and json.loads(x)["episode"] < learner.episodes]  # fmt: skip
+        path.write_text("".join(x + "\n" for x in kept))
+    metrics = path.open("a")
+    import signal
+
+    def stop(signum, frame):  # SIGTERM (a service manager, `kill`) saves like Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
     task = BagTask(cfg.bag)
     bar = tqdm(total=cfg.episodes, initial=learner.episodes, desc="bag train", unit="episode",
                disable=not progress)  # fmt: skip
@@ -381,6 +400,7 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
                 learner.save(folder)
                 plot_bag_curve(folder.parent / "bag_metrics.jsonl", folder.parent / "bag_curve.png")
     finally:
+        signal.signal(signal.SIGTERM, previous)
         bar.close()
         metrics.close()
         if learner.episodes:

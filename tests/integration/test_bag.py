@@ -269,6 +269,11 @@ def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(t
     assert res.returncode == 0, res.stderr[-3000:]
     again = cli(*train, "--episodes", "3")
     assert again.returncode == 2 and "--resume continues it" in again.stderr
+    # An episode logged after the last checkpoint (the run killed before it saved) runs again
+    # on resume and is kept once.
+    metrics_file = tmp_path / "bagrun" / "bag_metrics.jsonl"
+    with metrics_file.open("a") as f:
+        f.write(json.dumps({"episode": 2, "seed": -1}) + "\n")
     res = cli(*train, "--episodes", "3", "--resume")
     assert res.returncode == 0 and "resuming" in res.stdout, res.stderr[-3000:]
     folder = tmp_path / "bagrun" / "bag"
