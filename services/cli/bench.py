@@ -1,5 +1,5 @@
-"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view``: speed figures,
-printed side by side (``--json``: the report as JSON)."""
+"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag``: speed
+figures, printed side by side (``--json``: the report as JSON)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from shared.benchmarks.ab import AbBenchConfig
+from shared.benchmarks.bag import BagBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.fuzz import FuzzBenchConfig
 from shared.benchmarks.profile import ProfileBenchConfig
@@ -161,6 +162,12 @@ def ab_main(cfg: AbBenchConfig, args) -> int:
     return _print(run_ab_bench(cfg, progress=not args.json), args, format_report)
 
 
+def bag_main(cfg: BagBenchConfig, args) -> int:
+    from shared.benchmarks.bag import format_report, run_bag_bench
+
+    return _print(run_bag_bench(cfg, progress=not args.json), args, format_report)
+
+
 def view_main(cfg: QuickConfig, args) -> int:
     from shared.benchmarks.view import format_report, run_view_bench
 
@@ -168,6 +175,14 @@ def view_main(cfg: QuickConfig, args) -> int:
 
 
 COMMANDS = {
+    "bag": Command(
+        "bench bag",
+        "CPU seconds of a bag episode per method (shake, the fixed blow, the learned blow "
+        "with --checkpoint), per blow and per 10 ms frame, and of a training update",
+        BagBenchConfig,
+        bag_main,
+        extra=_json_flag,
+    ),
     "sim": Command(
         "bench sim",
         "ms per physics step and CPU-s per simulated second, each contact model side by side, "

@@ -5,6 +5,7 @@ centre at y = 0, z = 0.6 m for the reference grip, the blower on the -y side."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +22,8 @@ from shared.sim.bag import (
 )
 
 pytestmark = pytest.mark.slow
+SHIPPED = Path(__file__).resolve().parents[2] / "weights" / "bag-train"
+"""The shipped bag network."""
 TRAIN = BAGS["bag-train"]
 INTO = BlowAction(p_y=-0.35, p_z=0.85, r_x=math.radians(-40.0))
 """Aimed down into the mouth from 0.35 m behind and 0.25 m above it."""
@@ -312,3 +315,23 @@ def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(t
         assert np.allclose(denormalise(normalise(a)).as_tuple(), a)
         assert np.all(np.abs(normalise(a)) <= 1.0 + 1e-6)
     assert cli("eval", "--method", "dextairity", "--out", str(out)).returncode == 2
+
+
+def test_bench_bag_reports_each_methods_cost() -> None:
+    import json
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-m", "services.cli", "bench", "bag", "--episodes", "1",
+         "--max-blows", "1", "--checkpoint", str(SHIPPED), "--json"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    r = json.loads(res.stdout)
+    assert set(r["methods"]) == {"shake", "dextairity-fixed", "dextairity"}
+    for name, m in r["methods"].items():
+        assert m["cpu_s_per_episode"] > 0 and 0 < m["ms_per_frame"] < 1000, (name, m)
+    assert r["methods"]["dextairity-fixed"]["blows_per_episode"] == 1.0
+    assert r["methods"]["shake"]["blows_per_episode"] == 0.0
+    assert r["particles"] > 500 and 0 < r["cpu_s_per_update"] < 10
