@@ -26,6 +26,8 @@ import numpy as np
 from tqdm import tqdm
 
 from shared.envs.bag import BAG_METHODS, BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.evaluation.evaluate import _init_worker
+from shared.evaluation.evaluate import _stat as _mean_ci
 from shared.options import config_dict, opt
 from shared.provenance import provenance
 from shared.seeds import VALIDATION, check_eval_seeds
@@ -75,12 +77,6 @@ class BagEvalConfig:
 _NETS: dict[str, object] = {}
 
 
-def _init_worker() -> None:
-    import numba
-
-    numba.set_num_threads(1)
-
-
 def _job(
     bag: str, method: str, seed: int, checkpoint: str | None, max_blows: int
 ) -> dict[str, object]:
@@ -98,10 +94,9 @@ def _job(
 def _stat(values: list[float]) -> dict[str, object]:
     """Mean and 95% interval (mean +- 1.96 standard errors, within [0, 1]: both measures are
     fractions)."""
-    a = np.asarray(values, np.float64)
-    half = 1.96 * float(a.std(ddof=1)) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
-    m = float(a.mean())
-    return {"mean": m, "ci95": [max(m - half, 0.0), min(m + half, 1.0)], "n": len(a)}
+    st = _mean_ci(values)
+    lo, hi = st["ci95"]
+    return st | {"ci95": [max(lo, 0.0), min(hi, 1.0)]}
 
 
 def _rate(successes: list[bool]) -> dict[str, object]:

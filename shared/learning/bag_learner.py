@@ -23,9 +23,9 @@ checkpoint). ``--resume`` continues a run from its checkpoint to ``episodes`` in
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
+import signal
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -39,7 +39,13 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from shared.envs.bag import BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
-from shared.learning.learner import _narrowed, read_tensors, write_tensors
+from shared.learning.learner import (
+    _narrowed,
+    _sha256,
+    read_tensors,
+    replace_folder,
+    write_tensors,
+)
 from shared.options import opt
 from shared.policies.bag import BAG_IMAGE, BagPolicy, bag_net, normalise
 from shared.provenance import commit
@@ -153,7 +159,7 @@ class BagLearner:
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, folder: Path) -> Path:
-        tmp, old = folder.with_name(folder.name + ".new"), folder.with_name(folder.name + ".old")
+        tmp = folder.with_name(folder.name + ".new")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         safetensors.torch.save_file(
@@ -184,12 +190,7 @@ class BagLearner:
             "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         }
         (tmp / "state.json").write_text(json.dumps(state, indent=1))
-        shutil.rmtree(old, ignore_errors=True)
-        if folder.exists():
-            folder.rename(old)
-        tmp.rename(folder)
-        shutil.rmtree(old, ignore_errors=True)
-        return folder
+        return replace_folder(tmp, folder, FILES)
 
     def load(self, folder: Path) -> dict[str, Any]:
         state = read_bag_state(folder)
@@ -212,14 +213,6 @@ class BagLearner:
         self.label[:keep] = rep["label"][-keep:]
         self.added = keep if state["added"] > self.cfg.capacity else state["added"]
         return state
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def bag_folder(run: str, runs_root: str = DEFAULT_ROOT) -> Path:
@@ -287,9 +280,7 @@ def export_bag(
     state["export"] = {"from": str(src), "half": half, "replay": "not shipped",
                        "files": files, "commit": commit()}  # fmt: skip
     (tmp / "state.json").write_text(json.dumps(state, indent=1))
-    shutil.rmtree(dst, ignore_errors=True)
-    tmp.rename(dst)
-    return dst
+    return replace_folder(tmp, dst, [*files, "state.json"])
 
 
 def plot_bag_curve(metrics: Path, png: Path, window: int = 25) -> None:
@@ -358,7 +349,6 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
                 if x.strip() and json.loads(x)["episode"] < learner.episodes]  # fmt: skip
         path.write_text("".join(x + "\n" for x in kept))
     metrics = path.open("a")
-    import signal
 
     def stop(signum, frame):  # SIGTERM (a service manager, `kill`) saves like Ctrl-C
         raise KeyboardInterrupt

@@ -130,6 +130,22 @@ def predict(name: str, net: torch.nn.Module, batch: dict[str, np.ndarray]) -> to
     return out[:, 0]
 
 
+def replace_folder(tmp: Path, final: Path, files: tuple[str, ...] | list[str]) -> Path:
+    """Put the folder ``tmp`` (``files`` in it, synced to disk first) in place of ``final``:
+    the old one is renamed aside, the new one renamed in, the old one removed. A crash leaves
+    ``final`` or ``final.old`` whole (``Learner.find`` reads either)."""
+    for f in files:
+        with (tmp / f).open("rb") as fh:
+            os.fsync(fh.fileno())
+    old = final.with_name(final.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists():
+        final.rename(old)
+    tmp.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as f:
@@ -234,7 +250,7 @@ class Learner:
     # ---------------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike[str]) -> Path:
         final = Path(path)
-        tmp, old = final.with_name(final.name + ".new"), final.with_name(final.name + ".old")
+        tmp = final.with_name(final.name + ".new")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         tensors = {
@@ -262,15 +278,7 @@ class Learner:
             "extra": self.extra,
         }
         (tmp / "state.json").write_text(json.dumps(state, indent=1, default=int))
-        for f in FILES:
-            with (tmp / f).open("rb") as fh:
-                os.fsync(fh.fileno())
-        shutil.rmtree(old, ignore_errors=True)
-        if final.exists():
-            final.rename(old)
-        tmp.rename(final)
-        shutil.rmtree(old, ignore_errors=True)
-        return final
+        return replace_folder(tmp, final, FILES)
 
     @staticmethod
     def find(path: str | os.PathLike[str], runs_root: str = DEFAULT_ROOT) -> Path:
