@@ -20,7 +20,8 @@ left out keeps that default (the parser stores nothing for it). Types: ``int``, 
 ``tuple[X, ...]`` (a repeatable flag), and nested dataclasses (``nested``: with the defaults
 this config gives them), whose fields are flattened (their names must not clash).
 ``parse`` turns the flag's raw value(s) into the field's value (with
-``nargs``); ``cli=False`` keeps a field off the command line.
+``nargs``); ``cli=False`` keeps a field off the command line; ``aliases`` are other spellings
+of a flag (one that was renamed).
 """
 
 from __future__ import annotations
@@ -50,9 +51,12 @@ def opt(
     nargs: str | int | None = None,
     parse: Callable[[Any], Any] | None = None,
     cli: bool = True,
+    aliases: tuple[str, ...] = (),
 ) -> Any:
-    """A dataclass field with its command-line details (see the module docstring)."""
+    """A dataclass field with its command-line details (see the module docstring);
+    ``aliases``: other spellings of its flag that the parser also takes (a renamed flag)."""
     meta = {
+        "aliases": tuple(aliases),
         "choices": tuple(choices) if choices is not None else None,
         "flag": flag,
         "positional": positional,
@@ -199,7 +203,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
                 kw["default"] = argparse.SUPPRESS
             parser.add_argument(dest, **kw)
         else:
-            parser.add_argument(flag, **kw)
+            parser.add_argument(flag, *meta.get("aliases", ()), **kw)
 
 
 def from_args(cls: type, ns: argparse.Namespace | dict[str, Any], **override: Any) -> Any:

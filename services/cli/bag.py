@@ -9,10 +9,10 @@ from dataclasses import dataclass
 from shared.evaluation.bag_eval import (
     BagEvalConfig,
     BagSweepConfig,
-    format_table3,
     render_table3,
     run_bag_eval,
     run_bag_sweep,
+    table3_markdown,
 )
 from shared.learning.bag_learner import BagTrainConfig, train_bag
 from shared.options import Command, opt, quiet_flag
@@ -32,7 +32,7 @@ def eval_main(cfg: BagEvalConfig, args) -> int:
         f"{cfg.seed + cfg.episodes - 1} ({split_of(cfg.seed)} split)"
     )
     rows = run_bag_eval(cfg, progress=not args.quiet)
-    print(format_table3(rows))
+    print(table3_markdown(rows), end="")
     print(
         f"wrote {cfg.out}/results.json, {cfg.out}/table3.md, {cfg.out}/success.png, "
         f"{cfg.out}/episodes.jsonl"

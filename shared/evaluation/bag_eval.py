@@ -36,8 +36,9 @@ from shared.validation import ConfigError, check_range
 
 @dataclass(frozen=True)
 class BagEvalConfig:
-    bags: tuple[str, ...] = opt(("bag-train",), flag="--bag", choices=BAG_TASKS)
-    """The bags (the paper's training bag and its three test bags)."""
+    bags: tuple[str, ...] = opt(("bag-train",), flag="--task", choices=BAG_TASKS,
+                                aliases=("--bag",))  # fmt: skip
+    """The bags (the paper's training bag and its three test bags); ``--bag`` is the same."""
     methods: tuple[str, ...] = opt(("shake", "dextairity-fixed"), flag="--method",
                                    choices=BAG_METHODS)  # fmt: skip
     """The methods, each on the same grips (``dextairity`` needs --checkpoint)."""
@@ -130,26 +131,6 @@ def summarise_bag(bag: str, method: str, episodes: list[dict[str, object]]) -> d
     }
 
 
-def format_table3(rows: list[dict[str, object]]) -> str:
-    bags = list(dict.fromkeys(r["bag"] for r in rows))
-    methods = list(dict.fromkeys(r["method"] for r in rows))
-    cell = {(r["bag"], r["method"]): r for r in rows}
-    lines = [f"{'method':<18} " + " ".join(f"{b:>24}" for b in bags)]
-    for m in methods:
-        parts = []
-        for b in bags:
-            r = cell.get((b, m))
-            parts.append(
-                f"{r['success_rate']['mean']:>5.2f} / {r['normalized_area']['mean']:.2f} "
-                f"(n={r['episodes']})".rjust(24)
-                if r
-                else " " * 24
-            )
-        lines.append(f"{m:<18} " + " ".join(parts))
-    lines.append("(success rate / normalised area; 95% intervals in results.json)")
-    return "\n".join(lines)
-
-
 PAPER_TABLE_III = {
     "shake": {"bag-small": (0.00, 0.56), "bag-yellow": (0.00, 0.68), "bag-blue": (0.00, 0.65)},
     "dextairity-fixed": {"bag-small": (0.40, 0.86), "bag-yellow": (0.52, 0.92),
@@ -189,6 +170,17 @@ def table3_markdown(rows: list[dict[str, object]], source: str = "") -> str:
         "episodes per cell; the paper's figures are its real bags (its bag-train has none)."
         + (f" From {source}." if source else "")
     )
+    lines += ["", "Success vs blow step (the paper's Fig. 8): the fraction of episodes open after "
+              "at most k blows (shake: after its rocking).", ""]  # fmt: skip
+    k = max(len(r["success_per_blow"]) for r in rows)
+    lines.append("| method | bag | " + " | ".join(f"k = {i + 1}" for i in range(k)) + " |")
+    lines.append("|---|---|" + "---|" * k)
+    for m in methods:
+        for b in bags:
+            r = cell.get((b, m))
+            if r is not None:
+                ys = [f"{y:.2f}" for y in r["success_per_blow"]]
+                lines.append(f"| {m} | {b} | " + " | ".join(ys + [""] * (k - len(ys))) + " |")
     return "\n".join(lines) + "\n"
 
 

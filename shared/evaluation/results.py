@@ -1,5 +1,6 @@
-"""``dextairity results``: Table I from nothing but the code and the shipped weights, on the test
-split, one JSON file per cell, and the tables and plots rendered from those files.
+"""``dextairity results``: Table I (and Table III: ``shared.evaluation.table3``) from nothing but
+the code and the shipped weights, on the test split, one JSON file per cell, and the tables and
+plots rendered from those files.
 
 Usage::
 
@@ -17,6 +18,10 @@ whose file already holds the same config and networks is not run again (the comm
 cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and the coverage-vs-step plot
 (``OUT/table1.png``, one panel per cloth, as the paper's Fig. 7) are computed from the cell
 files alone, so what they show is what the episodes say.
+
+A bag column (``table3.BAG_COLUMNS``) has Table III's rows (shake, the fixed blow, the learned
+bag network); its cells go to ``docs/results/table3`` (or OUT) with ``table3.md``, ``table3.png``
+and ``results.json``.
 
 Rows without a shipped network (the learned-blow DextAIRity row until its export is in
 weights/) are listed as missing, with the folder they need, not run.
@@ -91,6 +96,21 @@ COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")
 ROW_OF = {r.key: r for r in ROWS}
 
 
+def _bag():
+    from shared.evaluation import table3
+
+    return table3
+
+
+def rows_of(task: str) -> dict[str, Row]:
+    """The rows a column has: Table I's for a cloth, Table III's for a bag."""
+    return _bag().BAG_ROW_OF if task in _bag().BAG_COLUMNS else ROW_OF
+
+
+def _all_keys() -> tuple[str, ...]:
+    return tuple(dict.fromkeys([*ROW_OF, *_bag().BAG_ROW_OF]))
+
+
 @dataclass(frozen=True)
 class ResultsConfig:
     out: str | None = opt(None, metavar="DIR")
@@ -102,12 +122,15 @@ class ResultsConfig:
     """The seeds: the test split (only this command evaluates there) or validation."""
     workers: int = opt(2)
     """Worker processes."""
-    tasks: tuple[str, ...] = opt(COLUMNS, flag="--task", choices=COLUMNS)
-    """The columns to run."""
-    methods: tuple[str, ...] = opt(tuple(ROW_OF), flag="--method", choices=tuple(ROW_OF))
-    """The rows to run."""
+    tasks: tuple[str, ...] = opt((*COLUMNS, *_bag().BAG_COLUMNS), flag="--task",
+                                 choices=(*COLUMNS, *_bag().BAG_COLUMNS))  # fmt: skip
+    """The columns to run: Table I's cloths and Table III's bags."""
+    methods: tuple[str, ...] = opt(_all_keys(), flag="--method", choices=_all_keys())
+    """The rows to run (each on the columns that have it: shake only on bags, the cloth
+    baselines only on cloths)."""
     quick: bool = opt(False)
-    """A smoke run: 2 episodes of 1 step per cell at resolution 16, on validation seeds."""
+    """A smoke run on validation seeds: 2 episodes per cell, of 1 step at resolution 16 (a
+    cloth) or of 1 blow (a bag)."""
     fresh: bool = opt(False)
     """Run every chosen cell again, even where its file holds the same config."""
     render_only: bool = opt(False, flag="--render")
@@ -119,15 +142,31 @@ class ResultsConfig:
         if not self.tasks:
             raise ValueError("tasks is empty: expected at least one of " + str(list(COLUMNS)))
         if not self.methods:
-            raise ValueError("methods is empty: expected at least one of " + str(list(ROW_OF)))
+            raise ValueError("methods is empty: expected at least one of " + str(_all_keys()))
+        if not self.cells():
+            raise ValueError(
+                f"methods {list(self.methods)} on tasks {list(self.tasks)}: no cell (shake is a "
+                "bag method; pick-place, flingbot and flingbot-plus are cloth methods)"
+            )
         if self.quick and self.split == "test":
             object.__setattr__(self, "split", "validation")  # a smoke run never sees test seeds
 
-    @property
-    def folder(self) -> Path:
+    def cells(self) -> list[tuple[Row, str]]:
+        """The chosen (row, column) pairs that exist."""
+        return [(rows_of(t)[m], t) for t in self.tasks for m in self.methods if m in rows_of(t)]
+
+    def folder_of(self, task: str) -> Path:
+        """Where a column's cells and table go: OUT, or docs/results/table1 (cloths) or
+        docs/results/table3 (bags), or results_quick with --quick."""
         if self.out is not None:
             return Path(self.out)
-        return Path("results_quick") if self.quick else ROOT / "docs" / "results" / "table1"
+        if self.quick:
+            return Path("results_quick")
+        return ROOT / "docs" / "results" / ("table3" if task in _bag().BAG_COLUMNS else "table1")
+
+    @property
+    def folders(self) -> list[Path]:
+        return list(dict.fromkeys(self.folder_of(t) for t in self.tasks))
 
     @property
     def n(self) -> int:
@@ -187,7 +226,7 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
     from shared.evaluation.evaluate import EvalConfig, run_eval
     from shared.provenance import commit, machine
 
-    out = cfg.folder
+    out = cfg.folder_of(task)
     work = out / "work" / f"{task}__{row.key}"
     seeds = cfg.seeds()
     ecfg = EvalConfig(
@@ -209,63 +248,85 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
         "wall_s": time.time() - t0,
         "per_episode": [_episode_record(e) for e in result["per_episode"]],
     }
-    path = cell_path(out, task, row.key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(cell, indent=1))
-    tmp.replace(path)  # a cut-short run never leaves half a cell
+    write_cell(cell_path(out, task, row.key), cell)
     shutil.rmtree(work, ignore_errors=True)
     return cell
 
 
+def write_cell(path: Path, cell: dict[str, object]) -> None:
+    """Write a cell file whole or not at all (a cut-short run never leaves half a cell)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(cell, indent=1))
+    tmp.replace(path)
+
+
+def _is_bag(task: str) -> bool:
+    return task in _bag().BAG_COLUMNS
+
+
 def _up_to_date(cfg: ResultsConfig, row: Row, task: str) -> bool:
-    path = cell_path(cfg.folder, task, row.key)
+    path = cell_path(cfg.folder_of(task), task, row.key)
     if cfg.fresh or not path.is_file():
         return False
     try:
         cell = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return False
-    return cell.get("config") == cell_config(cfg, row, task) and cell.get("nets_sha256") == _nets(
-        row
-    )
+    if _is_bag(task):
+        want, nets = _bag().bag_cell_config(cfg, row, task), _bag().bag_nets(row)
+    else:
+        want, nets = cell_config(cfg, row, task), _nets(row)
+    return cell.get("config") == want and cell.get("nets_sha256") == nets
 
 
 def run_results(cfg: ResultsConfig, progress: bool = True) -> dict[str, object]:
     """Run the chosen cells that are not up to date, then render. Returns what ran, what was
     kept, what is missing, and the rendered files."""
-    out = cfg.folder
-    out.mkdir(parents=True, exist_ok=True)
     ran, kept, missing = [], [], {}
     if not cfg.render_only:
         todo = []
-        for task in cfg.tasks:
-            for method in cfg.methods:
-                row = ROW_OF[method]
-                if missing_networks(row):
-                    missing[f"{task}/{method}"] = missing_networks(row)
-                elif _up_to_date(cfg, row, task):
-                    kept.append(f"{task}/{method}")
-                else:
-                    todo.append((row, task))
+        for row, task in cfg.cells():
+            name = f"{task}/{row.key}"
+            if missing_networks(row):
+                missing[name] = missing_networks(row)
+            elif _up_to_date(cfg, row, task):
+                kept.append(name)
+            else:
+                todo.append((row, task))
         bar = tqdm(todo, desc="results", unit="cell", disable=not progress)
         for row, task in bar:
             bar.set_postfix_str(f"{task} {row.name}")
-            run_cell(cfg, row, task, progress=progress)
+            if _is_bag(task):
+                _bag().run_bag_cell(cfg, row, task, progress=progress)
+            else:
+                run_cell(cfg, row, task, progress=progress)
             ran.append(f"{task}/{row.key}")
         bar.close()
-    files = render(out)
+    files = []
+    for out in cfg.folders:
+        out.mkdir(parents=True, exist_ok=True)
+        if (out / "work").is_dir() and not any((out / "work").iterdir()):
+            (out / "work").rmdir()  # the cells' scratch folders, all done
+        files += render(out)
     return {"ran": ran, "kept": kept, "missing": missing, "files": files}
 
 
 # ------------------------------------------------------------------------------ rendering
-def read_cells(out: Path) -> list[dict[str, object]]:
-    """Every cell file in OUT/cells, checked against the schema (a bad file names itself)."""
+def read_cells(out: Path, bags: bool = False) -> list[dict[str, object]]:
+    """Every cell file in OUT/cells of Table I (``bags``: of Table III), each checked against
+    its schema (a bad file names itself)."""
     cells = []
     for p in sorted((out / "cells").glob("*.json")):
         cell = json.loads(p.read_text())
+        if cell.get("schema") == _bag().BAG_CELL_SCHEMA:
+            _bag().check_bag_cell(cell, str(p))
+            if bags:
+                cells.append(cell)
+            continue
         check_cell(cell, str(p))
-        cells.append(cell)
+        if not bags:
+            cells.append(cell)
     return cells
 
 
@@ -317,10 +378,12 @@ def _ci(s: dict) -> str:
 
 
 def render(out: Path) -> list[str]:
-    """OUT/table1.md and OUT/table1.png from OUT/cells; returns the files written."""
+    """The tables and plots of the cells in OUT/cells: table1.md and table1.png (cloths),
+    table3.md, table3.png and results.json (bags); returns the files written."""
+    files = _bag().render_table3_cells(out, read_cells(out, bags=True))
     cells = read_cells(out)
     if not cells:
-        return []
+        return files
     by = {(c["config"]["task"], c["config"].get("key", c["config"]["method"])):
           (c, cell_summary(c)) for c in cells}  # fmt: skip
     tasks = [t for t in COLUMNS if any(k[0] == t for k in by)]
@@ -392,7 +455,7 @@ def render(out: Path) -> list[str]:
     md.write_text("\n".join(lines) + "\n")
     png = out / "table1.png"
     _plot(by, tasks, rows, png)
-    return [str(md), str(png)]
+    return [str(md), str(png), *files]
 
 
 def paired_differences(by: dict, tasks: list[str]) -> list[dict[str, object]]:

@@ -183,22 +183,24 @@ def test_a_bad_blow_is_refused_naming_the_field() -> None:
 
 
 def test_bag_eval_runs_shake_and_the_fixed_blow_and_writes_table_iii(tmp_path) -> None:
-    """`dextairity bag eval`: the same grips for both methods; shaking never opens the bag
-    (the paper: 0.00) and leaves it below its threshold; a fixed-blow episode blows at most
-    four times and stops at the first blow that opens it; every episode is in the file with
-    the config and the commit; Table III rendered from it (by the eval and by `bag table`)."""
+    """`dextairity eval --task bag-train` (the bag eval): the same grips for both methods;
+    shaking never opens the bag (the paper: 0.00) and leaves it below its threshold; a
+    fixed-blow episode blows at most four times and stops at the first blow that opens it;
+    every episode is in the file with the config and the commit; Table III rendered from it
+    (by the eval and by `bag table`)."""
     import json
     import subprocess
     import sys
 
     out = tmp_path / "bag"
     res = subprocess.run(
-        [sys.executable, "-m", "services.cli", "bag", "eval", "--bag", "bag-train",
+        [sys.executable, "-m", "services.cli", "eval", "--task", "bag-train",
          "--episodes", "2", "--workers", "2", "--out", str(out), "--quiet"],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
-    assert "validation split" in res.stdout and "dextairity-fixed" in res.stdout
+    assert "validation split" in res.stdout and "| dextairity-fixed | " in res.stdout
+    assert "Success vs blow step" in res.stdout  # Table III and Fig. 8 as tables
     data = json.loads((out / "results.json").read_text())
     assert data["commit"] and data["config"]["bags"] == ["bag-train"]
     rows = {r["method"]: r for r in data["results"]}
@@ -243,8 +245,15 @@ def test_bag_eval_refuses_training_seeds_and_unknown_bags(tmp_path) -> None:
 
     res = run("--seed", "5")
     assert res.returncode == 2 and "training" in res.stderr, res.stderr
-    res = run("--bag", "bag-green")
+    res = run("--bag", "bag-green")  # the flag's former spelling still works
     assert res.returncode == 2 and "bag-green" in res.stderr, res.stderr
+    mixed = subprocess.run(
+        [sys.executable, "-m", "services.cli", "eval", "--task", "bag-blue", "--task", "shirt"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert mixed.returncode == 2 and "bags and cloths" in mixed.stderr, mixed.stderr
 
 
 def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(tmp_path) -> None:

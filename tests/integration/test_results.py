@@ -107,3 +107,48 @@ def test_the_learned_blow_is_compared_with_the_fixed_blow_behind_the_same_grasp(
     head = "| xlarge-rect | DextAIRity | DextAIRity-fixed, DextAIRity's"
     line = next(x for x in table.splitlines() if x.startswith(head))
     assert line.split("|")[5].strip().startswith(f"{100 * diff:+.1f}")
+
+
+def test_results_runs_table_iii_cells_on_the_bags_and_renders_them_from_the_episodes(
+    tmp_path: Path,
+) -> None:
+    """The bag columns: Table III's rows only (a cloth baseline has no bag cell), the learned
+    row with the shipped bag network's hash, Table III and results.json computed from the
+    cells' areas (an edited area moves the table)."""
+    from shared.evaluation.table3 import BAG_CELL_SCHEMA
+
+    out = tmp_path / "t3"
+    flags = ["--quick", "--task", "bag-train", "--method", "shake", "--method", "dextairity",
+             "--method", "flingbot", "--workers", "2", "--out", str(out)]  # fmt: skip
+    res = results(*flags)
+    assert res.returncode == 0, res.stderr[-3000:]
+    cells = {c["config"]["method"]: c for c in read_cells(out, bags=True)}
+    assert set(cells) == {"shake", "dextairity"} and read_cells(out) == []
+    learned = cells["dextairity"]
+    assert learned["schema"] == BAG_CELL_SCHEMA and learned["config"]["max_blows"] == 1
+    assert learned["config"]["checkpoint"] == "weights/bag-train"
+    assert len(learned["nets_sha256"]["checkpoint"]["bag"]) == 64
+    for c in cells.values():
+        assert [e["seed"] for e in c["per_episode"]] == [VALIDATION.start, VALIDATION.start + 1]
+        assert all(len(e["areas"]) == 1 and e["cpu_s"] > 0 for e in c["per_episode"])
+    summary = {r["method"]: r for r in json.loads((out / "results.json").read_text())["results"]}
+    assert summary["shake"]["success_rate"]["mean"] == 0.0
+    assert 0.0 < summary["dextairity"]["normalized_area"]["mean"] <= 1.0
+    table = (out / "table3.md").read_text()
+    assert "| shake | 0.00 [0.00, " in table and "Fig. 8" in table
+    assert (out / "table3.png").stat().st_size > 1000
+    again = results(*flags)
+    assert "kept (same config and networks): bag-train/shake, bag-train/dextairity" in again.stdout
+
+    # Every learned episode opened in the edited file: the table says 1.00.
+    path = out / "cells" / "bag-train__dextairity.json"
+    cell = json.loads(path.read_text())
+    for e in cell["per_episode"]:
+        e["areas"] = [2.0 * e["threshold"]]
+    path.write_text(json.dumps(cell))
+    assert results("--render", "--out", str(out)).returncode == 0
+    summary = {r["method"]: r for r in json.loads((out / "results.json").read_text())["results"]}
+    assert summary["dextairity"]["success_rate"]["mean"] == 1.0
+    assert "| dextairity | 1.00 [" in (out / "table3.md").read_text()
+    bad = results("--quick", "--task", "bag-train", "--method", "flingbot", "--out", str(out))
+    assert bad.returncode == 2 and "no cell" in bad.stderr
