@@ -5,7 +5,8 @@ Usage::
     python -m services.actor --run r1 --connect tcp/127.0.0.1:7447 --id actor-0 --slot 0 \\
         --task normal-rect --method dextairity
 
-Builds the simulated cell (``UnfoldEnv``) and runs the shared source loop on it
+Builds the simulated cell (``UnfoldEnv``, or ``BagEnv`` for ``--task bag-...``, which runs
+stage ``bag``) and runs the shared source loop on it
 (``shared.acting.source.run_source``: weights follower, episode sender, environment loop)
 with role "actor". ``--envs K`` runs K such processes side by side, ``ID-0 .. ID-(K-1)``, each
 in its own training slot, and passes SIGTERM/SIGINT on to them.
@@ -27,14 +28,16 @@ from shared.seeds import env_slot
 
 def run_actor(cfg: ActorConfig, log=print) -> dict:
     """One actor process: the simulated cell and the source loop; its counts."""
-    from shared.envs.unfold import UnfoldEnv
+    from shared.envs.config import make_env
 
     e = cfg.env
     log(
-        f"{cfg.source.source_id}: simulating {e.task} at resolution {e.resolution}, {e.contact} "
-        f"contact, {e.grip} grip"
+        f"{cfg.source.source_id}: simulating the bag cell with {e.task}"
+        if e.is_bag
+        else f"{cfg.source.source_id}: simulating {e.task} at resolution {e.resolution}, "
+        f"{e.contact} contact, {e.grip} grip"
     )
-    with UnfoldEnv(e) as env:
+    with make_env(e) as env:
         return run_source(cfg.source, env, role="actor", log=log)
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from shared.envs.bag import BAG_TASKS
+from shared.envs.config import BAG_TASKS
 from shared.evaluation.evaluate import EvalConfig, format_gains, format_table, run_eval
 from shared.options import Command, quiet_flag
 from shared.seeds import split_of

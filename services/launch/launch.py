@@ -23,11 +23,11 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from tqdm import tqdm
 
-from shared.envs.config import MAX_STEPS, EnvConfig
+from shared.envs.config import MAX_STEPS, EnvConfig, bag_stage
 from shared.learning.learner import LearnerConfig, check_continue, check_start
 from shared.options import Command, nested, opt, quiet_flag, to_argv
 from shared.runs import DEFAULT_ROOT, resolve_run
@@ -71,6 +71,8 @@ class LaunchConfig:
     rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
 
     def __post_init__(self) -> None:
+        stage = bag_stage(self.env, self.learner.stage)  # a bag task: the bag network
+        object.__setattr__(self, "learner", replace(self.learner, stage=stage))
         check_range("actors", self.actors, lo=1, hi=ENV_SLOT_STRIDE)
         run = resolve_run(self.run, self.runs_root)
         if self.episodes is not None:

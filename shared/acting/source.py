@@ -41,11 +41,22 @@ from shared.transport.follower import WeightsFollower
 from shared.transport.outbox import END, TRANSITION, VIEW
 from shared.transport.sender import EpisodeSender
 from shared.transport.session import DEFAULT_ENDPOINT, open_session
-from shared.validation import check_choice, check_id, check_range
+from shared.validation import ConfigError, check_choice, check_id, check_range
 from shared.viewing.target import RerunTarget, parse_target
 
 ROLES = ("actor", "bridge")
 """What a source is: a sim actor or the robot bridge."""
+
+
+def check_env_stage(env: Environment, stage: str) -> None:
+    """A bag cell runs stage ``bag`` (the bag network) and only a bag cell does."""
+    bag = "bag-blow" in env.action_spec().kinds
+    if bag != (stage == "bag"):
+        raise ConfigError(
+            f"stage = {stage!r} on task {env.task!r}: "
+            + ("a bag cell learns the bag network: use --stage bag" if bag
+               else "stage 'bag' needs a bag task (--task bag-train, ...)")
+        )  # fmt: skip
 
 
 class _Stopped(Exception):
@@ -70,11 +81,12 @@ class SourceConfig:
     method: str = opt("dextairity", choices=LEARNED_METHODS)
     """The method whose networks the learner trains."""
     stage: str = opt("both", choices=STAGES)
-    """dextairity: grasp (with the fixed blow), blow (with the heuristic grasp) or both."""
+    """dextairity: grasp (with the fixed blow), blow (with the heuristic grasp) or both; bag
+    (the bag network, on a bag cell)."""
     episodes: int | None = opt(None)
     """Stop after this many episodes (none: until stopped)."""
     max_steps: int = opt(MAX_STEPS)
-    """Interaction steps per episode."""
+    """Interaction steps per episode (a bag cell: blows at most, up to 4)."""
     width: int = opt(DEFAULT_WIDTH)
     """Channels of the grasp (fling, pick) networks' FCN: must match the learner's."""
     blocks: int = opt(DEFAULT_BLOCKS)
@@ -115,6 +127,7 @@ def run_source(
     import torch
 
     check_choice("role", role, ROLES)
+    check_env_stage(env, cfg.stage)
     numba.set_num_threads(1)
     torch.set_num_threads(1)
     run = resolve_run(cfg.run, cfg.runs_root)
@@ -127,7 +140,7 @@ def run_source(
     before = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     hdr = Headers(run.id, cfg.source_id)
     session = open_session(mode=cfg.mode, connect=list(cfg.connect))
-    nets = make_nets(cfg.method, cfg.width, cfg.blocks)
+    nets = make_nets(cfg.method, cfg.width, cfg.blocks, cfg.stage)
     sender = EpisodeSender(
         session, run.id, cfg.source_id, run.dir / "actors" / cfg.source_id, cfg.keep_sent, log
     )
@@ -139,7 +152,7 @@ def run_source(
     if cfg.rerun:
         from shared.viewing.live import LiveRerun
 
-        live = LiveRerun(cfg.rerun, run.id, [cfg.source_id], log=log)
+        live = LiveRerun(cfg.rerun, run.id, [cfg.source_id], log=log, bags=cfg.stage == "bag")
     stats = {"episodes": 0, "transitions": 0}
     log(
         f"{cfg.source_id}: {role}, {cfg.method}/{cfg.stage} on {env.task}, training seeds of "
@@ -211,7 +224,13 @@ def _episode(cfg, env, policy, sender, hdr, e, version, live, stats) -> dict[str
             live.view(cfg.source_id, payload)
 
     seed = training_seed(cfg.slot, e)
-    res = run_episode(env, cfg.method, policy, seed, cfg.max_steps, emit, show)
+    if cfg.stage == "bag":
+        from shared.envs.bag import MAX_BLOWS, run_bag_episode
+
+        res = run_bag_episode(env, cfg.method, seed, policy, None, min(cfg.max_steps, MAX_BLOWS),
+                              emit, show)  # fmt: skip
+    else:
+        res = run_episode(env, cfg.method, policy, seed, cfg.max_steps, emit, show)
     end = encode_episode_end(
         hdr.next(),
         episode=e,

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.envs.bag import BAG_TASKS, BagTask, run_bag_episode
+from shared.envs.bag import BagEnv, run_bag_episode
+from shared.envs.config import BAG_TASKS
 from shared.options import opt
 from shared.seeds import VALIDATION
 from shared.validation import check_range
@@ -28,7 +29,7 @@ from shared.validation import check_range
 
 @dataclass(frozen=True)
 class BagBenchConfig:
-    bag: str = opt("bag-train", choices=BAG_TASKS)
+    bag: str = opt("bag-train", choices=BAG_TASKS, flag="--task", aliases=("--bag",))
     episodes: int = opt(5)
     """Episodes per method (validation seeds from 1,000,000)."""
     checkpoint: str | None = opt(None, metavar="EXPORT")
@@ -47,7 +48,7 @@ def run_bag_bench(cfg: BagBenchConfig, progress: bool = True) -> dict[str, objec
 
     numba.set_num_threads(1)
     torch.set_num_threads(1)
-    task = BagTask(cfg.bag)
+    task = BagEnv(cfg.bag)
     _ = task.threshold  # calibrated once, outside the timings
     run_bag_episode(task, "dextairity-fixed", VALIDATION.start, max_blows=1)  # warm-up
     methods = ["shake", "dextairity-fixed"]

@@ -70,11 +70,13 @@ def valid_payloads() -> dict[str, list[bytes]]:
     grasp = M.Sample("grasp", {"image": img, "target": 0.4, "k": 3, "u": 5, "v": 7})
     blow = M.Sample("blow", {"image": img, "target": 0.7, "a": np.array([0.5, -0.25])})
     fling = M.Sample("fling", {"image": img, "target": 0.2, "k": 11, "u": 1, "v": 2, "s": 7})
+    heights = rng.uniform(0.0, 0.8, (32, 32)).astype(np.float32)
+    bag = M.Sample("bag", {"image": heights, "target": 1.0, "a": np.array([0.5, -0.25, 0.1])})
     arch = {"width": 8, "blocks": 1, "images": {"grasp": 64, "blow": 64}}
     return {
         "transition": [
             M.encode_transition(h.next(), s, episode=3, step=i, weights_version=2)
-            for i, s in enumerate((grasp, blow, fling))
+            for i, s in enumerate((grasp, blow, fling, bag))
         ],
         "step view": [
             M.encode_view(
@@ -104,6 +106,23 @@ def valid_payloads() -> dict[str, list[bytes]]:
                 blow_action=[0.1, -0.2],
                 coverage_before=0.5,
                 coverage_after=0.6,
+            ),
+            M.encode_view(
+                h.next(),
+                image_jpeg=b"\xff\xd8jpeg",
+                side_jpeg=b"\xff\xd8side",
+                kind="bag-blow",
+                policy="learned",
+                episode=4,
+                index=0,
+                blow=0,
+                blow_action=[0.1, -0.2, 0.3],
+                candidates=[0.1, -0.2, 0.3, 0.0, 0.5, -0.5],
+                scores=[1.5, -0.5],
+                areas=[0.04, 0.05, 0.06],
+                threshold=0.053,
+                coverage_before=0.5,
+                coverage_after=0.94,
             ),
         ],
         "episode end": [

@@ -2,8 +2,8 @@
 
 Usage::
 
-    task = BagTask("bag-train")
-    ep = run_bag_episode(task, "dextairity-fixed", seed=1_000_000)
+    env = BagEnv("bag-train")
+    ep = run_bag_episode(env, "dextairity-fixed", seed=1_000_000)
     ep.success, ep.normalized_area, ep.areas          # per blow: the side camera's mean area
 
 An episode: the closed bag hangs from the two grippers at a grip drawn from the seed
@@ -16,7 +16,7 @@ open. The methods (the paper's names):
 
 - ``dextairity-fixed``: every blow at ``FIXED_BLOW``.
 - ``dextairity``: the learned closed-loop blow: before every blow the policy scores candidate
-  poses on the top camera's depth (``observe``) and blows at the best.
+  poses on the top camera's heights (``heights`` of the observation) and blows at the best.
 - ``shake``: no air; the grippers rock the bag back and forth along y (the paper rotates the
   last joint; the simulated grippers translate, so the rocking is their fingertips' motion,
   ``SHAKE_AMPLITUDE`` at ``SHAKE_HZ`` for ``SHAKE_S``) and the largest area seen counts.
@@ -27,15 +27,28 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
+from shared.envs.contract import (
+    Action,
+    ActionSpec,
+    ArraySpec,
+    BagBlow,
+    Environment,
+    Observation,
+    ObservationSpec,
+    Shake,
+    StepResult,
+)
+from shared.envs.episode import Decision, Step
 from shared.sim.bag import (
     BAG_THRUST,
-    BAGS,
+    BLOW_BOX,
     BagAirConfig,
     BagScene,
     BlowAction,
@@ -46,7 +59,6 @@ from shared.sim.bag import (
 from shared.sim.config import RenderConfig
 from shared.sim.render import Cameras
 
-BAG_TASKS = tuple(BAGS)
 BAG_METHODS = ("shake", "dextairity-fixed", "dextairity")
 """``dextairity`` (the learned closed-loop blow) needs a policy (``shared.policies.bag``)."""
 TOP_VIEW = RenderConfig(workspace=0.64, resolution=64)
@@ -84,6 +96,8 @@ class BagEpisode:
     """Each blow's (p_y, p_z, r_x)."""
     start_area: float = 0.0
     cpu_s: float = 0.0
+    robot_s: float = 0.0
+    """Seconds the actions took on the arms (blowing and measuring; shaking)."""
 
     @property
     def success(self) -> bool:
@@ -108,9 +122,46 @@ class BagEpisode:
                  normalized_area=self.normalized_area)  # fmt: skip
         return d
 
+    # What the source loop reports of an episode (shared.acting.source), in coverage terms:
+    # a bag's coverage is its side area over its open threshold.
+    interrupted = False
+    ended = ""
 
-class BagTask:
-    """A bag of ``BAGS`` in the simulated cell; ``reset`` hangs a new one from a seed."""
+    @property
+    def coverage(self) -> list[float]:
+        """The side area over the threshold at the start and after every blow (or shake)."""
+        return [a / self.threshold for a in [self.start_area, *self.areas]]
+
+    @property
+    def final(self) -> float:
+        return self.coverage[-1]
+
+    def end_fields(self) -> dict[str, object]:
+        """The EpisodeEnd fields (shared.schema.messages.encode_episode_end): coverage per
+        blow, in one interaction step."""
+        return {"method": self.method, "task": self.task, "seed": self.seed,
+                "coverage": self.coverage, "blow_coverage": self.coverage[1:],
+                "held_coverage": self.coverage[:1], "ended": self.ended, "cpu_s": self.cpu_s,
+                "robot_s": self.robot_s, "notes": {}}  # fmt: skip
+
+
+def bag_action_spec() -> ActionSpec:
+    """The bag cell's actions: a blow inside ``BLOW_BOX``, or shake."""
+    return ActionSpec(image=(TOP_VIEW.resolution,) * 2, blow_px=0.0, blow_rz=0.0,
+                      kinds=("bag-blow", "shake"), bag_box=BLOW_BOX)  # fmt: skip
+
+
+def heights(obs: Observation, camera: Cameras) -> npt.NDArray[np.float32]:
+    """The top camera's heights (m above the table; 0 where it sees only the table): the bag
+    policy's input."""
+    return np.where(obs.mask, camera.config.camera_height - obs.depth, 0.0).astype(np.float32)
+
+
+class BagEnv(Environment):
+    """A bag of ``BAGS`` in the simulated cell, behind the environment contract
+    (``shared.envs.contract``): ``reset(seed)`` hangs a new one from the seed's grip, ``step``
+    runs a ``BagBlow`` or ``Shake``; an observation is the top camera over ``TOP_VIEW`` and
+    its coverage the side camera's last measured area over the bag's open threshold."""
 
     def __init__(
         self, bag: str, air: BagAirConfig | None = None, thrust_n: float = BAG_THRUST
@@ -120,15 +171,68 @@ class BagTask:
         self.thrust_n = float(thrust_n)
         self.scene: BagScene | None = None
         self._top_cams = Cameras(TOP_VIEW)
+        self._spec = bag_action_spec()
+        self._closed = False
+        self.area = 0.0
+        """The side camera's last measured bag area, m^2."""
 
-    def observe(self) -> npt.NDArray[np.float32]:
-        """The top camera's heights (m above the table; 0 where it sees only the table) over
-        ``TOP_VIEW``: the policy's input, (64, 64)."""
+    # ------------------------------------------------------------------ the contract
+    @property
+    def task(self) -> str:
+        return self.spec.name
+
+    def observation_spec(self) -> ObservationSpec:
+        r = TOP_VIEW.resolution
+        return ObservationSpec(rgb=ArraySpec((r, r, 3), np.uint8),
+                               depth=ArraySpec((r, r), np.float32),
+                               mask=ArraySpec((r, r), np.bool_), coverage=(0.0, 4.0))  # fmt: skip
+
+    def action_spec(self) -> ActionSpec:
+        return self._spec
+
+    @property
+    def camera(self) -> Cameras:
+        return self._top_cams
+
+    @property
+    def holding(self) -> bool:
+        return self.scene is not None  # the grippers hold the bag's mouth all episode
+
+    def reset(self, seed: int) -> Observation:
+        if self._closed:
+            raise RuntimeError("BagEnv is closed")
+        self.scene = BagScene(self.spec, seed=int(seed), air=self.air, thrust_n=self.thrust_n)
+        self.area = self.scene.side_area()
+        return self.observe()
+
+    def observe(self) -> Observation:
         sc = self._scene()
-        cams = self._top_cams
-        view = cams.top(sc.sim.positions(0), sc.sim.triangles(0), sc.spec.color)
-        return np.where(view.mask, cams.config.camera_height - view.depth, 0.0).astype(np.float32)
+        view = self._top_cams.top(sc.sim.positions(0), sc.sim.triangles(0), sc.spec.color)
+        return Observation(rgb=view.rgb, depth=view.depth, mask=view.mask,
+                           coverage=self.area / self.threshold)  # fmt: skip
 
+    def check(self, action: Action) -> str | None:
+        self._spec.validate(action)
+        return None  # the blower arm reaches the whole blow box; a shake is always possible
+
+    def step(self, action: Action) -> StepResult:
+        self.check(action)
+        if isinstance(action, Shake):
+            areas, seconds = self._shake(), SHAKE_S
+            self.area = max(areas)
+            executed: dict[str, object] = {"areas": areas, "area": self.area}
+        else:
+            areas, seconds = self._blow(BlowAction(*action.as_tuple())), BLOW_ON_S + MEASURE_S
+            self.area = float(np.mean(areas))
+            executed = {"pose": action.as_tuple(), "areas": areas, "area": self.area}
+        obs = self.observe()
+        return StepResult(obs, executed=executed, coverage=obs.coverage,
+                          flat_area=self.threshold, seconds=seconds)  # fmt: skip
+
+    def close(self) -> None:
+        self.scene, self._closed = None, True
+
+    # ------------------------------------------------------------------ the bag
     @property
     def threshold(self) -> float:
         return open_threshold(self.spec)
@@ -137,88 +241,117 @@ class BagTask:
     def closed_area(self) -> float:
         return open_area(self.spec)[0]
 
-    def reset(self, seed: int) -> BagScene:
-        self.scene = BagScene(self.spec, seed=int(seed), air=self.air, thrust_n=self.thrust_n)
-        return self.scene
+    @property
+    def grip(self) -> dict[str, float]:
+        """The grip the seed drew (the mouth's centre, spacing, tilt)."""
+        return asdict(self._scene().pose)
+
+    def side_image(self) -> npt.NDArray[np.uint8]:
+        """The side camera's colour image now (what the area is measured on)."""
+        sc = self._scene()
+        return sc.cameras.side(sc.sim.positions(0), sc.sim.triangles(0), sc.spec.color).rgb
 
     def _scene(self) -> BagScene:
         if self.scene is None:
-            raise RuntimeError("BagTask: reset(seed) first")
+            raise RuntimeError("BagEnv: reset(seed) first")
         return self.scene
 
-    def blow(self, action: BlowAction) -> float:
-        """The nozzle to ``action``'s pose, ``BLOW_ON_S`` of air, then the area averaged over
+    def _blow(self, action: BlowAction) -> list[float]:
+        """The nozzle to ``action``'s pose, ``BLOW_ON_S`` of air, then the area at ``FPS`` over
         ``MEASURE_S`` (m^2), still blowing; the blower is off afterwards."""
         sc = self._scene()
         sc.set_blower(None)
         sc.set_blower(action)
         sc.run(BLOW_ON_S)
-        area = sc.measure(MEASURE_S, FPS)
+        areas = sc.measure_series(MEASURE_S, FPS)
         sc.set_blower(None)
-        return area
+        return areas
 
-    def shake(self) -> float:
-        """Rock the bag along y for ``SHAKE_S``; the largest area the side camera saw (m^2)."""
+    def _shake(self) -> list[float]:
+        """Rock the bag along y for ``SHAKE_S``; the side camera's areas (m^2), the first before
+        the rocking."""
         sc = self._scene()
         sim = sc.sim
         start = [sim.gripper_position(0, g) for g in range(2)]
         every = max(1, int(round(1.0 / (FPS * sim.config.dt))))
         frames = int(round(SHAKE_S / sim.config.dt))
-        best = sc.side_area()
+        areas = [sc.side_area()]
         for f in range(1, frames + 1):
             dy = SHAKE_AMPLITUDE * math.sin(2.0 * math.pi * SHAKE_HZ * f * sim.config.dt)
             for g in range(2):
                 sim.move_gripper(0, g, start[g] + np.array([0.0, dy, 0.0]))
             sc.step(1)
             if f % every == 0:
-                best = max(best, sc.side_area())
-        return best
+                areas.append(sc.side_area())
+        return areas
 
 
 class BagChooser(Protocol):
-    """What the learned method asks before each blow (``shared.policies.bag.BagPolicy``)."""
+    """What the learned method asks before each blow (``shared.policies.bag.BagPolicy``, or
+    ``LearnedPolicy`` with the bag network): the blow to make on what the top camera shows."""
 
-    def choose(
-        self, heights: npt.NDArray[np.float32], rng: np.random.Generator
-    ) -> tuple[BlowAction, dict[str, object]]: ...
+    def bag_blow(
+        self, env: Environment, obs: Observation, rng: np.random.Generator
+    ) -> Decision: ...
+
+
+Transition = Callable[[str, Observation, Decision, float], None]
+"""on_transition("bag", observation before, decision, 1.0 if open after the blow else 0.0)."""
+
+
+def fixed_blow() -> Decision:
+    return Decision(BagBlow(*FIXED_BLOW.as_tuple()))
 
 
 def run_bag_episode(
-    task: BagTask,
+    env: BagEnv,
     method: str,
     seed: int,
     policy: BagChooser | None = None,
     rng: np.random.Generator | None = None,
-    keep: list | None = None,
     max_blows: int = MAX_BLOWS,
+    on_transition: Transition | None = None,
+    on_step: Callable[[Step], None] | None = None,
 ) -> BagEpisode:
-    """One episode of ``method`` (``BAG_METHODS``) on a bag hung from ``seed``. ``dextairity``
-    asks ``policy`` before every blow (its top-down heights); ``keep`` (a list) receives each
-    blow's (heights, action, open) for training. At most ``max_blows`` blows."""
+    """One episode of ``method`` (``BAG_METHODS``) on ``env`` from ``env.reset(seed)``: shake
+    once, or blow up to ``max_blows`` times until open (``dextairity`` asks ``policy`` before
+    every blow). ``on_transition`` sees every blow with its label (open after it) and
+    ``on_step`` every action (for viewers), both as it is done."""
     if method not in BAG_METHODS:
         raise ValueError(f"method = {method!r}: the bag task has {list(BAG_METHODS)}")
     if method == "dextairity" and policy is None:
         raise ValueError("method 'dextairity' needs a policy (a trained bag network)")
+    emit = on_transition or (lambda *a: None)
+    show = on_step or (lambda s: None)
     rng = rng if rng is not None else np.random.default_rng(seed)
     t0 = time.process_time()
-    sc = task.reset(seed)
+    obs = env.reset(seed)
+    spec = env.action_spec()
     ep = BagEpisode(
-        task=task.spec.name, method=method, seed=int(seed), threshold=task.threshold,
-        grip=asdict(sc.pose), start_area=sc.side_area(),
+        task=env.task, method=method, seed=int(seed), threshold=env.threshold, grip=env.grip,
+        start_area=env.area,
     )  # fmt: skip
     if method == "shake":
-        ep.areas.append(task.shake())
+        res = env.step(Shake())
+        ep.areas.append(res.executed["area"])
+        ep.robot_s += res.seconds
+        show(Step("shake", 0, 0, obs, Decision(Shake()), res.coverage,
+                  areas=res.executed["areas"], threshold=ep.threshold,
+                  side=env.side_image() if on_step else None))  # fmt: skip
     else:
-        for _ in range(max_blows):
-            heights = task.observe() if (policy is not None or keep is not None) else None
-            action = FIXED_BLOW
-            if method == "dextairity":
-                action, _info = policy.choose(heights, rng)
-            ep.actions.append(action.as_tuple())
-            ep.areas.append(task.blow(action))
+        for b in range(max_blows):
+            d = policy.bag_blow(env, obs, rng) if method == "dextairity" else fixed_blow()
+            res = env.step(d.action)
+            ep.robot_s += res.seconds
+            ep.actions.append(d.action.as_tuple())
+            ep.areas.append(res.executed["area"])
             opened = ep.areas[-1] >= ep.threshold
-            if keep is not None:
-                keep.append((heights, action.as_tuple(), opened))
+            emit("bag", obs, d, 1.0 if opened else 0.0)
+            show(Step("bag-blow", 0, b, obs, d, res.coverage,
+                      blow_action=tuple(float(x) for x in spec.bag_normalised(d.action)),
+                      areas=res.executed["areas"], threshold=ep.threshold,
+                      side=env.side_image() if on_step else None))  # fmt: skip
+            obs = res.observation
             if opened:
                 break
     ep.cpu_s = time.process_time() - t0

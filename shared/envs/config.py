@@ -14,9 +14,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared.options import opt
+from shared.sim.bag import BAGS
 from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
 from shared.sim.config import CONTACT_MODELS, DEFAULT_RESOLUTION, GRIP_MODELS
 from shared.validation import check_choice, check_range
+
+BAG_TASKS = tuple(BAGS)
+"""The bag cell's tasks (shared.envs.bag): the paper's training bag and its three test bags."""
+TASKS = (*ASSET_KINDS, *BAG_TASKS)
 
 MAX_STEPS = 5
 """Interaction steps per episode (the paper: 5)."""
@@ -26,9 +31,10 @@ NUM_BLOWS = 4
 
 @dataclass(frozen=True)
 class EnvConfig:
-    task: str = opt("normal-rect", choices=ASSET_KINDS)
+    task: str = opt("normal-rect", choices=TASKS)
     """The cloth family (shared.sim.catalog): normal-rect (training), large-rect,
-    xlarge-rect, shirt, dress."""
+    xlarge-rect, shirt, dress; or a bag (shared.envs.bag: bag-train, bag-small, bag-yellow,
+    bag-blue), for the commands that run the bag cell (actor, launch with --stage bag)."""
     resolution: int = opt(DEFAULT_RESOLUTION)
     """Particles along the cloth's longest edge."""
     contact: str = opt(CONTACT_AUTO, choices=(CONTACT_AUTO, *CONTACT_MODELS))
@@ -42,9 +48,42 @@ class EnvConfig:
     """The blower's jet thrust in N (none: the simulator's calibrated 2 N)."""
 
     def __post_init__(self) -> None:
-        check_choice("task", self.task, ASSET_KINDS)
+        check_choice("task", self.task, TASKS)
         check_range("resolution", self.resolution, lo=16, hi=200)
-        object.__setattr__(self, "contact", task_contact(self.task, self.contact))
+        if self.is_bag:  # the bag's own mesh and contact (shared.sim.bag)
+            object.__setattr__(self, "contact", "triangle")
+        else:
+            object.__setattr__(self, "contact", task_contact(self.task, self.contact))
         check_choice("grip", self.grip, GRIP_MODELS)
         if self.thrust is not None:
             check_range("thrust", self.thrust, lo=0.0, hi=1000.0)
+
+    @property
+    def is_bag(self) -> bool:
+        return self.task in BAG_TASKS
+
+
+def make_env(cfg: EnvConfig):
+    """The simulated cell of ``cfg.task``: the unfolding cell (``UnfoldEnv``) for a cloth, the
+    bag cell (``BagEnv``, with its own mesh, contact and thrust) for a bag."""
+    if cfg.is_bag:
+        from shared.envs.bag import BagEnv
+
+        return BagEnv(cfg.task)
+    from shared.envs.unfold import UnfoldEnv
+
+    return UnfoldEnv(cfg)
+
+
+def bag_stage(env: EnvConfig, stage: str) -> str:
+    """The learning stage a run of ``env`` takes: a bag task learns the bag network (the
+    default stage ``both`` becomes ``bag``); a cloth cannot learn it. Refused naming both."""
+    if env.is_bag and stage == "both":
+        return "bag"
+    if env.is_bag != (stage == "bag"):
+        raise ValueError(
+            f"stage = {stage!r} with task = {env.task!r}: "
+            + ("a bag task learns the bag network (stage bag)" if env.is_bag
+               else "stage 'bag' needs a bag task (bag-train, bag-small, bag-yellow, bag-blue)")
+        )  # fmt: skip
+    return stage

@@ -90,8 +90,29 @@ class PickPlace:
     place: tuple[float, float]
 
 
-Action = Grasp | Fling | Blow | Place | PickPlace
-KINDS = {Grasp: "grasp", Fling: "fling", Blow: "blow", Place: "place", PickPlace: "pick"}
+@dataclass(frozen=True)
+class BagBlow:
+    """The bag task's blow (the paper's section IV-D): the nozzle at (x = 0, ``p_y``, ``p_z``)
+    m in the bag cell's frame, pitched by ``r_x`` rad (negative: down); blow, then measure the
+    side camera's area while still blowing; the blower is off afterwards."""
+
+    p_y: float
+    p_z: float
+    r_x: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.p_y, self.p_z, self.r_x)
+
+
+@dataclass(frozen=True)
+class Shake:
+    """The bag task's baseline: rock the held bag back and forth (no air); the largest side
+    area seen counts."""
+
+
+Action = Grasp | Fling | Blow | Place | PickPlace | BagBlow | Shake
+KINDS = {Grasp: "grasp", Fling: "fling", Blow: "blow", Place: "place", PickPlace: "pick",
+         BagBlow: "bag-blow", Shake: "shake"}  # fmt: skip
 
 
 def kind_of(action: Action) -> str:
@@ -148,12 +169,15 @@ class ActionSpec:
     """FlingBot's grasp width, m."""
     kinds: tuple[str, ...] = ("grasp", "fling", "blow", "place", "pick")
     """The primitives this environment has."""
+    bag_box: tuple[tuple[float, float], ...] | None = None
+    """A bag cell's blow bounds: (lo, hi) of p_y (m), p_z (m) and r_x (rad)."""
 
     def validate(self, action: Action) -> None:
         """Raise ValueError naming the argument, its value and its bounds."""
         if type(action) not in KINDS:
             raise ValueError(
-                f"action = {action!r}: expected a Grasp, Fling, Blow, Place or PickPlace"
+                f"action = {action!r}: expected a Grasp, Fling, Blow, Place, PickPlace, BagBlow "
+                "or Shake"
             )
         kind = kind_of(action)
         if kind not in self.kinds:
@@ -184,6 +208,12 @@ class ActionSpec:
         elif isinstance(action, PickPlace):
             self._pixel("pick pixel", action.pick)
             self._pixel("place pixel", action.place)
+        elif isinstance(action, BagBlow):
+            for name, v, (lo, hi) in zip(("p_y", "p_z", "r_x"), action.as_tuple(),
+                                         self.bag_box or (), strict=True):  # fmt: skip
+                check_finite(f"bag-blow {name}", v)
+                if not lo - 1e-9 <= v <= hi + 1e-9:
+                    raise ValueError(f"bag-blow {name} = {v}: expected within [{lo:.3f}, {hi:.3f}]")
 
     def _pixel(self, name: str, p: Any) -> None:
         check_finite(name, p)
@@ -203,6 +233,25 @@ class ActionSpec:
         """A blow's (p_x, r_z) in [-1, 1]^2."""
         return b.px / self.blow_px, b.rz / self.blow_rz
 
+    def _bag_box(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        if self.bag_box is None:
+            raise ValueError("this environment has no bag blow (ActionSpec.bag_box is None)")
+        box = np.asarray(self.bag_box, np.float64)
+        return box[:, 0], box[:, 1]
+
+    def bag_blow(self, a: npt.ArrayLike) -> BagBlow:
+        """The bag blow of a normalised action ``a`` in [-1, 1]^3 (what the bag network
+        scores): (p_y, p_z, r_x) spread over ``bag_box``."""
+        lo, hi = self._bag_box()
+        p = lo + (np.clip(np.asarray(a, np.float64), -1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+        return BagBlow(float(p[0]), float(p[1]), float(p[2]))
+
+    def bag_normalised(self, b: BagBlow | tuple[float, float, float]) -> npt.NDArray[np.float32]:
+        """A bag blow's (p_y, p_z, r_x) in [-1, 1]^3."""
+        lo, hi = self._bag_box()
+        a = np.asarray(b.as_tuple() if isinstance(b, BagBlow) else b, np.float64)
+        return (2.0 * (a - lo) / (hi - lo) - 1.0).astype(np.float32)
+
 
 # ------------------------------------------------------------------------------ results
 @dataclass(frozen=True)
@@ -217,7 +266,8 @@ class Observation:
     mask: npt.NDArray[np.bool_]
     """(H, W) cloth pixels."""
     coverage: float
-    """The cloth's top-down area on the table over its flat area (1 = fully unfolded)."""
+    """The cloth's top-down area on the table over its flat area (1 = fully unfolded); a bag
+    cell: the side camera's last measured bag area over the bag's open threshold (>= 1: open)."""
 
 
 @dataclass(frozen=True)
@@ -230,11 +280,15 @@ class StepResult:
     """Why the action was refused ("" when it was executed): nothing moved."""
     executed: dict[str, Any] = field(default_factory=dict)
     """The action as carried out: a grasp's two ``points`` (world, m) and its ``width`` after
-    stretching; a blow's nozzle ``pose``; a pick's ``points``."""
+    stretching; a blow's nozzle ``pose``; a pick's ``points``; a bag blow's or shake's side
+    camera ``areas`` (m^2, at 20 fps) and the ``area`` they give (the mean; shake: the
+    largest)."""
     coverage: float = 0.0
-    """The reward's input: the coverage after the action (``observation.coverage``)."""
+    """The reward's input: the coverage after the action (``observation.coverage``; a bag: its
+    side area over its open threshold, >= 1 open)."""
     flat_area: float = 0.0
-    """The cloth's flat area, m^2 (coverage = area on the table / flat_area)."""
+    """The cloth's flat area, m^2 (coverage = area on the table / flat_area; a bag: its open
+    threshold, m^2 of side area)."""
     seconds: float = 0.0
     """How long the action took on the arms (or would take on the real ones), s."""
 

@@ -134,7 +134,7 @@ class Step:
     the decision, and the geometry in top-down image pixels."""
 
     kind: str
-    """"grasp", "blow", "fling" or "pick"."""
+    """"grasp", "blow", "fling" or "pick"; a bag cell's "bag-blow" or "shake"."""
     step: int
     """The interaction step, from 0."""
     blow: int
@@ -147,8 +147,15 @@ class Step:
     """(2, 2) pixels: the two grasp points, or pick-and-place's from and to."""
     blower: npt.NDArray[np.float64] | None = None
     """(2, 2) pixels: the nozzle and where its jet points 0.3 m ahead."""
-    blow_action: tuple[float, float] | None = None
-    """A blow's (p_x, r_z), normalised by the action spec's bounds to [-1, 1]."""
+    blow_action: tuple[float, ...] | None = None
+    """A blow's (p_x, r_z) (a bag blow's (p_y, p_z, r_x)), normalised by the action spec's
+    bounds to [-1, 1]."""
+    areas: list[float] | None = None
+    """A bag blow's or shake's side-camera bag area at 20 fps over its measurement, m^2."""
+    threshold: float | None = None
+    """The bag's open threshold, m^2 of side area."""
+    side: npt.NDArray[np.uint8] | None = None
+    """A bag action's side-camera image at its end (what the area is measured on)."""
 
 
 class Policy(Protocol):

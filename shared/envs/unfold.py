@@ -57,6 +57,7 @@ from shared.sim.config import AirConfig, CoverageConfig, SimConfig
 from shared.sim.coverage import CoverageMeter, coverage_from_mask
 from shared.sim.crumple import crumple
 from shared.sim.render import Cameras
+from shared.validation import ConfigError
 
 LIFT_HEIGHT = 0.30
 HOLD_HEIGHT = 0.10
@@ -146,6 +147,11 @@ class UnfoldEnv(Environment):
         on_frame: Callable[[], None] | None = None,
     ) -> None:
         self.config = config or EnvConfig()
+        if self.config.is_bag:
+            raise ConfigError(
+                f"task = {self.config.task!r} is a bag: the unfolding cell has cloths (bags: "
+                "`dextairity eval --task bag-...`, `dextairity launch --task bag-... --stage bag`)"
+            )
         self.cams = Cameras()
         self.cell = cell or Cell()
         self.on_frame = on_frame

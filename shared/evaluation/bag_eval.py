@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from shared.envs.bag import BAG_METHODS, BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.envs.bag import BAG_METHODS, MAX_BLOWS, BagEnv, run_bag_episode
+from shared.envs.config import BAG_TASKS
 from shared.evaluation.evaluate import _init_worker
 from shared.evaluation.evaluate import _stat as _mean_ci
 from shared.options import config_dict, opt
@@ -89,7 +90,7 @@ def _job(
         if checkpoint not in _NETS:
             _NETS[checkpoint] = load_bag_net(checkpoint)[0]
         policy = BagPolicy(_NETS[checkpoint], eps=0.0)
-    return run_bag_episode(BagTask(bag), method, seed, policy, max_blows=max_blows).to_dict()
+    return run_bag_episode(BagEnv(bag), method, seed, policy, max_blows=max_blows).to_dict()
 
 
 def _stat(values: list[float]) -> dict[str, object]:
@@ -296,7 +297,7 @@ SWEEP_R_X_DEG = (-60.0, -40.0, -20.0, 0.0)
 
 @dataclass(frozen=True)
 class BagSweepConfig:
-    bag: str = opt("bag-train", choices=BAG_TASKS)
+    bag: str = opt("bag-train", choices=BAG_TASKS, flag="--task", aliases=("--bag",))
     """The bag, held at its reference grip (the grasp box's centre, the middle spacing, no
     tilt)."""
     pressure: bool = opt(True)

@@ -27,7 +27,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from shared.envs.bag import BAG_TASKS, MAX_BLOWS
+from shared.envs.bag import MAX_BLOWS
+from shared.envs.config import BAG_TASKS
 
 if TYPE_CHECKING:
     from shared.evaluation.results import ResultsConfig, Row

@@ -38,8 +38,11 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from shared.envs.bag import BAG_TASKS, MAX_BLOWS, BagTask, run_bag_episode
+from shared.envs.bag import MAX_BLOWS, BagEnv, run_bag_episode
+from shared.envs.config import BAG_TASKS
+from shared.learning.learner import FORMAT as LEARNER_FORMAT
 from shared.learning.learner import (
+    Learner,
     _narrowed,
     _sha256,
     read_tensors,
@@ -47,7 +50,7 @@ from shared.learning.learner import (
     write_tensors,
 )
 from shared.options import opt
-from shared.policies.bag import BAG_IMAGE, BagPolicy, bag_net, normalise
+from shared.policies.bag import BAG_IMAGE, BAG_WIDTH, BagPolicy, bag_net
 from shared.provenance import commit
 from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.seeds import training_seed
@@ -62,7 +65,7 @@ class BagTrainConfig:
     run: str = opt("bag")
     """The run (an id under --runs-root, or a folder): its bag/ holds the checkpoint."""
     runs_root: str = opt(DEFAULT_ROOT)
-    bag: str = opt("bag-train", choices=BAG_TASKS)
+    bag: str = opt("bag-train", choices=BAG_TASKS, flag="--task", aliases=("--bag",))
     """The bag trained on (the paper: its training bag only)."""
     episodes: int = opt(300)
     """Episodes in total (a resumed run goes on to this many)."""
@@ -137,10 +140,11 @@ class BagLearner:
     def size(self) -> int:
         return min(self.added, self.cfg.capacity)
 
-    def add(self, heights: np.ndarray, action: tuple[float, float, float], opened: bool) -> None:
+    def add(self, h: np.ndarray, a: np.ndarray, opened: float) -> None:
+        """One blow: the heights the policy saw, its normalised action, 1.0 if it opened."""
         k = self.added % self.cfg.capacity
-        self.obs[k] = heights
-        self.act[k] = normalise(action)
+        self.obs[k] = h
+        self.act[k] = a
         self.label[k] = float(opened)
         self.added += 1
 
@@ -216,19 +220,33 @@ class BagLearner:
 
 
 def bag_folder(run: str, runs_root: str = DEFAULT_ROOT) -> Path:
-    """The checkpoint folder of a run (or of a path to a checkpoint folder itself)."""
+    """The checkpoint folder of a run (or of a path to a checkpoint folder itself): a `bag
+    train` run's bag/, or a learner's checkpoint/ (a `launch --task bag-...` run)."""
     p = Path(run)
     if (p / "state.json").is_file():
         return p
-    return resolve_run(run, runs_root).dir / "bag"
+    d = resolve_run(run, runs_root).dir
+    return d / "checkpoint" if (d / "checkpoint" / "state.json").is_file() else d / "bag"
 
 
 def read_bag_state(folder: Path) -> dict[str, Any]:
+    """The state of a bag checkpoint or export; a learner's checkpoint (or export) of stage
+    ``bag`` reads as one (``learner``: its own state; the network under ``nets`` key prefix
+    ``bag.``)."""
     path = folder / "state.json"
     if not path.is_file():
         raise ConfigError(f"bag checkpoint {str(folder)!r}: no state.json (train one with "
-                          "`dextairity bag train --run RUN`)")  # fmt: skip
+                          "`dextairity bag train --run RUN` or `dextairity launch --task "
+                          "bag-train`)")  # fmt: skip
     state = json.loads(path.read_text())
+    if state.get("format") == LEARNER_FORMAT:
+        _, st = Learner.read_state(folder)  # checks every file's SHA-256
+        if st["config"]["stage"] != "bag":
+            raise ConfigError(f"{path}: a learner checkpoint of stage {st['config']['stage']!r}: "
+                              "expected stage 'bag' (a bag task's run)")  # fmt: skip
+        return {"format": LEARNER_FORMAT, "learner": st, "episodes": st["episodes"],
+                "config": {"width": BAG_WIDTH}, "sha256": st["sha256"],
+                "commit": st.get("export", {}).get("commit", st.get("extra", {}).get("commit"))}
     if state.get("format") != FORMAT:
         raise ConfigError(f"{path}: format {state.get('format')!r}, expected {FORMAT!r}")
     return state
@@ -243,7 +261,10 @@ def load_bag_net(run: str, runs_root: str = DEFAULT_ROOT) -> tuple[torch.nn.Modu
     folder = bag_folder(run, runs_root)
     state = read_bag_state(folder)
     net = bag_net(state["config"]["width"])
-    net.load_state_dict(_float32(read_tensors(folder, "nets")))
+    tensors = _float32(read_tensors(folder, "nets"))
+    if state["format"] == LEARNER_FORMAT:
+        tensors = {k[len("bag.") :]: v for k, v in tensors.items() if k.startswith("bag.")}
+    net.load_state_dict(tensors)
     net.eval()
     return net, state | {"folder": str(folder)}
 
@@ -259,6 +280,9 @@ def export_bag(
     (``bag train --init``) starts a fresh one."""
     src = bag_folder(run, runs_root)
     state = read_bag_state(src)
+    if state["format"] == LEARNER_FORMAT:
+        raise ConfigError(f"{src} is a learner's checkpoint (a `launch --task bag-...` run): "
+                          "export it with `dextairity export RUN`")  # fmt: skip
     dst = Path(out)
     tmp = dst.with_name(dst.name + ".new")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -354,7 +378,7 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, stop)
-    task = BagTask(cfg.bag)
+    env = BagEnv(cfg.bag)
     bar = tqdm(total=cfg.episodes, initial=learner.episodes, desc="bag train", unit="episode",
                disable=not progress)  # fmt: skip
     recent: list[bool] = []
@@ -364,13 +388,15 @@ def train_bag(cfg: BagTrainConfig, progress: bool = True, log=print) -> dict[str
             eps = cfg.eps(e)
             seed = training_seed(cfg.slot, e)
             learner.net.eval()
-            samples: list = []
-            ep = run_bag_episode(task, "dextairity", seed, BagPolicy(learner.net, eps),
-                                 np.random.default_rng([cfg.seed, e]), keep=samples,
-                                 max_blows=cfg.max_blows)  # fmt: skip
+            blows: list = []
+            ep = run_bag_episode(
+                env, "dextairity", seed, BagPolicy(learner.net, eps),
+                np.random.default_rng([cfg.seed, e]), max_blows=cfg.max_blows,
+                on_transition=lambda *t, into=blows: into.append(t),
+            )  # fmt: skip
             learner.net.train()
-            for heights, action, opened in samples:
-                learner.add(heights, action, opened)
+            for _kind, _obs, d, opened in blows:
+                learner.add(d.record["heights"], d.record["a"], opened)
             losses = []
             if learner.size >= cfg.min_replay:
                 losses = [learner.update() for _ in range(cfg.updates_per_episode)]

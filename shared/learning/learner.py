@@ -12,8 +12,9 @@ Usage::
     learner = Learner.load("runs/a/checkpoint")
 
 Loss: MSE between the predicted value of the action taken and the coverage observed after it
-(grasp: at the end of its blows; blow: after that blow step; fling, pick: after settling).
-Adam, lr 1e-4, weight decay 1e-6; batches of 16 (grasp, fling, pick) and 128 (blow). Pacing:
+(grasp: at the end of its blows; blow: after that blow step; fling, pick: after settling); the
+bag network (stage ``bag``): binary cross-entropy of its logit against whether the bag opened.
+Adam, lr 1e-4, weight decay 1e-6; batches of 16 (grasp, fling, pick) and 128 (blow, bag). Pacing:
 ``updates_per_episode`` updates per network per collected episode (the paper: 64 per 32
 episodes = 2), counted from when its replay first holds ``min_replay`` entries.
 
@@ -42,6 +43,7 @@ import torch.nn.functional as F
 from shared.learning.replay import Replay, Spec
 from shared.learning.schedule import BLOW_HORIZON, FLOOR, GRASP_HORIZON, exploration
 from shared.options import opt as option
+from shared.policies.bag import HEIGHT_SCALE
 from shared.policies.learned import LEARNED_METHODS, STAGES, check_stage, learned_nets, make_nets
 from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH, BlowNet
 from shared.runs import DEFAULT_ROOT, is_path
@@ -107,6 +109,9 @@ class LearnerConfig:
 def replay_spec(name: str, net: torch.nn.Module) -> Spec:
     """The fields of one network's replay entries (what policy.LearnedPolicy.samples makes)."""
     side = net.image if isinstance(net, BlowNet) else net.config.image
+    if name == "bag":  # heights (m), the normalised (p_y, p_z, r_x), opened (0 or 1)
+        return {"image": ((side, side), np.float32), "target": ((), np.float32),
+                "a": ((3,), np.float32)}  # fmt: skip
     spec: Spec = {"image": ((side, side, 3), np.uint8), "target": ((), np.float32)}
     if name == "blow":
         return spec | {"a": ((2,), np.float32)}
@@ -119,7 +124,10 @@ def _images(batch: dict[str, np.ndarray]) -> torch.Tensor:
 
 
 def predict(name: str, net: torch.nn.Module, batch: dict[str, np.ndarray]) -> torch.Tensor:
-    """The network's value of each entry's action (B,)."""
+    """The network's value of each entry's action (B,) (the bag network's: a logit)."""
+    if name == "bag":
+        x = torch.from_numpy(batch["image"])[:, None] / HEIGHT_SCALE
+        return net(x, torch.from_numpy(batch["a"]))
     x = _images(batch)
     if name == "blow":
         return net(x, torch.from_numpy(batch["a"]))
@@ -158,7 +166,7 @@ class Learner:
     def __init__(self, config: LearnerConfig | None = None) -> None:
         self.config = cfg = config or LearnerConfig()
         torch.manual_seed(cfg.seed)
-        self.nets = make_nets(cfg.method, cfg.width, cfg.blocks)
+        self.nets = make_nets(cfg.method, cfg.width, cfg.blocks, cfg.stage)
         self.active = learned_nets(cfg.method, cfg.stage)
         self.replays = {n: Replay(replay_spec(n, self.nets[n]), cfg.capacity) for n in self.active}
         self.optims = {
@@ -207,7 +215,7 @@ class Learner:
         return {n: rates[n] for n in self.nets}
 
     def batch_size(self, name: str) -> int:
-        return self.config.blow_batch if name == "blow" else self.config.grasp_batch
+        return self.config.blow_batch if name in ("blow", "bag") else self.config.grasp_batch
 
     def due(self, name: str) -> int:
         """Updates network ``name`` may make now to keep pace with the data."""
@@ -221,7 +229,11 @@ class Learner:
         """One gradient step of network ``name`` on a batch from its replay; the loss."""
         net, opt = self.nets[name], self.optims[name]
         batch = self.replays[name].sample(self.batch_size(name), self.rng)
-        loss = F.mse_loss(predict(name, net, batch), torch.from_numpy(batch["target"]))
+        pred, target = predict(name, net, batch), torch.from_numpy(batch["target"])
+        if name == "bag":  # opened or not: binary cross-entropy on the logit
+            loss = F.binary_cross_entropy_with_logits(pred, target)
+        else:
+            loss = F.mse_loss(pred, target)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -585,7 +597,7 @@ def load_policy(path: str | os.PathLike[str], method: str, stop: bool = False):
             f"checkpoint {str(path)!r} holds networks of method {cfg['method']!r}: "
             f"expected {method!r}"
         )
-    nets = make_nets(method, cfg["width"], cfg["blocks"])
+    nets = make_nets(method, cfg["width"], cfg["blocks"], cfg["stage"])
     Learner.load_nets(nets, path, only=tuple(learned_nets(method, cfg["stage"])))
     return LearnedPolicy(method, nets, cfg["stage"], stop=stop)
 

@@ -37,9 +37,10 @@ def exploration(
     blow_horizon: int = BLOW_HORIZON,
     floor: float = FLOOR,
 ) -> dict[str, float]:
-    """eps per network after ``episodes`` collected episodes (the paper's schedules); the
-    blow network's after ``blow_episodes`` (default: the same), so a run that continues a
-    trained grasp can start a new blow network exploring."""
+    """eps per network after ``episodes`` collected episodes (the paper's schedules; the bag
+    network explores on the blow network's); the blow network's after ``blow_episodes``
+    (default: the same), so a run that continues a trained grasp can start a new blow network
+    exploring."""
     g = epsilon(episodes, grasp_horizon, floor)
     b = epsilon(episodes if blow_episodes is None else blow_episodes, blow_horizon, floor)
-    return {"grasp": g, "fling": g, "pick": g, "blow": b}
+    return {"grasp": g, "fling": g, "pick": g, "blow": b, "bag": b}

@@ -1,14 +1,15 @@
 """The learned bag-opening blow (the paper's section IV-D): the blow network on the top
-camera's depth, the action (p_y, p_z, r_x), a logit of the bag being open after the blow.
+camera's heights, the action (p_y, p_z, r_x), a logit of the bag being open after the blow.
 
 Usage::
 
     net = bag_net()
     policy = BagPolicy(net, eps=0.1)                 # M = 64 random candidates, the best
-    action, info = policy.choose(task.observe(), rng)
+    decision = policy.bag_blow(env, obs, rng)        # env: a bag cell (shared.envs.bag.BagEnv)
 
-Actions are normalised to [-1, 1]^3 over ``BLOW_BOX`` for the network (``normalise``,
-``denormalise``). Exploration: with probability ``eps`` a uniformly random pose.
+Actions are normalised to [-1, 1]^3 over the cell's blow box for the network
+(``ActionSpec.bag_normalised`` and ``bag_blow``). Exploration: with probability ``eps`` a
+uniformly random pose.
 """
 
 from __future__ import annotations
@@ -17,40 +18,33 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from shared.envs.bag import heights
+from shared.envs.contract import Environment, Observation
+from shared.envs.episode import Decision
 from shared.policies.nets import BlowNet
-from shared.sim.bag import BLOW_BOX, BlowAction
 from shared.validation import check_range
 
 BAG_IMAGE = 64
-"""Side of the depth image the network sees (``shared.envs.bag.TOP_VIEW``)."""
+"""Side of the height image the network sees (``shared.envs.bag.TOP_VIEW``)."""
 CANDIDATES = 64
 """The paper's M: candidate poses scored per blow."""
 HEIGHT_SCALE = 1.0
 """Heights (m) are divided by this for the network (the bag hangs below 1 m)."""
 
-_LO = np.array([b[0] for b in BLOW_BOX])
-_HI = np.array([b[1] for b in BLOW_BOX])
+
+BAG_WIDTH = 16
+"""Channels of the bag network's encoder (what the services train; `bag train --width`)."""
 
 
-def bag_net(width: int = 16) -> BlowNet:
-    """The bag network: ``BlowNet`` on one depth channel with the three-number action."""
+def bag_net(width: int = BAG_WIDTH) -> BlowNet:
+    """The bag network: ``BlowNet`` on one height channel with the three-number action."""
     return BlowNet(image=BAG_IMAGE, width=width, channels=1, actions=3)
 
 
-def normalise(action: tuple[float, float, float] | BlowAction) -> npt.NDArray[np.float32]:
-    a = np.asarray(action.as_tuple() if isinstance(action, BlowAction) else action, np.float64)
-    return (2.0 * (a - _LO) / (_HI - _LO) - 1.0).astype(np.float32)
-
-
-def denormalise(a: npt.ArrayLike) -> BlowAction:
-    a = np.clip(np.asarray(a, np.float64), -1.0, 1.0)
-    p = _LO + (a + 1.0) * 0.5 * (_HI - _LO)
-    return BlowAction(float(p[0]), float(p[1]), float(p[2]))
-
-
-def depth_tensor(heights: npt.NDArray[np.float32]) -> torch.Tensor:
-    """(S, S) heights in m -> (1, 1, S, S) network input."""
-    return torch.from_numpy(np.ascontiguousarray(heights, np.float32) / HEIGHT_SCALE)[None, None]
+def depth_tensor(h: npt.NDArray[np.float32]) -> torch.Tensor:
+    """(S, S) heights in m -> (1, 1, S, S) network input (or (B, S, S) -> (B, 1, S, S))."""
+    t = torch.from_numpy(np.ascontiguousarray(h, np.float32) / HEIGHT_SCALE)
+    return t[None, None] if t.ndim == 2 else t[:, None]
 
 
 class BagPolicy:
@@ -62,14 +56,19 @@ class BagPolicy:
         check_range("candidates", candidates, lo=1, hi=100_000)
         self.net, self.eps, self.candidates = net, float(eps), int(candidates)
 
-    def choose(
-        self, heights: npt.NDArray[np.float32], rng: np.random.Generator
-    ) -> tuple[BlowAction, dict[str, object]]:
+    def bag_blow(self, env: Environment, obs: Observation, rng: np.random.Generator) -> Decision:
+        """The blow, with what a learner keeps (``record``: the normalised action and the
+        heights it was chosen on) and what a viewer shows (``info``: the policy, the
+        candidates and their scores, the predicted probability of opening)."""
+        spec = env.action_spec()
+        h = heights(obs, env.camera)
         cands = rng.uniform(-1.0, 1.0, (self.candidates, 3)).astype(np.float32)
         if rng.random() < self.eps:
-            return denormalise(cands[0]), {"explored": True}
+            rec = {"a": cands[0].copy(), "heights": h}
+            return Decision(spec.bag_blow(cands[0]), rec, {"policy": "explore"})
         with torch.no_grad():
-            scores = self.net(depth_tensor(heights), torch.from_numpy(cands)).numpy()
+            scores = self.net(depth_tensor(h), torch.from_numpy(cands)).numpy().astype(np.float32)
         k = int(np.argmax(scores))
         prob = float(1.0 / (1.0 + np.exp(-scores[k])))
-        return denormalise(cands[k]), {"explored": False, "p_open": prob}
+        info = {"policy": "learned", "candidates": cands, "scores": scores, "predicted": prob}
+        return Decision(spec.bag_blow(cands[k]), {"a": cands[k].copy(), "heights": h}, info)

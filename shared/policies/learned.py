@@ -51,7 +51,9 @@ from shared.policies.nets import (
 )
 from shared.schema.messages import Sample
 
-STAGES = ("grasp", "blow", "both")
+STAGES = ("grasp", "blow", "both", "bag")
+"""``bag``: dextairity on a bag cell (shared.envs.bag): the bag network, on the top camera's
+heights with the (p_y, p_z, r_x) action, binary cross-entropy on whether the bag opened."""
 LEARNED_METHODS = ("dextairity", "flingbot-plus", "flingbot", "pick-place")
 BLOW_CANDIDATES = 64
 """The paper's M: candidate blow actions scored per decision."""
@@ -67,21 +69,30 @@ def check_stage(method: str, stage: str) -> None:
         raise ValueError(f"method = {method!r}: expected one of {list(LEARNED_METHODS)} to learn")
     if stage not in STAGES:
         raise ValueError(f"stage = {stage!r}: expected one of {list(STAGES)}")
+    if stage == "bag" and method != "dextairity":
+        raise ValueError(f"stage = 'bag' with method = {method!r}: the bag network is "
+                         "dextairity's (method dextairity)")  # fmt: skip
 
 
 def learned_nets(method: str, stage: str = "both") -> tuple[str, ...]:
     """Names of the networks that act and learn for ``method`` at ``stage``."""
     check_stage(method, stage)
     if method == "dextairity":
-        return {"grasp": ("grasp",), "blow": ("blow",), "both": ("grasp", "blow")}[stage]
+        return {"grasp": ("grasp",), "blow": ("blow",), "both": ("grasp", "blow"),
+                "bag": ("bag",)}[stage]  # fmt: skip
     return {"flingbot-plus": ("grasp",), "flingbot": ("fling",), "pick-place": ("pick",)}[method]
 
 
 def make_nets(
-    method: str, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS
+    method: str, width: int = DEFAULT_WIDTH, blocks: int = DEFAULT_BLOCKS, stage: str = "both"
 ) -> dict[str, torch.nn.Module]:
-    """Every network ``method`` has (all stages)."""
-    check_stage(method, "both")
+    """Every network ``method`` has on a cloth (all its stages), or at stage ``bag`` the bag
+    network (``width`` and ``blocks`` are the cloth FCN's: the bag network has its own)."""
+    check_stage(method, stage)
+    if stage == "bag":
+        from shared.policies.bag import bag_net
+
+        return {"bag": bag_net()}
     if method == "dextairity":
         return {"grasp": GraspNet(width, blocks), "blow": BlowNet()}
     if method == "flingbot-plus":
@@ -173,6 +184,14 @@ class LearnedPolicy(HeuristicPolicy):
 
     def _explore(self, net: str, rng: np.random.Generator) -> bool:
         return float(rng.random()) < self.eps[net]
+
+    def bag_blow(self, env: Environment, obs: Observation, rng: np.random.Generator) -> Decision:
+        """A bag cell's blow: the bag network's choice among 64 candidates, eps-greedy."""
+        from shared.policies.bag import BagPolicy
+
+        if "bag" not in self.active:
+            raise ValueError(f"a bag blow needs stage 'bag' (this policy is {self.stage!r})")
+        return BagPolicy(self.nets["bag"], self.eps["bag"]).bag_blow(env, obs, rng)
 
     # ---------------------------------------------------------------- primitives
     def grasp(
@@ -277,6 +296,12 @@ class LearnedPolicy(HeuristicPolicy):
         """The replay entries of one transition (none for heuristic actions or inactive nets)."""
         if d.record is None:
             return []
+        if kind == "bag":  # the heights the network saw, its normalised action, opened or not
+            if "bag" not in self.active:
+                return []
+            return [Sample("bag", {"image": np.asarray(d.record["heights"], np.float32),
+                                   "a": np.asarray(d.record["a"], np.float32),
+                                   "target": np.float32(target)})]  # fmt: skip
         net = {"grasp": "grasp", "blow": "blow", "fling": "fling", "pick": "pick"}[kind]
         if self.method == "flingbot-plus" and kind == "fling":
             net = "grasp"

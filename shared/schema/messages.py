@@ -27,7 +27,11 @@ from shared.validation import check_id
 SCHEMA_VERSION = 2
 """2: Weights carry their networks' architecture (NetArch); metrics count quarantined files
 and name every source's role."""
-NETS = ("grasp", "blow", "fling", "pick")
+NETS = ("grasp", "blow", "fling", "pick", "bag")
+BAG_ACTIONS = 3
+"""A bag blow's (p_y, p_z, r_x)."""
+MAX_HEIGHT = 3.0
+"""m: a bag transition's heights above the table are within [0, MAX_HEIGHT]."""
 MAX_TRANSITION_BYTES = 4 << 20
 """A transition carries one image of at most 512 x 512 x 3 (0.75 MiB); 4 MiB is generous."""
 MAX_WEIGHTS_BYTES = 256 << 20
@@ -104,9 +108,16 @@ def encode_transition(
     header: pb.Header, sample: Sample, episode: int, step: int, weights_version: int = 0
 ) -> bytes:
     f = sample.fields
-    img = np.ascontiguousarray(f["image"], np.uint8)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"transition image has shape {img.shape}: expected (H, W, 3)")
+    if sample.net == "bag":  # heights (m), one float channel
+        img = np.ascontiguousarray(f["image"], np.float32)
+        if img.ndim != 2:
+            raise ValueError(f"bag transition image has shape {img.shape}: expected (H, W)")
+        encoding, step_bytes = "32FC1", 4 * img.shape[1]
+    else:
+        img = np.ascontiguousarray(f["image"], np.uint8)
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"transition image has shape {img.shape}: expected (H, W, 3)")
+        encoding, step_bytes = "rgb8", 3 * img.shape[1]
     msg = pb.Transition(
         header=header,
         episode=episode,
@@ -118,8 +129,8 @@ def encode_transition(
     msg.image.timestamp.FromNanoseconds(header.time_ns)
     msg.image.frame_id = "top"
     msg.image.width, msg.image.height = img.shape[1], img.shape[0]
-    msg.image.encoding = "rgb8"
-    msg.image.step = 3 * img.shape[1]
+    msg.image.encoding = encoding
+    msg.image.step = step_bytes
     msg.image.data = img.tobytes()
     for key in ("k", "u", "v", "s"):
         if key in f:
@@ -135,25 +146,36 @@ def decode_transition(payload: bytes) -> tuple[pb.Header, Sample, dict[str, int]
     if m.net not in NETS:
         raise ValueError(f"transition net = {m.net!r}: expected one of {list(NETS)}")
     im = m.image
-    if im.encoding != "rgb8":
-        raise ValueError(f"transition image.encoding = {im.encoding!r}: expected 'rgb8'")
+    encoding, px = ("32FC1", 4) if m.net == "bag" else ("rgb8", 3)
+    if im.encoding != encoding:
+        raise ValueError(
+            f"transition image.encoding = {im.encoding!r}: expected {encoding!r} for net {m.net!r}"
+        )
     if not (16 <= im.width <= 1024 and im.height == im.width):
         raise ValueError(
             f"transition image is {im.width} x {im.height}: expected square, 16-1024 px"
         )
-    if im.step != 3 * im.width or len(im.data) != 3 * im.width * im.height:
+    if im.step != px * im.width or len(im.data) != px * im.width * im.height:
         raise ValueError(
             f"transition image.data = {len(im.data)} bytes (step {im.step}): expected "
-            f"{3 * im.width * im.height} ({3 * im.width} per row)"
+            f"{px * im.width * im.height} ({px * im.width} per row)"
         )
+    if m.net == "bag":
+        image = np.frombuffer(im.data, np.float32).reshape(im.height, im.width).copy()
+        if not (np.isfinite(image).all() and 0.0 <= image.min() and image.max() <= MAX_HEIGHT):
+            raise ValueError(f"transition image (heights): expected finite values in [0, "
+                             f"{MAX_HEIGHT}] m")  # fmt: skip
+        if m.target not in (0.0, 1.0):
+            raise ValueError(f"transition target = {m.target}: expected 0 or 1 for net 'bag'")
+    else:
+        image = np.frombuffer(im.data, np.uint8).reshape(im.height, im.width, 3).copy()
     _check_unit("transition target", m.target, 0.0, 2.0)
-    fields: dict[str, Any] = {
-        "image": np.frombuffer(im.data, np.uint8).reshape(im.height, im.width, 3).copy(),
-        "target": np.float32(m.target),
-    }
-    if m.net == "blow":
-        if len(m.action) != 2:
-            raise ValueError(f"transition action has {len(m.action)} values: expected 2")
+    fields: dict[str, Any] = {"image": image, "target": np.float32(m.target)}
+    if m.net in ("blow", "bag"):
+        n = BAG_ACTIONS if m.net == "bag" else 2
+        if len(m.action) != n:
+            raise ValueError(f"transition action has {len(m.action)} values: expected {n} for "
+                             f"net {m.net!r}")  # fmt: skip
         for i, a in enumerate(m.action):
             _check_unit(f"transition action[{i}]", a, -1.0, 1.0)
         fields["a"] = np.asarray(m.action, np.float32)
@@ -172,9 +194,11 @@ def decode_transition(payload: bytes) -> tuple[pb.Header, Sample, dict[str, int]
 
 
 # ------------------------------------------------------------------------------ step views
-VIEW_KINDS = ("grasp", "blow", "fling", "pick")
+VIEW_KINDS = ("grasp", "blow", "fling", "pick", "bag-blow", "shake")
 VIEW_POLICIES = ("learned", "explore", "heuristic")
-_VIEW_LENGTHS = {"pixel": (0, 2), "points": (0, 4), "blower": (0, 4), "blow_action": (0, 2)}
+_VIEW_LENGTHS = {"pixel": (0, 2), "points": (0, 4), "blower": (0, 4), "blow_action": (0, 2, 3)}
+MAX_VIEW_AREAS = 1024
+"""A bag view's side areas (20 fps over a few seconds)."""
 
 
 def encode_view(
@@ -183,12 +207,16 @@ def encode_view(
     image_jpeg: bytes,
     value_png: bytes | None = None,
     candidates: Any = (),
+    side_jpeg: bytes | None = None,
     **fields: Any,
 ) -> bytes:
     """A StepView; ``fields`` are its scalar and repeated fields (see dextairity.proto)."""
     msg = pb.StepView(header=header, **fields)
     msg.image.timestamp.FromNanoseconds(header.time_ns)
     msg.image.frame_id, msg.image.format, msg.image.data = "top", "jpeg", image_jpeg
+    if side_jpeg is not None:
+        msg.side.timestamp.FromNanoseconds(header.time_ns)
+        msg.side.frame_id, msg.side.format, msg.side.data = "side", "jpeg", side_jpeg
     if value_png is not None:
         msg.value_map.timestamp.FromNanoseconds(header.time_ns)
         msg.value_map.frame_id, msg.value_map.format = "top", "png"
@@ -213,14 +241,28 @@ def decode_view(payload: bytes) -> pb.StepView:
         n = len(getattr(m, name))
         if n not in allowed:
             raise ValueError(f"step view {name} has {n} values: expected one of {list(allowed)}")
-    if len(m.candidates) != 2 * len(m.scores):
+    per = BAG_ACTIONS if m.kind == "bag-blow" else 2
+    if len(m.candidates) != per * len(m.scores):
         raise ValueError(
             f"step view has {len(m.candidates)} candidate values for {len(m.scores)} scores: "
-            "expected 2 per score"
+            f"expected {per} per score"
         )
-    values = [*m.pixel, m.angle, *m.points, *m.blower, *m.blow_action, *m.candidates, *m.scores]
+    if m.kind == "bag-blow" and len(m.blow_action) != BAG_ACTIONS:
+        raise ValueError(f"step view blow_action has {len(m.blow_action)} values: expected "
+                         f"{BAG_ACTIONS} for a bag blow")  # fmt: skip
+    if m.side.data and m.side.format != "jpeg":
+        raise ValueError(f"step view side.format = {m.side.format!r}: expected 'jpeg'")
+    if len(m.areas) > MAX_VIEW_AREAS:
+        raise ValueError(f"step view has {len(m.areas)} areas: expected at most {MAX_VIEW_AREAS}")
+    if m.kind in ("bag-blow", "shake") and not (math.isfinite(m.threshold) and m.threshold > 0):
+        raise ValueError(f"step view threshold = {m.threshold}: expected the bag's open "
+                         "threshold (m^2, > 0)")  # fmt: skip
+    values = [*m.pixel, m.angle, *m.points, *m.blower, *m.blow_action, *m.candidates, *m.scores,
+              *m.areas]  # fmt: skip
     if not all(math.isfinite(x) for x in values):
         raise ValueError("step view geometry has a non-finite value: expected finite numbers")
+    if any(a < 0 for a in m.areas):
+        raise ValueError("step view areas: expected areas >= 0 m^2")
     _check_unit("step view coverage_before", m.coverage_before, 0.0, 2.0)
     _check_unit("step view coverage_after", m.coverage_after, 0.0, 2.0)
     return m

@@ -550,13 +550,17 @@ class BagScene:
 
     def measure(self, seconds: float = 2.0, fps: float = 20.0) -> float:
         """The paper's reward: the side area averaged over ``seconds`` at ``fps`` (stepping)."""
+        return float(np.mean(self.measure_series(seconds, fps)))
+
+    def measure_series(self, seconds: float = 2.0, fps: float = 20.0) -> list[float]:
+        """The side area (m^2) at every ``fps`` frame over ``seconds`` (stepping)."""
         every = max(1, int(round(1.0 / (fps * self.sim.config.dt))))
         n = max(1, int(round(seconds * fps)))
         areas = []
         for _ in range(n):
             self.step(every)
             areas.append(self.side_area())
-        return float(np.mean(areas))
+        return areas
 
 
 def side_area(mask: npt.NDArray[np.bool_], cameras: Cameras) -> float:

@@ -42,11 +42,12 @@ class LiveRerun:
         burst: int = 32,
         log=print,
         training: bool = True,
+        bags: bool = False,
     ) -> None:
         self.rec = rr.RecordingStream(APP, recording_id=run)
         self.sources = list(sources or [])
-        self._training = training
-        target.attach(self.rec, blueprint(self.sources, training=training))
+        self._training, self._bags = training, bags
+        target.attach(self.rec, blueprint(self.sources, training=training, bags=bags))
         self.logger = RunLogger(self.rec)
         self._q: queue.Queue = queue.Queue(max_queue)
         self._rate, self._burst = max_view_hz, float(burst)
@@ -127,7 +128,9 @@ class LiveRerun:
                 elif kind == "metrics":
                     self.logger.metrics(decode_metrics(item[1]))
                 elif kind == "blueprint":
-                    self.rec.send_blueprint(blueprint(item[1], training=self._training))
+                    self.rec.send_blueprint(
+                        blueprint(item[1], training=self._training, bags=self._bags)
+                    )
                 self.logged += 1
             except Exception as e:  # never let the viewer take the run down
                 self.errors += 1

@@ -20,6 +20,9 @@ Entities, per source (actor, robot bridge, or eval method) ``/<source>/...``:
   scaled to +-100), coloured by score (dark: low, yellow: high), the chosen one large.
 - ``choice``: what was chosen and why (text); ``info``: the episode's method, task, seed,
   weights version, coverage and why it ended.
+- a bag cell's ``side`` (the side camera after a blow or shake) and ``bag/area`` against
+  ``bag/threshold`` (the side area at every frame of each measurement, m^2, also on the
+  ``bag_frame`` timeline); its coverage is the measured area over the threshold.
 - ``coverage/step`` and ``coverage/blow``: coverage after each interaction step and each blow;
   ``chosen/<kind>/predicted`` and ``chosen/<kind>/obtained``: predicted vs obtained coverage.
 
@@ -55,6 +58,10 @@ BLOW_STRIDE = 8
 CANDIDATE_SCALE = 100.0
 ACTION_COLOR = (255, 64, 64)
 BLOWER_COLOR = (64, 160, 255)
+BAG_FRAMES = 256
+"""``bag_frame``-timeline ticks per blow tick (more than a measurement's frames)."""
+FRAME_NS = 50_000_000
+"""A bag measurement's frame interval (20 fps), ns."""
 
 
 def step_tick(episode: int, step: int) -> int:
@@ -168,6 +175,9 @@ class RunLogger:
         if math.isfinite(v.predicted):
             log(f"{root}/chosen/{v.kind}/predicted", rr.Scalars(v.predicted))
         log(f"{root}/chosen/{v.kind}/obtained", rr.Scalars(v.coverage_after))
+        if v.kind in ("bag-blow", "shake"):
+            self._bag(root, v)
+            return
         what = v.kind if v.blow < 0 else f"blow {v.blow + 1}"
         text = [
             f"**{what}** of step {v.step + 1}, episode {v.episode} ({v.policy}, weights "
@@ -189,6 +199,39 @@ class RunLogger:
                 f"- pixel ({v.pixel[0]:.0f}, {v.pixel[1]:.0f}), angle "
                 f"{math.degrees(v.angle):.0f} deg"
             )
+        log(f"{root}/choice", rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN))
+
+    def _bag(self, root: str, v: pb.StepView) -> None:
+        """A bag blow or shake: the side camera after it, its area at every frame of the
+        measurement against the open threshold (m^2; each frame at the view's wall time minus
+        1/20 s per frame still to come: the simulator runs at its own pace), the choice."""
+        log = self.rec.log
+        if v.side.data:
+            log(f"{root}/side", rr.EncodedImage(contents=v.side.data, media_type="image/jpeg"))
+        t0, n = v.header.time_ns, len(v.areas)
+        for k, a in enumerate(v.areas):
+            self._time(episode=v.episode, wall_time=t0 - (n - 1 - k) * FRAME_NS,
+                       bag_frame=BAG_FRAMES * blow_tick(v.episode, v.step, v.blow) + k)  # fmt: skip
+            log(f"{root}/bag/area", rr.Scalars(a))
+            log(f"{root}/bag/threshold", rr.Scalars(v.threshold))
+        opened = v.coverage_after >= 1.0
+        text = [f"**{v.kind} {v.blow + 1}**, episode {v.episode} ({v.policy}, weights "
+                f"v{v.weights_version})",
+                f"- side area {v.coverage_after * v.threshold * 1e4:.0f} cm^2 of the threshold "
+                f"{v.threshold * 1e4:.0f}: **{'open' if opened else 'not open'}** "
+                f"({v.coverage_after:.2f})"]  # fmt: skip
+        if v.kind == "bag-blow":
+            from shared.sim.bag import BLOW_BOX
+
+            a = [lo + (x + 1) * 0.5 * (hi - lo) for x, (lo, hi) in zip(v.blow_action, BLOW_BOX,
+                                                                        strict=True)]  # fmt: skip
+            text.append(f"- nozzle p_y {a[0]:+.3f} m, p_z {a[1]:.3f} m, r_x "
+                        f"{math.degrees(a[2]):+.0f} deg")  # fmt: skip
+            if math.isfinite(v.predicted):
+                text.append(f"- predicted P(open) {v.predicted:.2f}")
+            if v.scores:
+                text.append(f"- {len(v.scores)} candidates scored {min(v.scores):.2f} .. "
+                            f"{max(v.scores):.2f} (logits)")  # fmt: skip
         log(f"{root}/choice", rr.TextDocument("\n".join(text), media_type=rr.MediaType.MARKDOWN))
 
     def _overlays(self, base: str, v: pb.StepView) -> None:
@@ -235,13 +278,20 @@ class RunLogger:
 
     def _candidates(self, root: str, v: pb.StepView) -> None:
         log = self.rec.log
-        if v.kind != "blow":
+        if v.kind not in ("blow", "bag-blow"):
             log(f"{root}/candidates/all", rr.Clear(recursive=False))
             log(f"{root}/candidates/chosen", rr.Clear(recursive=False))
             return
         s = CANDIDATE_SCALE
+        # A bag blow's candidates at (p_y, p_z) (up is higher), their r_x in the labels.
+        per, flip = (3, np.array([1.0, -1.0], np.float32)) if v.kind == "bag-blow" else (2, 1.0)
+        if v.kind == "bag-blow" and (root, "bag-axes") not in self._styled:
+            self._styled.add((root, "bag-axes"))
+            log(f"{root}/candidates/axes", rr.Points2D(
+                [[s, 0], [0, -s]], labels=["p_y: toward the mouth", "p_z: higher"], radii=0.5,
+                show_labels=True), static=True)  # fmt: skip
         if v.scores:
-            c = np.asarray(v.candidates, np.float32).reshape(-1, 2) * s
+            c = np.asarray(v.candidates, np.float32).reshape(-1, per)[:, :2] * s * flip
             sc = np.asarray(v.scores, np.float32)
             lo, hi = float(sc.min()), float(sc.max())
             q = np.zeros(len(sc), np.uint8) if hi <= lo else ((sc - lo) / (hi - lo) * 255)
@@ -254,7 +304,7 @@ class RunLogger:
             )
         else:
             log(f"{root}/candidates/all", rr.Clear(recursive=False))
-        a = np.asarray(v.blow_action, np.float32) * s
+        a = np.asarray(v.blow_action, np.float32)[:2] * s * flip
         label = f"{v.policy}: predicted {_fmt(v.predicted)}, obtained {v.coverage_after:.3f}"
         log(
             f"{root}/candidates/chosen",
@@ -342,33 +392,46 @@ def _plot(name: str, origin: str) -> rrb.TimeSeriesView:
     return rrb.TimeSeriesView(name=name, origin=origin, axis_x=rrb.TimeAxis(view_range=whole))
 
 
+def _tab(s: str, bag: bool) -> rrb.Vertical:
+    if bag:  # a bag cell: the side camera and its area against the threshold
+        top = (
+            rrb.Spatial2DView(name="top camera (before the blow)", origin=f"/{s}/top"),
+            rrb.Spatial2DView(name="side camera (after it)", origin=f"/{s}/side"),
+            rrb.Spatial2DView(name="blow candidates (p_y, p_z)", origin=f"/{s}/candidates"),
+        )
+        bottom = (_plot(name="side area vs threshold (m^2)", origin=f"/{s}/bag"),
+                  _plot(name="area / threshold", origin=f"/{s}/coverage"))  # fmt: skip
+    else:
+        top = (
+            rrb.Spatial2DView(name="camera (before the action)", origin=f"/{s}/top"),
+            rrb.Spatial2DView(name="value map of the choice", origin=f"/{s}/value"),
+            rrb.Spatial2DView(name="blow candidates (p_x, r_z)", origin=f"/{s}/candidates"),
+        )
+        bottom = (_plot(name="coverage", origin=f"/{s}/coverage"),
+                  _plot(name="predicted vs obtained", origin=f"/{s}/chosen"))  # fmt: skip
+    return rrb.Vertical(
+        rrb.Horizontal(*top, rrb.TextDocumentView(name="choice", origin=f"/{s}/choice"),
+                       column_shares=[3, 3, 3, 2]),
+        rrb.Horizontal(*bottom, rrb.TextDocumentView(name="episode", origin=f"/{s}/info"),
+                       column_shares=[2, 2, 1]),
+        row_shares=[3, 2],
+        name=s,
+    )  # fmt: skip
+
+
 def blueprint(
-    sources: list[str], timeline: str = "wall_time", training: bool = True, service: bool = True
+    sources: list[str],
+    timeline: str = "wall_time",
+    training: bool = True,
+    service: bool = True,
+    bags: bool = False,
 ) -> rrb.Blueprint:
     """Per source a tab: camera, value map, blow candidates and the choice side by side, the
-    coverage plots and episode facts below; the run's training plots along the bottom (unless
-    not ``training``, e.g. an evaluation; without the distributed learner's throughput and
-    actor plots unless ``service``)."""
-    tabs = [
-        rrb.Vertical(
-            rrb.Horizontal(
-                rrb.Spatial2DView(name="camera (before the action)", origin=f"/{s}/top"),
-                rrb.Spatial2DView(name="value map of the choice", origin=f"/{s}/value"),
-                rrb.Spatial2DView(name="blow candidates (p_x, r_z)", origin=f"/{s}/candidates"),
-                rrb.TextDocumentView(name="choice", origin=f"/{s}/choice"),
-                column_shares=[3, 3, 3, 2],
-            ),
-            rrb.Horizontal(
-                _plot(name="coverage", origin=f"/{s}/coverage"),
-                _plot(name="predicted vs obtained", origin=f"/{s}/chosen"),
-                rrb.TextDocumentView(name="episode", origin=f"/{s}/info"),
-                column_shares=[2, 2, 1],
-            ),
-            row_shares=[3, 2],
-            name=s,
-        )
-        for s in sources
-    ]
+    coverage plots and episode facts below (``bags``: a bag cell's tab, with the side camera
+    and its area against the open threshold); the run's training plots along the bottom
+    (unless not ``training``, e.g. an evaluation; without the distributed learner's
+    throughput and actor plots unless ``service``)."""
+    tabs = [_tab(s, bags) for s in sources]
     views = [
         _plot(name="coverage over training", origin="/training/coverage"),
         _plot(name="losses", origin="/learner/loss"),

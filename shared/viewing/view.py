@@ -155,6 +155,21 @@ def build(
     }
 
 
+def _bags(files: list) -> bool:
+    """The run is a bag cell's (its first readable episode's task is a bag)."""
+    from shared.envs.config import BAG_TASKS
+    from shared.recording.episodes import read_episode_end
+
+    for _s, _e, path in files:
+        try:
+            _meta, end = read_episode_end(path)
+        except Exception:  # a file cut by a crash: build() says so
+            continue
+        if end is not None:
+            return end.task in BAG_TASKS
+    return False
+
+
 def web_url(web_port: int, grpc_url: str) -> str:
     return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe='')}"
 
@@ -178,7 +193,7 @@ def view_run(
     run_dir = find_run(run, runs_root)
     files = select(episode_files(run_dir), episodes)
     sources = sorted({s for s, _, _ in files})
-    bp = blueprint(sources, service=(run_dir / "learner").is_dir())
+    bp = blueprint(sources, service=(run_dir / "learner").is_dir(), bags=_bags(files))
     rec = rr.RecordingStream(APP, recording_id=f"{run_dir.name}-view")
     out: dict = {}
     with tempfile.TemporaryDirectory() as tmp:

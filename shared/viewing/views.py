@@ -64,7 +64,17 @@ def encode_step(
     if "values" in info:
         value_png, fields["value_lo"], fields["value_hi"] = quantised_png(info["values"])
     a = d.action
-    if step.kind == "blow":
+    side_jpeg = None
+    if step.kind in ("bag-blow", "shake"):
+        fields["areas"] = [float(x) for x in step.areas or ()]
+        fields["threshold"] = float(step.threshold or 0.0)
+        if step.kind == "bag-blow":
+            fields["blow_action"] = [float(x) for x in step.blow_action or ()]
+            if "scores" in info:
+                fields["scores"] = [float(x) for x in info["scores"]]
+        if step.side is not None:
+            side_jpeg = jpeg(step.side)
+    elif step.kind == "blow":
         if step.blow_action is None:
             raise ValueError("a blow step view needs its normalised action (Step.blow_action)")
         fields["blow_action"] = [float(x) for x in step.blow_action]
@@ -87,6 +97,7 @@ def encode_step(
         image_jpeg=jpeg(step.obs.rgb),
         value_png=value_png,
         candidates=info.get("candidates", ()) if "scores" in info else (),
+        side_jpeg=side_jpeg,
         **fields,
     )
 

@@ -267,7 +267,7 @@ def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(t
     import subprocess
     import sys
 
-    from shared.policies.bag import denormalise, normalise
+    from shared.envs.bag import bag_action_spec
     from shared.seeds import training_seed
 
     def cli(*args: str) -> subprocess.CompletedProcess:
@@ -321,8 +321,9 @@ def test_bag_train_resumes_exports_continues_and_its_network_blows_in_bag_eval(t
     assert data["network"]["episodes"] == 3
     (ep,) = data["results"][0]["per_episode"]
     for a in ep["actions"]:  # blows the network chose, inside the action space
-        assert np.allclose(denormalise(normalise(a)).as_tuple(), a)
-        assert np.all(np.abs(normalise(a)) <= 1.0 + 1e-6)
+        spec = bag_action_spec()
+        assert np.allclose(spec.bag_blow(spec.bag_normalised(a)).as_tuple(), a)
+        assert np.all(np.abs(spec.bag_normalised(a)) <= 1.0 + 1e-6)
     assert cli("eval", "--method", "dextairity", "--out", str(out)).returncode == 2
 
 
@@ -344,3 +345,65 @@ def test_bench_bag_reports_each_methods_cost() -> None:
     assert r["methods"]["dextairity-fixed"]["blows_per_episode"] == 1.0
     assert r["methods"]["shake"]["blows_per_episode"] == 0.0
     assert r["particles"] > 500 and 0 < r["cpu_s_per_update"] < 10
+
+
+def test_a_bag_run_trains_the_bag_network_through_the_services_records_and_views_it(
+    tmp_path,
+) -> None:
+    """`dextairity launch --task bag-train`: a sim actor runs the bag cell behind the
+    environment contract and streams every blow over Zenoh; the learner stores each episode
+    (MCAP: the heights the network saw as a 32FC1 image, the action, the open label; the view
+    with the side camera's areas and the threshold) and trains the bag network with binary
+    cross-entropy; `view` shows the bag tab; `eval --task bag-train --checkpoint RUN` blows
+    with the run's network."""
+    import json
+    import subprocess
+    import sys
+
+    from shared.recording.episodes import read_episode
+    from shared.viewing.rrd import read_rrd
+
+    def cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "services.cli", *args],
+                              capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+    run = tmp_path / "bagrun"
+    res = cli("launch", "--task", "bag-train", "--actors", "1", "--episodes", "2", "--run",
+              str(run), "--min-replay", "1", "--max-steps", "1", "--quiet")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    assert state["config"]["stage"] == "bag" and state["episodes"] == 2
+    assert state["replay_added"] == {"bag": 2} and state["updates"]["bag"] >= 2
+    assert 0.0 < state["last_loss"]["bag"] < 5.0  # a BCE of a logit, not an MSE of coverage
+    files = sorted((run / "episodes" / "actor-0").glob("*.mcap"))
+    assert len(files) == 2
+    for f in files:
+        ep = read_episode(f)
+        ((_h, sample, _m),) = ep["transitions"]
+        (view,) = ep["views"]
+        end = ep["end"]
+        assert end.task == "bag-train" and end.method == "dextairity" and end.complete
+        h = sample.fields["image"]
+        assert sample.net == "bag" and h.shape == (64, 64) and h.dtype == np.float32
+        assert 0.3 < h.max() < 1.2 and (h == 0).mean() > 0.3  # the hanging bag, the table
+        assert view.kind == "bag-blow" and len(view.areas) == 40 and view.side.data
+        assert view.threshold == pytest.approx(open_threshold(TRAIN), rel=1e-6)
+        # The label, the view and the episode end say the same: mean area over threshold.
+        ratio = float(np.mean(view.areas)) / view.threshold
+        assert view.coverage_after == pytest.approx(ratio, rel=1e-5)
+        assert end.coverage[-1] == pytest.approx(ratio, rel=1e-5)
+        assert float(sample.fields["target"]) == (1.0 if ratio >= 1.0 else 0.0)
+        np.testing.assert_allclose(sample.fields["a"], view.blow_action, rtol=1e-6)
+    rrd = tmp_path / "bag.rrd"
+    res = cli("view", str(run), "--save", str(rrd), "--quiet")
+    assert res.returncode == 0, res.stderr[-3000:]
+    rows = read_rrd(rrd)
+    areas = [r for r in rows.get("/actor-0/bag/area", []) if "Scalars:scalars" in r]
+    assert len(areas) == 2 * 40 and "/actor-0/side" in rows
+    out = tmp_path / "ev"
+    res = cli("eval", "--task", "bag-train", "--method", "dextairity", "--checkpoint", str(run),
+              "--episodes", "1", "--max-blows", "1", "--workers", "1", "--out", str(out),
+              "--quiet")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    net = json.loads((out / "results.json").read_text())["network"]
+    assert net["episodes"] == 2 and net["sha256"] == state["sha256"]["nets.safetensors"]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import pytest
 
+from shared.envs.bag import BagEnv
 from shared.envs.cell import Cell
 from shared.envs.config import EnvConfig
 from shared.envs.unfold import UnfoldEnv
-from tests.support.contract import EnvironmentContract
+from shared.validation import ConfigError
+from tests.support.contract import BagEnvironmentContract, EnvironmentContract
 from tests.support.scripted import ScriptedCloth, recorded_frames, save_frames, synthetic_frames
 
 pytestmark = pytest.mark.integration
@@ -26,3 +28,23 @@ class TestScriptedCloth(EnvironmentContract):
 
     def make_env(self) -> ScriptedCloth:
         return ScriptedCloth(self.frames, cell=Cell())
+
+
+class TestBagCell(BagEnvironmentContract):
+    def make_env(self) -> BagEnv:
+        return BagEnv("bag-train")
+
+
+def test_the_unfolding_cell_refuses_a_bag_task_naming_where_bags_go() -> None:
+    with pytest.raises(ConfigError, match="'bag-train' is a bag"):
+        UnfoldEnv(EnvConfig(task="bag-train"))
+    assert EnvConfig(task="bag-blue").contact == "triangle"
+    # A bag task learns the bag network (the default stage becomes bag); a cloth cannot.
+    from shared.envs.config import bag_stage
+
+    assert bag_stage(EnvConfig(task="bag-blue"), "both") == "bag"
+    assert bag_stage(EnvConfig(task="shirt"), "blow") == "blow"
+    with pytest.raises(ValueError, match="stage = 'grasp' with task = 'bag-train'"):
+        bag_stage(EnvConfig(task="bag-train"), "grasp")
+    with pytest.raises(ValueError, match="stage 'bag' needs a bag task"):
+        bag_stage(EnvConfig(task="shirt"), "bag")

@@ -108,3 +108,73 @@ class EnvironmentContract:
         env.close()
         with pytest.raises(RuntimeError, match="closed"):
             env.reset(SEED)
+
+
+class BagEnvironmentContract:
+    """The same contract for a bag cell (its actions ``BagBlow`` and ``Shake``): the specs,
+    refusals naming the value, an episode through the contract alone (``run_bag_episode``),
+    replay from a seed, and ``close``."""
+
+    deterministic = True
+
+    def make_env(self) -> Environment:
+        raise NotImplementedError
+
+    def _env(self) -> Environment:
+        env = self.make_env()
+        self._opened = [*getattr(self, "_opened", []), env]
+        return env
+
+    def teardown_method(self) -> None:
+        for env in getattr(self, "_opened", []):
+            env.close()
+
+    def test_observations_and_actions_meet_their_specs(self) -> None:
+        from shared.envs.contract import BagBlow, PickPlace
+
+        env = self._env()
+        obs = env.reset(SEED)
+        env.observation_spec().validate(obs)
+        assert obs.mask.any() and 0.0 < obs.coverage < 1.0  # a closed bag: below its threshold
+        spec = env.action_spec()
+        assert set(spec.kinds) == {"bag-blow", "shake"} and env.holding
+        lo, hi = spec.bag_box[1]
+        with pytest.raises(ValueError, match=rf"bag-blow p_z = {hi + 0.5}: expected within"):
+            env.check(BagBlow(-0.35, hi + 0.5, -0.5))
+        with pytest.raises(ValueError, match="bag-blow r_x"):
+            env.step(BagBlow(-0.35, lo, float("nan")))
+        for cloth in (Blow(0.0, 0.0), Grasp((1.0, 1.0), 0.0), PickPlace((1, 1), (2, 2))):
+            with pytest.raises(ValueError, match="this environment has only"):
+                env.check(cloth)
+        a = spec.bag_blow([0.3, 0.9, -0.2])
+        np.testing.assert_allclose(spec.bag_normalised(a), [0.3, 0.9, -0.2], atol=1e-6)
+        assert env.check(a) is None
+        out = env.step(a)
+        env.observation_spec().validate(out.observation)
+        areas = out.executed["areas"]
+        assert len(areas) == 40 and out.executed["pose"] == a.as_tuple()
+        assert out.coverage == pytest.approx(np.mean(areas) / out.flat_area)
+        assert out.coverage == out.observation.coverage and out.seconds == 4.0
+
+    def test_an_episode_runs_through_the_contract_and_replays_from_its_seed(self) -> None:
+        from shared.envs.bag import run_bag_episode
+
+        a, b = self._env(), self._env()
+        steps: list = []
+        ra = run_bag_episode(a, "dextairity-fixed", SEED, max_blows=1, on_step=steps.append)
+        assert len(ra.areas) == 1 and ra.robot_s == 4.0 and ra.cpu_s > 0
+        (st,) = steps
+        assert st.kind == "bag-blow" and st.side is not None and st.threshold == ra.threshold
+        assert st.coverage == pytest.approx(ra.areas[0] / ra.threshold)
+        if self.deterministic:
+            rb = run_bag_episode(b, "dextairity-fixed", SEED, max_blows=1)
+            assert ra.areas == rb.areas and ra.start_area == rb.start_area
+            assert np.array_equal(a.observe().depth, b.observe().depth)
+
+    def test_close_is_idempotent(self) -> None:
+        env = self.make_env()
+        env.reset(SEED)
+        env.close()
+        env.close()
+        with pytest.raises(RuntimeError, match="closed"):
+            env.reset(SEED)

@@ -94,9 +94,10 @@ def transitions(draw):
     side = draw(st.sampled_from([0, 8, 16, 32, 2000]))
     m.image.width = side
     m.image.height = draw(st.sampled_from([side, side + 1, 0]))
-    m.image.step = draw(st.sampled_from([3 * side, 3 * side + 1]))
-    m.image.encoding = draw(st.sampled_from(["rgb8", "bgr8", ""]))
-    n = draw(st.sampled_from([3 * side * m.image.height, 0, 7]))
+    px = draw(st.sampled_from([3, 4]))  # rgb8, or a bag's 32FC1 heights
+    m.image.step = draw(st.sampled_from([px * side, px * side + 1]))
+    m.image.encoding = draw(st.sampled_from(["rgb8", "32FC1", "bgr8", ""]))
+    n = draw(st.sampled_from([px * side * m.image.height, 0, 7]))
     m.image.data = bytes(min(n, 1 << 16))
     m.target = draw(FLOATS)
     m.action.extend(draw(st.lists(FLOATS, max_size=3)))
@@ -124,8 +125,15 @@ def test_transitions_from_random_fields_are_checked_field_by_field(payload):
     # What a decoder accepts is what the replay can store.
     _h, sample, _meta = M.decode_transition(payload)
     img = sample.fields["image"]
-    assert img.dtype == np.uint8 and img.shape[0] == img.shape[1] >= 16 and img.shape[2] == 3
+    assert img.shape[0] == img.shape[1] >= 16
     assert 0.0 <= float(sample.fields["target"]) <= 2.0
+    if sample.net == "bag":  # heights in m, a (p_y, p_z, r_x), open or not
+        assert img.dtype == np.float32 and img.ndim == 2 and 0 <= img.min() <= img.max() <= 3
+        assert float(sample.fields["target"]) in (0.0, 1.0)
+        a = sample.fields["a"]
+        assert a.shape == (3,) and np.all(np.abs(a) <= 1.0)
+        return
+    assert img.dtype == np.uint8 and img.shape[2] == 3
     if sample.net == "blow":
         a = sample.fields["a"]
         assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)

@@ -185,3 +185,59 @@ def test_key_expressions() -> None:
 
 def test_generated_module_matches_the_proto(capsys) -> None:
     assert generate_main(["--check"]) == 0, capsys.readouterr().out
+
+
+def test_a_bag_transition_carries_heights_three_actions_and_an_open_label() -> None:
+    """The bag network's sample: the top camera's heights as a 32FC1 RawImage (what Foxglove
+    and Rerun show as depth), the normalised (p_y, p_z, r_x), and 1/0 for open/not."""
+    h = Headers("r", "actor-0")
+    heights = np.random.default_rng(1).uniform(0.0, 0.9, (64, 64)).astype(np.float32)
+    fields = {"image": heights, "a": np.array([0.5, -1.0, 0.25], np.float32), "target": 1.0}
+    payload = encode_transition(h.next(), Sample("bag", fields), episode=2, step=1)
+    msg = pb.Transition.FromString(payload)
+    assert msg.image.encoding == "32FC1" and msg.image.step == 4 * 64
+    _, sample, _ = decode_transition(payload)
+    assert sample.net == "bag" and sample.fields["image"].dtype == np.float32
+    np.testing.assert_array_equal(sample.fields["image"], heights)
+    np.testing.assert_array_equal(sample.fields["a"], fields["a"])
+
+    def bad(**change) -> str:
+        m = pb.Transition.FromString(payload)
+        for k, v in change.items():
+            if k == "action":
+                del m.action[:]
+                m.action.extend(v)
+            elif k.startswith("image."):
+                setattr(m.image, k[6:], v)
+            else:
+                setattr(m, k, v)
+        with pytest.raises(ValueError) as e:
+            decode_transition(m.SerializeToString())
+        return str(e.value)
+
+    assert "expected '32FC1' for net 'bag'" in bad(**{"image.encoding": "rgb8"})
+    assert "expected 0 or 1 for net 'bag'" in bad(target=0.5)
+    assert "action has 2 values: expected 3" in bad(action=[0.0, 0.0])
+    tall = heights.copy()
+    tall[0, 0] = 7.0
+    assert "heights" in bad(**{"image.data": tall.tobytes()})
+
+
+def test_a_bag_view_round_trips_its_areas_threshold_and_side_camera() -> None:
+    from shared.schema.messages import decode_view, encode_view
+
+    h = Headers("r", "actor-0")
+    common = dict(image_jpeg=b"\xff\xd8top", kind="bag-blow", policy="learned", episode=1,
+                  index=0, blow=0, coverage_before=0.5, coverage_after=1.1)  # fmt: skip
+    v = decode_view(encode_view(h.next(), side_jpeg=b"\xff\xd8side", blow_action=[0.1, 0.2, 0.3],
+                                candidates=[0.0] * 6, scores=[0.1, 0.2], areas=[0.05, 0.06],
+                                threshold=0.05, **common))  # fmt: skip
+    assert list(v.areas) == pytest.approx([0.05, 0.06]) and v.threshold == pytest.approx(0.05)
+    assert v.side.data == b"\xff\xd8side" and v.side.format == "jpeg"
+    with pytest.raises(ValueError, match="blow_action has 2 values: expected 3"):
+        decode_view(encode_view(h.next(), blow_action=[0.1, 0.2], threshold=0.05, **common))
+    with pytest.raises(ValueError, match="expected 3 per score"):
+        decode_view(encode_view(h.next(), blow_action=[0.1, 0.2, 0.3], candidates=[0.0] * 4,
+                                scores=[0.1, 0.2], threshold=0.05, **common))  # fmt: skip
+    with pytest.raises(ValueError, match=r"threshold = 0\.0"):
+        decode_view(encode_view(h.next(), blow_action=[0.1, 0.2, 0.3], **common))
