@@ -244,9 +244,14 @@ def read_bag_state(folder: Path) -> dict[str, Any]:
         if st["config"]["stage"] != "bag":
             raise ConfigError(f"{path}: a learner checkpoint of stage {st['config']['stage']!r}: "
                               "expected stage 'bag' (a bag task's run)")  # fmt: skip
-        return {"format": LEARNER_FORMAT, "learner": st, "episodes": st["episodes"],
-                "config": {"width": BAG_WIDTH}, "sha256": st["sha256"],
-                "commit": st.get("export", {}).get("commit", st.get("extra", {}).get("commit"))}
+        return {
+            "format": LEARNER_FORMAT,
+            "learner": st,
+            "episodes": st["episodes"],
+            "config": {"width": BAG_WIDTH},
+            "sha256": st["sha256"],
+            "commit": st.get("export", {}).get("commit", st.get("extra", {}).get("commit")),
+        }
     if state.get("format") != FORMAT:
         raise ConfigError(f"{path}: format {state.get('format')!r}, expected {FORMAT!r}")
     return state
