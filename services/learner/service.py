@@ -10,7 +10,9 @@ Usage::
   ``runs/RUN/episodes/SOURCE/EPISODE.mcap``, its samples go into the replays, and the actor
   gets an ack. Duplicates (a resend) are dropped by (source, episode, step); an episode
   already stored is acknowledged again, never stored twice.
-  An episode reported incomplete is recorded (marked so) but never trained on.
+  An episode reported incomplete is recorded (marked so) but never trained on; with
+  ``--validation-every N`` one episode in N of each source is held out (its samples are the
+  validation data: the loss on them is taken at every checkpoint and reported).
 - A message that does not decode, has another schema version, is oversize, comes from another
   run or names a sender other than its key's is rejected, logged and counted.
 - Weights: a put on every new version and a queryable answering the latest.
@@ -207,8 +209,9 @@ class LearnerService:
                 continue
             if ep["end"] is None or not ep["end"].complete:
                 continue
+            held = self.learner.held_out(*key)
             for _h, sample, _m in ep["transitions"]:
-                self.learner.insert(sample)
+                self.learner.insert(sample, held)
             self.learner.end_episode()
             self.stored.add(key)
             self.log(f"learner: stored {path} again from disk")
@@ -323,14 +326,16 @@ class LearnerService:
         del self.pending[ep]
         self.stored.add(ep)
         if end.complete:
+            held = self.learner.held_out(*ep)  # validation data: stored, never trained on
             for step in sorted(p["steps"]):
                 _payload, sample, meta = p["steps"][step]
-                self.learner.insert(sample)
+                self.learner.insert(sample, held)
                 self.lags.append(self.learner.version - meta["weights_version"])
             self.learner.end_episode()
             self.log(
                 f"learner: stored {ep[0]} episode {ep[1]} ({end.transitions} transitions, "
                 f"coverage {end.coverage[0]:.2f} -> {end.coverage[-1]:.2f})"
+                + (", held out for validation" if held else "")
             )
         else:
             self.counts["incomplete"] += 1
@@ -388,6 +393,7 @@ class LearnerService:
         from safetensors import SafetensorError  # what its writer raises for an I/O error
 
         try:
+            self.learner.validate()
             self.learner.save(self.ckpt)
             if not self.unstored:
                 self.store_error = ""  # the disk takes writes again
@@ -448,6 +454,8 @@ class LearnerService:
             "unstored": len(self.unstored),
             "store_error": self.store_error,
             "eps": {n: v for n, v in self.learner.eps().items() if n in self.learner.replays},
+            "val_sizes": {n: len(r) for n, r in self.learner.held.items()},
+            "val_losses": {n: v for n, v in self.learner.val_loss.items() if v == v},
         }
 
     def _on_alive(self, key: str, kind: str) -> None:

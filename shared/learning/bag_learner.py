@@ -40,8 +40,8 @@ from tqdm import tqdm
 
 from shared.envs.bag import MAX_BLOWS, BagEnv, run_bag_episode
 from shared.envs.config import BAG_TASKS
-from shared.learning.learner import FORMAT as LEARNER_FORMAT
 from shared.learning.learner import (
+    BAG_FORMAT,
     Learner,
     _narrowed,
     _sha256,
@@ -49,6 +49,7 @@ from shared.learning.learner import (
     replace_folder,
     write_tensors,
 )
+from shared.learning.learner import FORMAT as LEARNER_FORMAT
 from shared.options import opt
 from shared.policies.bag import BAG_IMAGE, BAG_WIDTH, BagPolicy, bag_net
 from shared.provenance import commit
@@ -56,7 +57,7 @@ from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.seeds import training_seed
 from shared.validation import ConfigError, check_range
 
-FORMAT = "dextairity-bag-checkpoint-1"
+FORMAT = BAG_FORMAT
 FILES = ("nets.safetensors", "optim.safetensors", "replay.safetensors", "state.json")
 
 

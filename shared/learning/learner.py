@@ -89,6 +89,12 @@ class LearnerConfig:
     """Epochs until the blow network's eps reaches its floor (the paper: 50)."""
     eps_floor: float = option(FLOOR)
     """The exploration rate every schedule ends at (the paper: 0.1)."""
+    validation_every: int = option(0, metavar="N")
+    """Hold out one episode in N of every source (chosen by a hash of the source and its
+    episode number, so a resend or a restart holds out the same ones) as validation data:
+    stored and acknowledged, its samples never trained on; each network's loss on them is in
+    the metrics (``val_losses``) and the checkpoint. The paper kept 400 of 4,400 real bag
+    interactions: 11. 0: none."""
 
     def __post_init__(self) -> None:
         check_stage(self.method, self.stage)
@@ -104,6 +110,7 @@ class LearnerConfig:
         check_range("LearnerConfig.grasp_horizon", self.grasp_horizon, lo=1, hi=100_000)
         check_range("LearnerConfig.blow_horizon", self.blow_horizon, lo=1, hi=100_000)
         check_range("LearnerConfig.eps_floor", self.eps_floor, lo=0.0, hi=1.0)
+        check_range("LearnerConfig.validation_every", self.validation_every, lo=0, hi=1_000_000)
 
 
 def replay_spec(name: str, net: torch.nn.Module) -> Spec:
@@ -182,14 +189,52 @@ class Learner:
         self.last_loss = {n: float("nan") for n in self.active}
         self.extra: dict[str, Any] = {}
         """What a service keeps with the checkpoint (e.g. which episodes are stored)."""
+        every = cfg.validation_every
+        self.held = {
+            n: Replay(replay_spec(n, self.nets[n]), max(1, -(-cfg.capacity // every)))
+            for n in self.active
+        } if every else {}  # fmt: skip
+        """Each network's held-out validation samples (``validation_every``)."""
+        self.val_loss = {n: float("nan") for n in self.held}
+        """Each network's loss on its held-out samples, as of the last ``validate``."""
 
     # ---------------------------------------------------------------- data
-    def insert(self, sample: Sample) -> None:
+    def held_out(self, source: str, episode: int) -> bool:
+        """Whether episode ``episode`` of ``source`` is validation data (``validation_every``)."""
+        every = self.config.validation_every
+        if not every:
+            return False
+        digest = hashlib.sha256(f"{source}/{int(episode)}".encode()).digest()
+        return int.from_bytes(digest[:8], "little") % every == 0
+
+    def insert(self, sample: Sample, held_out: bool = False) -> None:
+        """A sample into its network's replay (``held_out``: into its validation samples)."""
         if sample.net not in self.replays:
             raise ValueError(
                 f"sample for network {sample.net!r}: this learner trains {list(self.active)}"
             )
-        self.replays[sample.net].add(**sample.fields)
+        if held_out and not self.held:
+            raise ValueError("a held-out sample, but this learner holds none out "
+                             "(LearnerConfig.validation_every = 0)")  # fmt: skip
+        (self.held if held_out else self.replays)[sample.net].add(**sample.fields)
+
+    def validate(self, limit: int = 256) -> dict[str, float]:
+        """Each network's loss on (the newest ``limit`` of) its held-out samples, no
+        gradients; kept in ``val_loss``."""
+        for n, rb in self.held.items():
+            if len(rb) == 0:
+                continue
+            idx = rb.indices_oldest_first()[-limit:]
+            batch = {k: a[idx] for k, a in rb.data.items()}
+            with torch.no_grad():
+                self.val_loss[n] = float(self._loss(n, batch))
+        return dict(self.val_loss)
+
+    def _loss(self, name: str, batch: dict[str, np.ndarray]) -> torch.Tensor:
+        pred, target = predict(name, self.nets[name], batch), torch.from_numpy(batch["target"])
+        if name == "bag":  # opened or not: binary cross-entropy on the logit
+            return F.binary_cross_entropy_with_logits(pred, target)
+        return F.mse_loss(pred, target)
 
     def end_episode(self) -> None:
         self.episodes += 1
@@ -227,13 +272,9 @@ class Learner:
     # ---------------------------------------------------------------- training
     def update(self, name: str) -> float:
         """One gradient step of network ``name`` on a batch from its replay; the loss."""
-        net, opt = self.nets[name], self.optims[name]
+        opt = self.optims[name]
         batch = self.replays[name].sample(self.batch_size(name), self.rng)
-        pred, target = predict(name, net, batch), torch.from_numpy(batch["target"])
-        if name == "bag":  # opened or not: binary cross-entropy on the logit
-            loss = F.binary_cross_entropy_with_logits(pred, target)
-        else:
-            loss = F.mse_loss(pred, target)
+        loss = self._loss(name, batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -274,6 +315,7 @@ class Learner:
         optim, groups = self.optimiser_tensors()
         safetensors.torch.save_file(optim, str(tmp / "optim.safetensors"))
         arrays = {f"{n}.{k}": a for n, rb in self.replays.items() for k, a in rb.state().items()}
+        arrays |= {f"held.{n}.{k}": a for n, rb in self.held.items() for k, a in rb.state().items()}
         safetensors.numpy.save_file(arrays, str(tmp / "replay.safetensors"))
         state = {
             "format": FORMAT,
@@ -284,6 +326,8 @@ class Learner:
             "version": self.version,
             "last_loss": self.last_loss,
             "replay_added": {n: rb.added for n, rb in self.replays.items()},
+            "held_added": {n: rb.added for n, rb in self.held.items()},
+            "val_loss": self.val_loss,
             "optim_groups": groups,
             "rng": self.rng.bit_generator.state,
             "sha256": {f: _sha256(tmp / f) for f in FILES[:3]},
@@ -410,6 +454,12 @@ class Learner:
                 rb.load_state(_prefixed(arrays, n), state["replay_added"][n])
             except (ValueError, KeyError) as e:
                 raise ConfigError(f"checkpoint {ck}: replay of {n!r}: {e}") from None
+        for n, rb in self.held.items():
+            try:
+                rb.load_state(_prefixed(arrays, f"held.{n}"), state["held_added"][n])
+                self.val_loss[n] = float(state["val_loss"][n])
+            except (ValueError, KeyError) as e:
+                raise ConfigError(f"checkpoint {ck}: held-out samples of {n!r}: {e}") from None
         self.episodes = int(state["episodes"])
         self.updates = {n: int(state["updates"][n]) for n in self.active}
         self.started = {n: int(state["started"][n]) for n in self.active}
@@ -552,7 +602,11 @@ def _tensors_sha256(tensors: dict[str, torch.Tensor]) -> str:
 
 
 def net_hashes(path: str | os.PathLike[str]) -> dict[str, str]:
-    """Each network's SHA-256 (``_tensors_sha256``) in a checkpoint or an export."""
+    """Each network's SHA-256 (``_tensors_sha256``) in a checkpoint or an export (a `bag
+    train` one: {"bag": ...})."""
+    bag = bag_checkpoint(path)
+    if bag is not None:
+        return {"bag": _tensors_sha256(read_tensors(bag, "nets"))}
     ck, _ = Learner.read_state(path)
     tensors = read_tensors(ck, "nets")
     names = sorted({k.split(".", 1)[0] for k in tensors})
@@ -623,13 +677,41 @@ def grasp_source(path: str | os.PathLike[str], runs_root: str = DEFAULT_ROOT) ->
     return cfg
 
 
+BAG_FORMAT = "dextairity-bag-checkpoint-1"
+"""The format of a `bag train` checkpoint or `bag export` (shared.learning.bag_learner)."""
+
+
+def bag_checkpoint(path: str | os.PathLike[str]) -> Path | None:
+    """``path`` as a `bag train` checkpoint or export folder (its bag/ for a run folder), or
+    None when it is not one."""
+    for folder in (Path(path), Path(path) / "bag"):
+        try:
+            if json.loads((folder / "state.json").read_text()).get("format") == BAG_FORMAT:
+                return folder
+        except (OSError, ValueError):
+            continue
+    return None
+
+
 def init_nets(
     nets: dict[str, torch.nn.Module], method: str, path: str | os.PathLike[str]
 ) -> dict[str, Any]:
     """Load a new ``method`` run's networks from another run's checkpoint or export (--init):
     one of the same method (every network it holds), or for flingbot-plus a dextairity run's
     learned grasp (the same edge-coincident grasp network, its value the coverage after the
-    step). The same network size. Returns the checkpoint's state."""
+    step), or for a stage-bag run a `bag train` checkpoint or export (the bag network: a run
+    pre-trained in simulation, fine-tuned here). The same network size. Returns the
+    checkpoint's state."""
+    bag = bag_checkpoint(path)
+    if bag is not None:
+        if "bag" not in nets:
+            raise ConfigError(f"init = {str(path)!r} holds a bag network: expected a run of "
+                              "stage 'bag' (a bag task)")  # fmt: skip
+        from shared.learning.bag_learner import load_bag_net
+
+        net, state = load_bag_net(str(bag))
+        _load_state(nets["bag"], net.state_dict(), f"bag checkpoint {bag}")
+        return state
     _, state = Learner.read_state(path)
     theirs = state["config"]["method"]
     if theirs == method:
@@ -690,6 +772,8 @@ def check_start(
         )
     if resume:
         Learner.read_state(ckpt)  # names a missing or corrupted checkpoint now
+    if init is not None and bag_checkpoint(init) is not None:
+        return str(bag_checkpoint(init))
     return None if init is None else str(Learner.read_state(init, runs_root)[0])
 
 
@@ -715,6 +799,12 @@ def check_continue(
         raise ConfigError(
             "--continue takes the exploration schedules from the export: leave out "
             "--explore-from and --blow-explore-from"
+        )
+    if bag_checkpoint(init) is not None:
+        raise ConfigError(
+            f"--continue with init = {init!r}: a `bag train` checkpoint holds no learner "
+            "schedule to go on with; start from its network with --init alone (and "
+            "--explore-from N to explore less)"
         )
     _, state = Learner.read_state(init)
     if "optim_groups" not in state:

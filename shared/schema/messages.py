@@ -353,12 +353,13 @@ def weights_arch(m: pb.Weights) -> dict[str, Any]:
     }
 
 
+METRIC_MAPS = ("replay_sizes", "losses", "updates", "eps", "source_roles", "val_sizes",
+               "val_losses")  # fmt: skip
+"""LearnerMetrics' map fields."""
+
+
 def encode_metrics(header: pb.Header, **kw: Any) -> bytes:
-    maps = {
-        k: kw.pop(k)
-        for k in ("replay_sizes", "losses", "updates", "eps", "source_roles")
-        if k in kw
-    }
+    maps = {k: kw.pop(k) for k in METRIC_MAPS if k in kw}
     msg = pb.LearnerMetrics(header=header, **kw)
     for k, d in maps.items():
         getattr(msg, k).update(d)

@@ -370,6 +370,8 @@ class RunLogger:
         log = self.rec.log
         for n, v in m.losses.items():
             log(f"learner/loss/{n}", rr.Scalars(v))
+        for n, v in m.val_losses.items():  # the held-out validation samples'
+            log(f"learner/loss/{n}_validation", rr.Scalars(v))
         for n, v in m.eps.items():
             log(f"learner/eps/{n}", rr.Scalars(v))
         for n, v in m.replay_sizes.items():

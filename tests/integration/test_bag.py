@@ -367,14 +367,27 @@ def test_a_bag_run_trains_the_bag_network_through_the_services_records_and_views
         return subprocess.run([sys.executable, "-m", "services.cli", *args],
                               capture_output=True, text=True, timeout=timeout)  # fmt: skip
 
+    from shared.learning.learner import net_hashes
+
     run = tmp_path / "bagrun"
+    # Pre-trained in simulation (the shipped bag network), fine-tuned here, one episode in 11
+    # held out as validation (the paper's 400 of 4,400): actor-0's episode 0 is one.
     res = cli("launch", "--task", "bag-train", "--actors", "1", "--episodes", "2", "--run",
-              str(run), "--min-replay", "1", "--max-steps", "1", "--quiet")  # fmt: skip
+              str(run), "--min-replay", "1", "--max-steps", "1", "--init", str(SHIPPED),
+              "--explore-from", "1600", "--validation-every", "11", "--quiet")  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     state = json.loads((run / "checkpoint" / "state.json").read_text())
     assert state["config"]["stage"] == "bag" and state["episodes"] == 2
-    assert state["replay_added"] == {"bag": 2} and state["updates"]["bag"] >= 2
+    init = state["extra"]["init"]
+    assert init["nets_sha256"] == net_hashes(SHIPPED) and init["episodes"] == 675
+    # Episode 0 held out (stored, never trained on), episode 1 trained on.
+    assert state["replay_added"] == {"bag": 1} and state["held_added"] == {"bag": 1}
+    assert state["updates"]["bag"] >= 1
     assert 0.0 < state["last_loss"]["bag"] < 5.0  # a BCE of a logit, not an MSE of coverage
+    assert 0.0 < state["val_loss"]["bag"] < 5.0
+    log = (run / "logs" / "learner.log").read_text()
+    assert "actor-0 episode 0 (1 transitions" in log and "held out for validation" in log
+    assert '"val_sizes": {"bag": 1}' in log
     files = sorted((run / "episodes" / "actor-0").glob("*.mcap"))
     assert len(files) == 2
     for f in files:

@@ -426,3 +426,47 @@ def test_blow_stats_see_whether_the_action_explains_the_gain() -> None:
     assert min(q[1], q[2]) > max(q[0], q[3])
     assert first["gain_mean"] == pytest.approx(np.mean(peaked[b == 0] - before[b == 0]))
     assert first["best_bin_over_mean"] > 0.03
+
+
+def test_the_bag_network_learns_by_cross_entropy_and_held_out_samples_are_never_trained_on(
+    tmp_path,
+) -> None:
+    """Stage bag: a logit of the bag opening, trained by binary cross-entropy; with
+    validation_every the held-out episodes' samples go to their own replay, the loss on them
+    is taken without a gradient, and both survive a checkpoint."""
+    cfg = LearnerConfig(stage="bag", min_replay=4, blow_batch=8, lr=1e-3, validation_every=11)
+    learner = Learner(cfg)
+    assert set(learner.nets) == {"bag"} and set(learner.held) == {"bag"}
+    held = [e for e in range(40) if learner.held_out("actor-0", e)]
+    assert 1 <= len(held) <= 10 and held == [e for e in range(40)
+                                             if learner.held_out("actor-0", e)]  # fmt: skip
+    rng = np.random.default_rng(0)
+
+    def sample(opened: bool) -> Sample:  # the label readable from the image: high = open
+        h = rng.uniform(0.0, 0.2, (64, 64)).astype(np.float32) + (0.6 if opened else 0.0)
+        a = rng.uniform(-1, 1, 3).astype(np.float32)
+        return Sample("bag", {"image": h, "a": a, "target": np.float32(opened)})
+
+    for e in range(40):
+        for _ in range(4):
+            learner.insert(sample(bool(rng.integers(2))), learner.held_out("actor-0", e))
+        learner.end_episode()
+    assert len(learner.held["bag"]) == 4 * len(held)
+    assert len(learner.replays["bag"]) == 4 * (40 - len(held))
+    before = learner.validate()["bag"]
+    assert abs(before - math.log(2)) < 0.2  # an untrained logit: about chance
+    params = [p.detach().clone() for p in learner.nets["bag"].parameters()]
+    learner.validate()  # no gradient step
+    assert all(
+        torch.equal(p, q) for p, q in zip(params, learner.nets["bag"].parameters(), strict=True)
+    )
+    for _ in range(30):
+        learner.update("bag")
+    after = learner.validate()["bag"]
+    assert after < 0.5 * before  # it learned what generalises to the held-out samples
+    learner.save(tmp_path / "ck")
+    again = Learner.load(tmp_path / "ck")
+    assert len(again.held["bag"]) == len(learner.held["bag"])
+    assert again.validate()["bag"] == pytest.approx(after, rel=1e-5)
+    with pytest.raises(ValueError, match="validation_every = 0"):
+        Learner(LearnerConfig(stage="bag")).insert(sample(True), held_out=True)
