@@ -177,7 +177,7 @@ def render_table3_cells(out: Path, cells: list[dict]) -> list[str]:
         cost.append(f"| {s['bag']} | {s['method']} | {c['config']['max_blows']} | "
                     f"{s['episodes']} | {s['cpu_s_per_episode']:.2f} | {nets} |")  # fmt: skip
     md = out / "table3.md"
-    md.write_text("\n".join(head) + table3_markdown(rows) + "\n".join(cost) + "\n")
+    md.write_text("\n".join(head) + "\n" + table3_markdown(rows) + "\n".join(cost) + "\n")
     png = out / "table3.png"
     plot_success(rows, png)
     summary = {
