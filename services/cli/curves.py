@@ -39,6 +39,10 @@ def main(cfg: CurvesConfig, args) -> int:
     for why in r["skipped"]:
         print(f"curves: skipped {why}", file=sys.stderr)
     w = r["window"]
+    if "first_opened" in r:  # a bag run
+        print(f"{r['run']}: {r['episodes']} episodes; opened {r['first_opened']:.2f} of the "
+              f"first {w}, {r['last_opened']:.2f} of the last {w}; wrote {r['out']}")  # fmt: skip
+        return 0
     print(
         f"{r['run']}: {r['episodes']} episodes; mean final coverage {r['first_final_mean']:.3f} "
         f"over the first {w}, {r['last_final_mean']:.3f} over the last {w}; wrote {r['out']}"

@@ -36,21 +36,32 @@ def plot_curves(lines: list[dict], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     gains = [ln for ln in lines if ln.get("gains")]
-    panels = 3 if gains else 2
+    bag = "open" in lines[0]  # a bag cell's run: success, not coverage
+    panels = 3 if gains and not bag else 2
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.8), dpi=110)
     a, b = axes[0], axes[1]
     ep = np.array([ln["episode"] for ln in lines])
-    final = np.array([ln["final"] for ln in lines])
-    a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
+    final = np.array([ln["open"] if bag else ln["final"] for ln in lines], np.float64)
+    if bag:
+        area = np.minimum([ln["final"] for ln in lines], 1.0)
+        a.plot(ep, 100 * area, ".", alpha=0.3, label="normalised area")
+    else:
+        a.plot(ep, 100 * final, ".", alpha=0.4, label="final coverage")
     if len(final) >= 2:
-        w = min(16, len(final))
+        w = min(25 if bag else 16, len(final))
         run_mean = np.convolve(final, np.ones(w) / w, mode="valid")
-        a.plot(ep[w - 1 :], 100 * run_mean, "-", label=f"mean of {w}")
+        a.plot(ep[w - 1 :], 100 * run_mean, "-", label=f"{'opened, ' if bag else ''}mean of {w}")
     a.set_xlabel("episode")
-    a.set_ylabel("coverage (%)")
+    a.set_ylabel("opened / normalised area (%)" if bag else "coverage (%)")
     a.set_ylim(0, 105)
     a.grid(alpha=0.3)
     a.legend()
+    if bag:
+        pts = [(ln["episode"], v) for ln in lines for v in ln.get("val_loss", {}).values()]
+        if pts:
+            x, y = (np.asarray(v) for v in zip(*pts, strict=True))
+            b.semilogy(x, y, "k.", ms=3, label="validation loss (held out)")
+        gains = []
     names = sorted({n for ln in lines for n in ln["loss"]})
     for n in names:
         pts = [(ln["episode"], ln["loss"][n]) for ln in lines if n in ln["loss"]]
@@ -63,7 +74,7 @@ def plot_curves(lines: list[dict], path: Path, title: str) -> None:
             else:
                 b.semilogy(x, y, label=f"{n} loss")
     b.set_xlabel("episode")
-    b.set_ylabel("MSE")
+    b.set_ylabel("binary cross-entropy" if bag else "MSE")
     b.grid(alpha=0.3)
     if names:
         b.legend()
@@ -121,6 +132,8 @@ def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
     ends.sort(key=lambda x: x[:4])
     service, in_process = run_metrics(run_dir)
     metrics = service or in_process
+    from shared.envs.config import BAG_TASKS
+
     lines, j = [], -1
     for k, (_stored, _t, src, _e, end) in enumerate(ends):
         while j + 1 < len(metrics) and metrics[j + 1].episodes <= k + 1:
@@ -135,6 +148,11 @@ def training_lines(run_dir: Path) -> tuple[list[dict], list[str], str]:
                 "gains": blow_gains(end),
             }
         )
+        if end.task in BAG_TASKS:  # coverage is the side area over the open threshold
+            lines[-1]["open"] = bool(end.coverage[-1] >= 1.0)
+            lines[-1]["blows"] = len(end.blow_coverage)
+            if j >= 0 and hasattr(metrics[j], "val_losses"):
+                lines[-1]["val_loss"] = dict(metrics[j].val_losses)
     title = f"{run_dir.name}: {len(lines)} episodes"
     if ends:
         title += f" of {ends[0][4].method} on {ends[0][4].task}"
@@ -155,7 +173,7 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
     plot_curves(lines, path, title)
     final = np.array([ln["final"] for ln in lines])
     w = min(WINDOW, max(1, len(final) // 2))
-    return {
+    out = {
         "run": str(run_dir),
         "episodes": len(lines),
         "window": w,
@@ -164,6 +182,10 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
         "skipped": skipped,
         "out": str(path),
     }
+    if "open" in lines[0]:  # a bag run: the share that opened at each end
+        opened = np.array([ln["open"] for ln in lines], np.float64)
+        out |= {"first_opened": float(opened[:w].mean()), "last_opened": float(opened[-w:].mean())}
+    return out
 
 
 COMPARE_WINDOW = 32

@@ -407,6 +407,12 @@ def test_a_bag_run_trains_the_bag_network_through_the_services_records_and_views
         assert end.coverage[-1] == pytest.approx(ratio, rel=1e-5)
         assert float(sample.fields["target"]) == (1.0 if ratio >= 1.0 else 0.0)
         np.testing.assert_allclose(sample.fields["a"], view.blow_action, rtol=1e-6)
+    # Training curves of a bag run: the share opened and the held-out loss.
+    res = cli("curves", str(run))
+    opened = [float(read_episode(f)["end"].coverage[-1] >= 1.0) for f in files]
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"opened {opened[0]:.2f} of the first 1, {opened[1]:.2f} of the last 1" in res.stdout
+    assert (run / "curves.png").stat().st_size > 10_000
     rrd = tmp_path / "bag.rrd"
     res = cli("view", str(run), "--save", str(rrd), "--quiet")
     assert res.returncode == 0, res.stderr[-3000:]
