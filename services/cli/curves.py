@@ -41,11 +41,13 @@ def main(cfg: CurvesConfig, args) -> int:
     w = r["window"]
     if "first_opened" in r:  # a bag run
         print(f"{r['run']}: {r['episodes']} episodes; opened {r['first_opened']:.2f} of the "
-              f"first {w}, {r['last_opened']:.2f} of the last {w}; wrote {r['out']}")  # fmt: skip
+              f"first {w}, {r['last_opened']:.2f} of the last {w}; wrote {r['out']} and "
+              f"{r['data']}")  # fmt: skip
         return 0
     print(
         f"{r['run']}: {r['episodes']} episodes; mean final coverage {r['first_final_mean']:.3f} "
-        f"over the first {w}, {r['last_final_mean']:.3f} over the last {w}; wrote {r['out']}"
+        f"over the first {w}, {r['last_final_mean']:.3f} over the last {w}; wrote {r['out']} "
+        f"and {r['data']}"
     )
     return 0
 

@@ -7,8 +7,9 @@ Usage::
 Every stored episode's final coverage (the EpisodeEnd of ``episodes/SOURCE/N.mcap``, in the
 order the learner stored them) with its running mean, and each network's loss at that point
 (the learner's ``learner/metrics-*.mcap``, or a ``train --in-process`` run's
-``metrics.jsonl``). Reads no images, so a run of thousands of episodes takes seconds. A file a
-crash cut short is skipped and named.
+``metrics.jsonl``); a bag run's share opened and its held-out loss. The per-episode data
+goes beside the PNG as JSON (``curves.json``). Reads no images, so a run of thousands of
+episodes takes seconds. A file a crash cut short is skipped and named.
 """
 
 from __future__ import annotations
@@ -171,6 +172,16 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
     path = Path(out) if out is not None else run_dir / "curves.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     plot_curves(lines, path, title)
+    from shared.provenance import provenance
+
+    # What the figure shows, per episode, beside it (to check it and draw it again).
+    keep = [{k: v for k, v in ln.items() if k != "gains"} for ln in lines]
+    path.with_suffix(".json").write_text(
+        json.dumps(
+            {"run": str(run_dir), "title": title, "per_episode": keep, **provenance()},
+            separators=(",", ":"),
+        )
+    )
     final = np.array([ln["final"] for ln in lines])
     w = min(WINDOW, max(1, len(final) // 2))
     out = {
@@ -181,6 +192,7 @@ def write_curves(run_dir: Path, out: str | Path | None = None) -> dict[str, obje
         "last_final_mean": float(final[-w:].mean()),
         "skipped": skipped,
         "out": str(path),
+        "data": str(path.with_suffix(".json")),
     }
     if "open" in lines[0]:  # a bag run: the share that opened at each end
         opened = np.array([ln["open"] for ln in lines], np.float64)

@@ -413,6 +413,8 @@ def test_a_bag_run_trains_the_bag_network_through_the_services_records_and_views
     assert res.returncode == 0, res.stderr[-3000:]
     assert f"opened {opened[0]:.2f} of the first 1, {opened[1]:.2f} of the last 1" in res.stdout
     assert (run / "curves.png").stat().st_size > 10_000
+    data = json.loads((run / "curves.json").read_text())
+    assert [e["open"] for e in data["per_episode"]] == [bool(o) for o in opened]
     rrd = tmp_path / "bag.rrd"
     res = cli("view", str(run), "--save", str(rrd), "--quiet")
     assert res.returncode == 0, res.stderr[-3000:]
