@@ -11,6 +11,15 @@ learner's progress, and stops everything cleanly on Ctrl-C or once ``episodes`` 
 stored: the learner checkpoints and exits, the actors are told to stop, and every process exits
 0. Each process's output goes to ``runs/RUN/logs/``.
 
+Supervision: a process that dies is started again after a backoff (1, 2, 4 ... 30 s), the
+learner with ``--resume`` (from its checkpoint, or from its start file and the stored
+episodes before its first one); the actors reconnect by themselves. The progress line counts
+the restarts, ``logs/launch.log`` says each one. A crash loop (``max_restarts`` crashes in a
+row, each within ``healthy_s`` of its start) is not restarted: launch names the process, its
+exit code and its log's last lines; a crashed learner or the last actor stops the run (exit 1).
+An actor whose disk is full (exit 3) is not restarted. Exit 0: the run completed, whatever
+was restarted on the way.
+
 ``rerun``: the learner streams every actor's views, the stored episodes and its metrics (one
 process, one recording); ``spawn`` starts a native viewer here first.
 """
@@ -69,6 +78,12 @@ class LaunchConfig:
     """The learner streams every actor's views, the stored episodes and its metrics to
     Rerun: spawn (a native viewer here), connect [ADDR] (default
     rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
+    max_restarts: int = opt(5)
+    """A crashed process (an actor, or the learner, which resumes) is started again after a
+    backoff (1, 2, 4 ... 30 s); one that crashed this many times in a row, each within
+    healthy_s of its start, is not (a crash loop): launch says why and stops. 0: never."""
+    healthy_s: float = opt(60.0)
+    """Seconds a restarted process must run before its crashes no longer count as a loop."""
 
     def __post_init__(self) -> None:
         stage = bag_stage(self.env, self.learner.stage)  # a bag task: the bag network
@@ -78,6 +93,8 @@ class LaunchConfig:
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        check_range("max_restarts", self.max_restarts, lo=0)
+        check_range("healthy_s", self.healthy_s, lo=0.0)
         # The learner's own checks of these, before anything starts.
         init = check_start(
             run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
@@ -92,6 +109,37 @@ def _service(name: str, *args: str) -> list[str]:
     return [sys.executable, "-m", f"services.{name}", *args]
 
 
+DISK_FULL = 3
+"""An actor's exit code when its outbox cannot be written: not restarted (it would stop again)."""
+
+
+class _Proc:
+    """One supervised service process: its command, its restarts and its crash-loop count."""
+
+    def __init__(self, name: str, cmd: list[str], log_path) -> None:
+        self.name, self.cmd, self.log_path = name, cmd, log_path
+        self.proc: subprocess.Popen | None = None
+        self.started = 0.0
+        self.restarts = 0
+        self.strikes = 0
+        """Crashes in a row that came within HEALTHY_S of their start."""
+        self.due = 0.0
+        """When a crashed process is started again (backoff)."""
+        self.given_up = False
+        self.finished = False
+        """It exited 0 by itself: the learner told it the run is complete."""
+        self.last_code: int | None = None
+
+    def crashed(self, now: float, healthy_s: float) -> float:
+        """Count a crash; the backoff before the restart (s)."""
+        self.strikes = self.strikes + 1 if now - self.started < healthy_s else 1
+        return min(BACKOFF_S * 2 ** (self.strikes - 1), MAX_BACKOFF_S)
+
+
+BACKOFF_S = 1.0
+MAX_BACKOFF_S = 30.0
+
+
 def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = None) -> int:
     run = resolve_run(cfg.run, cfg.runs_root)
     run_dir = run.dir
@@ -103,6 +151,14 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
     record = {"command": ["dextairity", "launch", *argv]} if argv else {}
     record |= {"config": config_dict(cfg), **provenance()}
     (run_dir / "launch.json").write_text(json.dumps(record, indent=2))
+    launch_log = (logs / "launch.log").open("a")
+
+    def say(msg: str) -> None:
+        line = f"run {run.id}: {msg}"
+        print(line, file=sys.stderr, flush=True)
+        launch_log.write(f"{time.strftime('%Y-%m-%dT%H:%M:%S')} {line}\n")
+        launch_log.flush()
+
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", cfg.run, "--runs-root", cfg.runs_root]
     rerun: list[str] = []
@@ -115,35 +171,36 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
             rr.spawn(connect=False)
             target = RerunTarget("connect", DEFAULT_VIEWER)
         rerun = target.argv()
-    learner_cmd = _service(
+    learner_args = to_argv(
+        cfg,
+        only=("episodes", "init", "continue_run", "explore_from", "blow_explore_from", "learner"),
+    )
+    learner = _Proc(
         "learner",
-        *common,
-        "--listen",
-        endpoint,
-        *to_argv(
-            cfg,
-            only=(
-                "episodes",
-                "resume",
-                "init",
-                "continue_run",
-                "explore_from",
-                "blow_explore_from",
-                "learner",
-            ),
-        ),
-        *rerun,
+        _service("learner", *common, "--listen", endpoint, *learner_args, *rerun),
+        logs / "learner.log",
     )
-    learner = subprocess.Popen(
-        learner_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
-    )
+    resume_cmd = _service("learner", *common, "--listen", endpoint, "--resume",
+                          *to_argv(cfg, only=("episodes", "learner")), *rerun)  # fmt: skip
+    if cfg.resume:
+        learner.cmd = resume_cmd
     bar = tqdm(total=cfg.episodes, desc=f"run {run.id}", unit="ep", disable=not progress)
     listening = threading.Event()
     last: dict = {}
+    procs: list[_Proc] = []
 
-    def pump() -> None:
+    def postfix() -> None:
+        restarts = sum(p.restarts for p in procs)
+        bar.set_postfix_str(
+            f"v{last.get('weights_version', 0)} actors={last.get('actors', 0)} "
+            f"transitions={last.get('transitions', 0)} rejected={last.get('rejected', 0)}"
+            + (f" restarts={restarts}" if restarts else "")
+        )
+        bar.refresh()
+
+    def pump(proc: subprocess.Popen) -> None:
         with (logs / "learner.log").open("a") as f:
-            for line in learner.stdout:
+            for line in proc.stdout:
                 f.write(line)
                 f.flush()
                 if "listening on" in line:
@@ -152,30 +209,47 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
                     m = json.loads(line[len("progress ") :])
                     last.update(m)
                     bar.n = m["episodes"]
-                    bar.set_postfix_str(
-                        f"v{m['weights_version']} actors={m['actors']} "
-                        f"transitions={m['transitions']} rejected={m['rejected']}"
-                    )
-                    bar.refresh()
+                    postfix()
 
-    pumper = threading.Thread(target=pump, daemon=True)
-    pumper.start()
-    deadline = time.time() + 300
-    while not listening.wait(0.2):
-        if learner.poll() is not None or time.time() > deadline:
-            pumper.join(5)
-            bar.close()
-            tail = (logs / "learner.log").read_text().strip().splitlines()[-3:]
-            if learner.poll() is None:
-                learner.kill()
-            raise ConfigError(
-                f"the learner did not start (exit {learner.returncode}): "
-                + " | ".join(tail)
-                + f" (see {logs}/learner.log)"
-            )
-    print(f"run {run.id}: writing {run_dir} (learner on {endpoint})", file=sys.stderr)
-    actors = []
+    pumpers: list[threading.Thread] = []
+
+    def start_learner() -> None:
+        listening.clear()
+        learner.proc = subprocess.Popen(
+            learner.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
+        learner.started = time.time()
+        t = threading.Thread(target=pump, args=(learner.proc,), daemon=True)
+        t.start()
+        pumpers.append(t)
+
+    def wait_listening() -> bool:
+        deadline = time.time() + 300
+        while not listening.wait(0.2):
+            if learner.proc.poll() is not None or time.time() > deadline:
+                return False
+        return True
+
+    def tail(path) -> str:
+        lines = path.read_text(errors="replace").strip().splitlines()[-3:] if path.exists() else []
+        return " | ".join(lines)
+
+    start_learner()
+    if not wait_listening():
+        pumpers[-1].join(5)
+        bar.close()
+        if learner.proc.poll() is None:
+            learner.proc.kill()
+        launch_log.close()
+        raise ConfigError(
+            f"the learner did not start (exit {learner.proc.returncode}): "
+            + tail(logs / "learner.log")
+            + f" (see {logs}/learner.log)"
+        )
+    learner.cmd = resume_cmd  # from now on the run exists: a restart resumes it
+    say(f"writing {run_dir} (learner on {endpoint})")
     lc = cfg.learner
+    actors = []
     for k in range(cfg.actors):
         cmd = _service(
             "actor",
@@ -198,36 +272,126 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
             str(cfg.max_steps),
             *to_argv(cfg, only=("env",), full=True),
         )
-        f = (logs / f"actor-{k}.log").open("a")
-        actors.append((subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), f))
-    interrupted = False
+        actors.append(_Proc(f"actor-{k}", cmd, logs / f"actor-{k}.log"))
+    procs[:] = [learner, *actors]
+    files = {}
+
+    def start_actor(a: _Proc) -> None:
+        f = files.get(a.name) or a.log_path.open("a")
+        files[a.name] = f
+        a.proc = subprocess.Popen(a.cmd, stdout=f, stderr=subprocess.STDOUT)
+        a.started = time.time()
+
+    for a in actors:
+        start_actor(a)
 
     def on_term(*_) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)  # stop cleanly when killed politely, as on Ctrl-C
+    interrupted = False
+    failure = ""
     try:
-        while learner.poll() is None:
+        while True:
+            now = time.time()
+            code = learner.proc.poll()
+            if code == 0:
+                break  # the run is complete (or the learner was stopped politely)
+            if code is not None:
+                if learner.due == 0.0:  # a crash just now: back off, then resume it
+                    learner.last_code = code
+                    wait = learner.crashed(now, cfg.healthy_s)
+                    if learner.strikes > cfg.max_restarts:
+                        failure = (
+                            f"the learner crashed {learner.strikes} times in a row, each within "
+                            f"{cfg.healthy_s:g} s of its start (last exit code {code}): "
+                            f"{tail(learner.log_path)}; not restarted (see {learner.log_path})"
+                        )
+                        break
+                    learner.due = now + wait
+                    say(f"the learner exited with code {code}; restarting it with --resume in "
+                        f"{wait:g} s (restart {learner.restarts + 1})")  # fmt: skip
+                elif now >= learner.due:
+                    learner.due = 0.0
+                    learner.restarts += 1
+                    start_learner()
+                    postfix()
+                    if wait_listening():
+                        say(f"the learner is back (restart {learner.restarts})")
+            for a in actors:
+                if a.given_up or a.finished or a.proc is None:
+                    continue
+                code = a.proc.poll()
+                if code is None:
+                    continue
+                if a.due == 0.0:
+                    a.last_code = code
+                    if code == 0:  # the learner told it the run is complete
+                        a.finished = True
+                        continue
+                    if code == DISK_FULL:
+                        a.given_up = True
+                        say(f"{a.name} stopped: its disk is full (see {a.log_path}); its outbox "
+                            "stays and is sent when it starts again with space")  # fmt: skip
+                        continue
+                    wait = a.crashed(now, cfg.healthy_s)
+                    if a.strikes > cfg.max_restarts:
+                        a.given_up = True
+                        say(f"{a.name} crashed {a.strikes} times in a row, each within "
+                            f"{cfg.healthy_s:g} s of its start (last exit code {code}): "
+                            f"{tail(a.log_path)}; not restarted (see {a.log_path})")  # fmt: skip
+                        continue
+                    a.due = now + wait
+                    say(f"{a.name} exited with code {code}; restarting it in {wait:g} s "
+                        f"(restart {a.restarts + 1})")  # fmt: skip
+                elif now >= a.due:
+                    a.due = 0.0
+                    a.restarts += 1
+                    start_actor(a)
+                    postfix()
+            if all(a.given_up or a.finished for a in actors) and any(a.given_up for a in actors):
+                failure = failure or "no actor is left running: the run cannot go on"
+                break
             time.sleep(0.2)
     except KeyboardInterrupt:
         interrupted = True
-        learner.send_signal(signal.SIGTERM)
-        learner.wait(120)
-    for p, _f in actors:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    codes = [learner.returncode] + [p.wait(300) for p, _f in actors]
-    pumper.join(10)
-    for _p, f in actors:
+    if learner.proc.poll() is None:
+        learner.proc.send_signal(signal.SIGTERM)
+        try:
+            learner.proc.wait(120)
+        except subprocess.TimeoutExpired:
+            learner.proc.kill()
+            learner.proc.wait()
+    stopped = set()
+    for a in actors:
+        if a.proc is not None and a.proc.poll() is None:
+            a.proc.send_signal(signal.SIGTERM)
+            stopped.add(a.name)
+    for a in actors:
+        if a.proc is not None:
+            code = a.proc.wait(300)
+            a.last_code = a.last_code if a.given_up else code
+    codes = [learner.proc.returncode] + [a.last_code for a in actors]
+    for t in pumpers:
+        t.join(10)
+    for f in files.values():
         f.close()
     bar.close()
-    ok = all(c == 0 for c in codes)
-    print(
-        f"run {run.id}: {last.get('episodes', 0)} episodes stored in {run_dir}/episodes, "
-        f"checkpoint in {run_dir}/checkpoint; exit codes {codes}"
-        + (" (interrupted)" if interrupted else ""),
-        file=sys.stderr,
+    restarts = {p.name: p.restarts for p in procs if p.restarts}
+    # An actor stopped here before it could take the signal (still starting) lost nothing.
+    clean = [learner.proc.returncode == 0] + [
+        a.last_code == 0 or (a.name in stopped and a.last_code == -signal.SIGTERM) for a in actors
+    ]
+    ok = not failure and all(clean)
+    if failure:
+        say(failure)
+    say(
+        f"{last.get('episodes', 0)} episodes stored in {run_dir}/episodes, checkpoint in "
+        f"{run_dir}/checkpoint; exit codes {codes}"
+        + (f"; restarted {restarts}" if restarts else "")
+        + (" (interrupted)" if interrupted else "")
     )
+    launch_log.close()
     return 0 if ok else 1
 
 

@@ -16,6 +16,9 @@ Usage::
 - A message that does not decode, has another schema version, is oversize, comes from another
   run or names a sender other than its key's is rejected, logged and counted.
 - Weights: a put on every new version and a queryable answering the latest.
+- The run complete (``--episodes`` stored): after its last checkpoint it tells every source
+  (a run end on ``keys.run_end``, once a second for up to ``END_LINGER_S`` s, until none is
+  left); they stop and exit 0.
 - Actors are tracked through liveliness (joined, lost); metrics are published every 2 s,
   appended to ``runs/RUN/learner/metrics-*.mcap`` and printed as one JSON line
   (``progress {...}``) for ``dextairity launch``.
@@ -28,17 +31,21 @@ Usage::
   and taken again later. It goes on by itself when space returns.
 - Checkpoints every ``checkpoint_every`` stored episodes and on SIGTERM/SIGINT; ``resume``
   continues from the last one and first stores any episode file on disk that the checkpoint
-  does not hold (it was acknowledged after the checkpoint was taken).
+  does not hold (it was acknowledged after the checkpoint was taken). A run that crashed
+  before its first checkpoint resumes too: its networks start again as ``RUN/learner/
+  start.json`` says (fresh or ``--init``'s, written before anything is taken in) and the
+  replay is rebuilt from every stored episode.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import queue
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -47,11 +54,13 @@ import torch
 import zenoh
 
 from shared.learning.learner import (
+    START_FILE,
     Learner,
     LearnerConfig,
     check_continue,
     check_start,
     continue_from,
+    has_checkpoint,
     init_nets,
     net_hashes,
 )
@@ -68,16 +77,19 @@ from shared.schema.messages import (
     decode_view,
     encode_ack,
     encode_metrics,
+    encode_run_end,
     encode_weights,
 )
 from shared.transport.session import DEFAULT_ENDPOINT, open_session, reliable_publisher
-from shared.validation import check_range
+from shared.validation import ConfigError, check_file, check_range
 from shared.viewing.target import RerunTarget, parse_target
 
 if TYPE_CHECKING:
     from shared.viewing.live import LiveRerun
 
 METRICS_S = 2.0
+END_LINGER_S = 10.0
+"""How long a learner that completed its run tells its sources so before it exits, s."""
 RETRY_S = 2.0
 """How often episodes that could not be written (a full disk) are tried again, s."""
 UPDATES_PER_TURN = 4
@@ -98,8 +110,15 @@ class LearnerServiceConfig:
     """Routers to connect to (across hosts; with mode client, listen is not used)."""
     mode: str = opt("peer", choices=("peer", "client"))
     """Zenoh mode: peer (one host) or client (through a router)."""
+    zenoh_config: str | None = opt(None, metavar="FILE.json5")
+    """A Zenoh JSON5 config to start from (TLS certificates and the like, deploy/); --mode,
+    --connect and --listen still set theirs."""
     resume: bool = opt(False)
-    """Continue from the run's checkpoint."""
+    """Continue from the run's checkpoint (or, before its first one, from how it started and
+    its stored episodes)."""
+    resume_if_any: bool = opt(False)
+    """Resume the run if it was started before, else start it (a service manager's restart
+    line: one command for the first start and every restart)."""
     episodes: int | None = opt(None)
     """Stop (checkpoint, exit 0) once this many episodes are stored."""
     checkpoint_every: int = opt(8)
@@ -126,6 +145,15 @@ class LearnerServiceConfig:
 
     def __post_init__(self) -> None:
         run = resolve_run(self.run, self.runs_root)
+        check_file("zenoh_config", self.zenoh_config)
+        if self.resume_if_any:
+            started = has_checkpoint(run.dir / "checkpoint") or (run.dir / START_FILE).is_file()
+            object.__setattr__(self, "resume", self.resume or started)
+            if self.resume:  # a resumed run keeps its own networks and schedule
+                object.__setattr__(self, "init", None)
+                object.__setattr__(self, "explore_from", 0)
+                object.__setattr__(self, "blow_explore_from", None)
+                object.__setattr__(self, "continue_run", False)
         init = check_start(
             run.dir / "checkpoint", self.resume, self.init, self.explore_from, self.runs_root
         )
@@ -146,21 +174,20 @@ class LearnerService:
         r = resolve_run(cfg.run, cfg.runs_root)
         self.run_id, self.dir = r.id, r.dir
         self.ckpt = self.dir / "checkpoint"
-        if cfg.resume:
+        if cfg.resume and has_checkpoint(self.ckpt):
             self.learner = Learner.load(self.ckpt, expect=cfg.learner)
+        elif cfg.resume:  # it crashed before its first checkpoint: start as it started
+            start = read_start(self.dir, cfg.learner)
+            self._start(LearnerConfig(**start["learner"]), start["init"],
+                        start["continue_run"], start["explore_from"],
+                        start["blow_explore_from"])  # fmt: skip
+            self.log(
+                f"learner: run {self.run_id} has no checkpoint yet: networks as it started "
+                f"({start['init'] or 'fresh'}), the replay rebuilt from its stored episodes"
+            )
         else:
-            self.learner = Learner(cfg.learner)
-            if cfg.init is not None:
-                self._init_from(cfg.init)
-                if cfg.continue_run:
-                    continue_from(self.learner, cfg.init)
-                    self.log(f"learner: continues {cfg.init}'s optimiser and schedules "
-                             f"{self.learner.extra['explore_from']}/"
-                             f"{self.learner.extra['blow_explore_from']}")  # fmt: skip
-            if cfg.explore_from:
-                self.learner.extra["explore_from"] = cfg.explore_from  # kept when resumed
-            if cfg.blow_explore_from is not None:
-                self.learner.extra["blow_explore_from"] = cfg.blow_explore_from
+            self._start(cfg.learner, cfg.init, cfg.continue_run, cfg.explore_from,
+                        cfg.blow_explore_from)  # fmt: skip
         self.stored: set[tuple[str, int]] = {
             (s, int(e)) for s, e in self.learner.extra.get("stored", [])
         }
@@ -182,6 +209,22 @@ class LearnerService:
         self._weights_payload = b""
         self._published = -1
         self.t0 = time.time()
+
+    def _start(self, config: LearnerConfig, init: str | None, continue_run: bool,
+               explore_from: int, blow_explore_from: int | None) -> None:  # fmt: skip
+        """A new learner: fresh networks or ``init``'s, and the exploration schedule."""
+        self.learner = Learner(config)
+        if init is not None:
+            self._init_from(init)
+            if continue_run:
+                continue_from(self.learner, init)
+                self.log(f"learner: continues {init}'s optimiser and schedules "
+                         f"{self.learner.extra['explore_from']}/"
+                         f"{self.learner.extra['blow_explore_from']}")  # fmt: skip
+        if explore_from:
+            self.learner.extra["explore_from"] = explore_from  # kept when resumed
+        if blow_explore_from is not None:
+            self.learner.extra["blow_explore_from"] = blow_explore_from
 
     def _init_from(self, path: str) -> None:
         """Start the new run's networks from another run's (``init_nets``)."""
@@ -483,11 +526,16 @@ class LearnerService:
             signal.signal(sig, lambda *_: stop.set())
         listen = [] if self.cfg.mode == "client" else list(self.cfg.listen)
         self.session = open_session(
-            mode=self.cfg.mode, listen=listen, connect=list(self.cfg.connect)
+            mode=self.cfg.mode,
+            listen=listen,
+            connect=list(self.cfg.connect),
+            config_file=self.cfg.zenoh_config,
         )
         run = self.run_id
         if self.cfg.resume:
             self._rebuild_from_disk()
+        else:  # before anything is taken in: a crash before the first checkpoint resumes
+            write_start(self.dir, self.cfg)
         put = self.inbox.put
         subs = [
             self.session.declare_subscriber(
@@ -519,9 +567,11 @@ class LearnerService:
         where = f"connected to {list(self.cfg.connect)}" if not listen else f"on {listen}"
         self.log(f"learner: run {run} in {self.dir}, listening {where}")
         last_metrics = last_retry = 0.0
+        finished = False
         try:
             while not stop.is_set():
                 if self.cfg.episodes is not None and self.learner.episodes >= self.cfg.episodes:
+                    finished = True
                     break
                 behind = any(self.learner.due(n) for n in self.learner.active)
                 try:  # no wait while updates are due
@@ -551,6 +601,8 @@ class LearnerService:
         finally:
             self.checkpoint()
             m = self._report(pub_m, metrics_log)
+            if finished:
+                self._tell_sources(stop)
             try:
                 metrics_log.close()
             except OSError as e:  # a full disk: the records before stay readable
@@ -562,6 +614,31 @@ class LearnerService:
                 s.undeclare()
             self.session.close()
         return m
+
+    def _tell_sources(self, stop: threading.Event) -> None:
+        """The run is complete: tell every source (a run end each second) until all have gone
+        or END_LINGER_S passed; what they send meanwhile is neither stored nor acknowledged."""
+        n = self.learner.episodes
+        reason = f"the run is complete: {n} episodes stored (--episodes {self.cfg.episodes})"
+        pub = reliable_publisher(self.session, keys.run_end(self.run_id))
+        deadline = time.time() + END_LINGER_S
+        while time.time() < deadline and not stop.is_set():
+            pub.put(encode_run_end(self.hdr.next(), n, reason))
+            t = time.time() + 1.0
+            while time.time() < t:
+                try:
+                    kind, key, data = self.inbox.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if kind == "alive":
+                    self._on_alive(key, data)
+            if not self.actors:
+                break
+        left = sorted(self.actors)
+        self.log(f"learner: {reason}; told the sources to stop"
+                 + (f" ({len(left)} still connected after {END_LINGER_S:g} s: {left})"
+                    if left else ", all have gone"))  # fmt: skip
+        pub.undeclare()
 
     def _report(self, pub_m, metrics_log: MetricsLog) -> dict:
         """Metrics: published, appended to the metrics file, streamed, printed."""
@@ -576,6 +653,41 @@ class LearnerService:
             self.live.metrics(payload)
         self.log("progress " + json.dumps(m))
         return m
+
+
+def write_start(run_dir: Path, cfg: LearnerServiceConfig) -> None:
+    """``START_FILE``: what this run's learner starts from, before it takes anything in."""
+    path = run_dir / START_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "learner": asdict(cfg.learner),
+        "init": cfg.init,
+        "continue_run": cfg.continue_run,
+        "explore_from": cfg.explore_from,
+        "blow_explore_from": cfg.blow_explore_from,
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record, indent=2))
+    os.replace(tmp, path)
+
+
+def read_start(run_dir: Path, expect: LearnerConfig) -> dict:
+    """``START_FILE`` of a run, checked against the resuming learner's method and stage."""
+    path = run_dir / START_FILE
+    try:
+        start = json.loads(path.read_text())
+        known = {f.name for f in fields(LearnerConfig)}
+        start["learner"] = {k: v for k, v in start["learner"].items() if k in known}
+        config = LearnerConfig(**start["learner"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{path}: unreadable ({e}): the run cannot be resumed") from None
+    for key in ("method", "stage"):
+        if getattr(expect, key) != getattr(config, key):
+            raise ConfigError(
+                f"{path}: {key} = {getattr(config, key)!r}: expected {getattr(expect, key)!r} "
+                "(use another --run folder)"
+            )
+    return start
 
 
 def run_learner(cfg: LearnerServiceConfig, log=print) -> dict:

@@ -15,7 +15,10 @@ weights: it starts from fresh networks (eps = 1 explores at first anyway) or the
 latest (asked once), and loads every newer version between episodes. SIGTERM/SIGINT leave the
 running episode at once; it is reported incomplete at the next start. A full disk (the outbox
 cannot be written) stops it cleanly the same way, saying so (``stats["disk_full"]``): what the
-outbox holds stays, and is sent once the source starts again with space.
+outbox holds stays, and is sent once the source starts again with space. The learner's run end
+(the run is complete) stops it at the next step, exit 0 (``stats["run_over"]``). Without a
+learner it collects up to a bounded outbox (``max_unacked`` episodes, ``max_outbox_mb``), then
+waits, saying why, and goes on once acknowledgements come (``stats["waited_s"]``).
 """
 
 from __future__ import annotations
@@ -35,13 +38,18 @@ from shared.policies.learned import LEARNED_METHODS, STAGES, LearnedPolicy, arch
 from shared.policies.nets import DEFAULT_BLOCKS, DEFAULT_WIDTH
 from shared.runs import DEFAULT_ROOT, resolve_run
 from shared.schema import keys
-from shared.schema.messages import Headers, encode_episode_end, encode_transition
+from shared.schema.messages import (
+    Headers,
+    decode_run_end,
+    encode_episode_end,
+    encode_transition,
+)
 from shared.seeds import MAX_SLOTS, training_seed
 from shared.transport.follower import WeightsFollower
 from shared.transport.outbox import END, TRANSITION, VIEW
 from shared.transport.sender import EpisodeSender
 from shared.transport.session import DEFAULT_ENDPOINT, open_session
-from shared.validation import ConfigError, check_choice, check_id, check_range
+from shared.validation import ConfigError, check_choice, check_file, check_id, check_range
 from shared.viewing.target import RerunTarget, parse_target
 
 ROLES = ("actor", "bridge")
@@ -63,6 +71,10 @@ class _Stopped(Exception):
     """Raised by SIGTERM/SIGINT to leave the running episode at once."""
 
 
+class _RunOver(Exception):
+    """Raised between two steps once the learner says the run is complete."""
+
+
 @dataclass(frozen=True)
 class SourceConfig:
     run: str = opt("run")
@@ -73,6 +85,9 @@ class SourceConfig:
     """Zenoh endpoints to connect to: the learner (one host) or a router."""
     mode: str = opt("peer", choices=("peer", "client"))
     """Zenoh mode: peer (one host) or client (through a router)."""
+    zenoh_config: str | None = opt(None, metavar="FILE.json5")
+    """A Zenoh JSON5 config to start from (TLS certificates and the like, deploy/); --mode,
+    --connect still set theirs."""
     source_id: str = opt("actor-0", flag="--id")
     """This source's id: names its outbox, its keys and its tab in the viewer."""
     slot: int = opt(0)
@@ -93,18 +108,26 @@ class SourceConfig:
     """Dilated residual blocks of that FCN: must match the learner's."""
     keep_sent: bool = opt(False)
     """Keep acknowledged episodes in the outbox's ``sent/`` folder."""
+    max_unacked: int = opt(64)
+    """With this many episodes in the outbox unacknowledged (no learner, or one far behind),
+    wait before the next episode, saying why, and go on once acknowledgements come."""
+    max_outbox_mb: float = opt(2048.0)
+    """Likewise for the outbox's size on disk, MB."""
     rerun: RerunTarget | None = opt(None, nargs="+", parse=parse_target, metavar="MODE")
     """Stream this source's views to Rerun: spawn (a native viewer), connect [ADDR] (default
     rerun+http://127.0.0.1:9876/proxy) or save FILE.rrd."""
 
     def __post_init__(self) -> None:
         resolve_run(self.run, self.runs_root)
+        check_file("zenoh_config", self.zenoh_config)
         check_id("source id", self.source_id)
         check_range("slot", self.slot, lo=0, hi=MAX_SLOTS - 1)
         from shared.policies.learned import check_stage
 
         check_stage(self.method, self.stage)
         check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        check_range("max_unacked", self.max_unacked, lo=1)
+        check_range("max_outbox_mb", self.max_outbox_mb, lo=0.001)
         if self.episodes is not None:
             check_range("episodes", self.episodes, lo=1)
 
@@ -139,7 +162,7 @@ def run_source(
 
     before = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     hdr = Headers(run.id, cfg.source_id)
-    session = open_session(mode=cfg.mode, connect=list(cfg.connect))
+    session = open_session(mode=cfg.mode, connect=list(cfg.connect), config_file=cfg.zenoh_config)
     nets = make_nets(cfg.method, cfg.width, cfg.blocks, cfg.stage)
     sender = EpisodeSender(
         session, run.id, cfg.source_id, run.dir / "actors" / cfg.source_id, cfg.keep_sent, log
@@ -148,6 +171,20 @@ def run_source(
         session, run.id, cfg.method, cfg.stage, arch_of(nets, cfg.width, cfg.blocks), log
     )
     token = session.liveliness().declare_token(keys.alive(run.id, role, cfg.source_id))
+    over: dict[str, Any] = {}
+    run_over = threading.Event()
+
+    def on_run_end(sample: Any) -> None:
+        try:
+            m = decode_run_end(sample.payload.to_bytes())
+        except ValueError as e:
+            log(f"{cfg.source_id}: ignored run end: {e}")
+            return
+        if m.header.run_id == run.id and not run_over.is_set():
+            over.update(episodes=m.episodes, reason=m.reason)
+            run_over.set()
+
+    end_sub = session.declare_subscriber(keys.run_end(run.id), on_run_end)
     live = None
     if cfg.rerun:
         from shared.viewing.live import LiveRerun
@@ -167,12 +204,18 @@ def run_source(
         sender.resend_all()
         while not stop.is_set() and (cfg.episodes is None or stats["episodes"] < cfg.episodes):
             sender.pump()
+            _wait_for_room(cfg, sender, stop, run_over, stats, log)
+            if run_over.is_set():
+                raise _RunOver
+            if follower.version < 0 and not follower.has_weights():  # started before it
+                follower.ask_latest(timeout=0.5)
             version = follower.load_into(nets)
             policy = LearnedPolicy(cfg.method, nets, cfg.stage, follower.eps)
             e = sender.begin()
             if between_episodes is not None:
                 between_episodes(e)
-            n = _episode(cfg, env, policy, sender, hdr, e, max(version, 0), live, stats)
+            n = _episode(cfg, env, policy, sender, hdr, e, max(version, 0), live, stats,
+                         run_over)  # fmt: skip
             log(
                 f"{cfg.source_id}: episode {e} seed {n['seed']} coverage {n['start']:.2f} -> "
                 f"{n['final']:.2f}, {n['transitions']} transitions, weights v{version}"
@@ -181,6 +224,11 @@ def run_source(
         sender.drain(5.0, stop)  # a moment for the last acks (the rest stays on disk)
     except _Stopped:
         log(f"{cfg.source_id}: stopped; an episode in progress is reported incomplete next time")
+    except _RunOver:
+        stats["run_over"] = over["reason"]
+        log(f"{cfg.source_id}: the learner says {over['reason']}; stopping"
+            + (f" ({sender.pending()} episodes in its outbox were not needed)"
+               if sender.pending() else ""))  # fmt: skip
     except OSError as e:
         if e.errno not in (errno.ENOSPC, errno.EDQUOT):
             raise
@@ -192,6 +240,7 @@ def run_source(
         for sig in before:  # a second signal must not cut the clean-up short
             signal.signal(sig, signal.SIG_IGN)
         token.undeclare()
+        end_sub.undeclare()
         follower.close()
         sender.close()
         session.close()
@@ -205,18 +254,51 @@ def run_source(
     return stats
 
 
-def _episode(cfg, env, policy, sender, hdr, e, version, live, stats) -> dict[str, Any]:
-    """One episode, every transition and view sent as it is made, then its end."""
+def _wait_for_room(cfg, sender, stop, run_over, stats, log) -> None:
+    """Hold the next episode while the outbox is at its bound (``max_unacked`` episodes or
+    ``max_outbox_mb``): no learner, or one far behind. Says why once, resends as due, and
+    goes on when acknowledgements make room (or on a stop or the run's end)."""
+    import time
+
+    def full() -> tuple[int, float] | None:
+        n, mb = sender.box.pending(), sender.box.size_bytes() / 1e6
+        return (n, mb) if n >= cfg.max_unacked or mb >= cfg.max_outbox_mb else None
+
+    at = full()
+    if at is None:
+        return
+    t0 = time.time()
+    log(f"{cfg.source_id}: waiting: its outbox holds {at[0]} unacknowledged episodes "
+        f"({at[1]:.1f} MB; the bound is --max-unacked {cfg.max_unacked}, --max-outbox-mb "
+        f"{cfg.max_outbox_mb:g}): no learner acknowledges them; it goes on when one "
+        "does")  # fmt: skip
+    while full() is not None and not stop.is_set() and not run_over.is_set():
+        sender.pump()
+        time.sleep(0.5)
+    waited = time.time() - t0
+    stats["waited_s"] = stats.get("waited_s", 0.0) + waited
+    if not stop.is_set() and not run_over.is_set():
+        log(f"{cfg.source_id}: the learner acknowledges again ({sender.box.pending()} "
+            f"episodes pending); collecting again after {waited:.0f} s")  # fmt: skip
+
+
+def _episode(cfg, env, policy, sender, hdr, e, version, live, stats, run_over) -> dict[str, Any]:
+    """One episode, every transition and view sent as it is made, then its end (left at the
+    next step once the learner says the run is complete)."""
     from shared.viewing.views import encode_step
 
     step, views = [0], [0]
 
     def emit(kind, obs, decision, target) -> None:
+        if run_over.is_set():
+            raise _RunOver
         for s in policy.samples(kind, obs, decision, target):
             sender.send(e, TRANSITION, encode_transition(hdr.next(), s, e, step[0], version))
             step[0] += 1
 
     def show(st) -> None:
+        if run_over.is_set():
+            raise _RunOver
         payload = encode_step(hdr.next(), st, e, views[0], version)
         sender.send(e, VIEW, payload)
         views[0] += 1

@@ -31,6 +31,7 @@ DECODERS: dict[str, Callable[[bytes], object]] = {
     "ack": M.decode_ack,
     "weights": M.decode_weights,
     "metrics": M.decode_metrics,
+    "run end": M.decode_run_end,
 }
 """Every decoder a service runs on what arrives from the network, by the name its errors
 start with."""
@@ -50,6 +51,12 @@ def judge(kind: str, payload: bytes) -> str:
     except Exception as e:  # what the fuzzer is looking for
         raise DecoderCrash(f"{kind} decoder raised {type(e).__name__}: {e}") from e
     return "ok"
+
+
+def _learner_header():
+    hdr = M.Headers(run_id="fuzz", source_id="learner").next()
+    hdr.time_ns = 1_765_000_000_000_000_000
+    return hdr
 
 
 def valid_payloads() -> dict[str, list[bytes]]:
@@ -136,6 +143,7 @@ def valid_payloads() -> dict[str, list[bytes]]:
             ),
         ],
         "ack": [M.encode_ack(h.next(), "actor-0", 3)],
+        "run end": [M.encode_run_end(_learner_header(), 64, "stored 64 of 64 episodes")],
         "weights": [
             M.encode_weights(
                 h.next(),

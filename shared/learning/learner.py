@@ -748,13 +748,27 @@ def load_grasp_policy(path: str | os.PathLike[str], method: str, stop: bool = Fa
     return LearnedPolicy("dextairity", grasp, stage="grasp", stop=stop)
 
 
+START_FILE = "learner/start.json"
+"""What a run's learner was started with (written before it takes anything in), so that a run
+that crashed before its first checkpoint resumes with the same networks and schedule."""
+
+
+def has_checkpoint(ckpt: Path) -> bool:
+    """A checkpoint at ``ckpt`` (or the whole previous one a crash in a save left beside it)."""
+    old = ckpt.with_name(ckpt.name + ".old")
+    return (ckpt / "state.json").is_file() or (old / "state.json").is_file()
+
+
 def check_start(
     ckpt: Path, resume: bool, init: str | None, explore_from: int, runs_root: str = DEFAULT_ROOT
 ) -> str | None:
     """Refuse a run start that cannot work, before anything starts (``dextairity learner``
-    and ``launch`` both ask): resuming without a checkpoint at ``ckpt``, starting anew over
-    one, ``init`` or ``explore_from`` with ``resume``, an ``init`` that names no readable
-    checkpoint. Returns ``init`` as the checkpoint folder it names."""
+    and ``launch`` both ask): resuming a run that never started, starting anew over a
+    checkpoint at ``ckpt`` (or over a run started without one: it has ``START_FILE``), ``init`` or
+    ``explore_from`` with ``resume``, an ``init`` that names no readable checkpoint. A resume
+    without a checkpoint is allowed where the run's learner wrote ``START_FILE`` (it crashed
+    before its first checkpoint): it starts over from what that file says and the stored
+    episodes. Returns ``init`` as the checkpoint folder it names."""
     check_range("explore_from", explore_from, lo=0)
     if explore_from and resume:
         raise ConfigError(
@@ -765,13 +779,24 @@ def check_start(
         raise ConfigError(
             f"init = {init!r} with resume: a resumed run keeps its own networks; pass one of them"
         )
-    if not resume and (ckpt / "state.json").exists():
+    if not resume and has_checkpoint(ckpt):
         raise ConfigError(
             f"run {str(ckpt.parent)!r} has a checkpoint: pass --resume to continue it, or "
             "choose another --run"
         )
-    if resume:
-        Learner.read_state(ckpt)  # names a missing or corrupted checkpoint now
+    if not resume and (ckpt.parent / START_FILE).exists():
+        raise ConfigError(
+            f"run {str(ckpt.parent)!r} was started before (it has {START_FILE}, stored "
+            "episodes perhaps, no checkpoint yet): pass --resume to continue it, or choose "
+            "another --run"
+        )
+    if resume and has_checkpoint(ckpt):
+        Learner.read_state(ckpt)  # names a corrupted checkpoint now
+    elif resume and not (ckpt.parent / START_FILE).is_file():
+        raise ConfigError(
+            f"resume: run {str(ckpt.parent)!r} has no checkpoint and no {START_FILE}: nothing "
+            "was started there (start it without --resume)"
+        )
     if init is not None and bag_checkpoint(init) is not None:
         return str(bag_checkpoint(init))
     return None if init is None else str(Learner.read_state(init, runs_root)[0])

@@ -10,6 +10,7 @@ Usage::
     weights(run)                  # dextairity/<run>/weights                learner -> actors (put)
     weights_latest(run)           # dextairity/<run>/weights/latest         queryable
     metrics(run)                  # dextairity/<run>/metrics
+    run_end(run)                  # dextairity/<run>/end                    learner -> sources
     alive(run, role, source)      # dextairity/<run>/alive/<role>/<source>  liveliness tokens
 
 The last chunk of a transitions, views or episodes key is the sender: the learner refuses a message
@@ -57,6 +58,10 @@ def weights_latest(run: str) -> str:
 
 def metrics(run: str) -> str:
     return f"{ROOT}/{_chunk('run', run, False)}/metrics"
+
+
+def run_end(run: str) -> str:
+    return f"{ROOT}/{_chunk('run', run, False)}/end"
 
 
 def alive(run: str, role: str, source: str) -> str:

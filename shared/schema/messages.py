@@ -303,6 +303,23 @@ def decode_ack(payload: bytes) -> pb.Ack:
     return m
 
 
+def encode_run_end(header: pb.Header, episodes: int, reason: str) -> bytes:
+    if len(reason) > 1024:
+        raise ValueError(f"run end reason: {len(reason)} characters: expected at most 1,024")
+    return pb.RunEnd(header=header, episodes=episodes, reason=reason).SerializeToString()
+
+
+def decode_run_end(payload: bytes) -> pb.RunEnd:
+    m = _parse(pb.RunEnd, payload, MAX_SMALL_BYTES, "run end")
+    if m.header.source_id != "learner":
+        raise ValueError(
+            f"run end header.source_id = {m.header.source_id[:64]!r}: expected 'learner'"
+        )
+    if len(m.reason) > 1024:
+        raise ValueError(f"run end reason: {len(m.reason)} characters: expected at most 1,024")
+    return m
+
+
 # ------------------------------------------------------------------------------ weights
 def encode_weights(
     header: pb.Header,

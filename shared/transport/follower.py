@@ -96,6 +96,11 @@ class WeightsFollower:
             self.log(f"weights: none yet ({e})")
         return got
 
+    def has_weights(self) -> bool:
+        """A version has arrived (loaded or not yet)."""
+        with self._lock:
+            return self._msg is not None
+
     def load_into(self, nets: dict) -> int:
         """Load the newest version into ``nets`` if it is newer than the last loaded; the
         version now loaded. Raises ArchitectureMismatch when the learner's networks differ."""

@@ -122,3 +122,13 @@ class Outbox:
 
     def pending(self) -> int:
         return len(list((self.root / "outbox").glob("*.log")))
+
+    def size_bytes(self) -> int:
+        """What the outbox holds on disk, bytes."""
+        total = 0
+        for p in (self.root / "outbox").glob("*.log"):
+            try:
+                total += p.stat().st_size
+            except FileNotFoundError:  # acknowledged meanwhile
+                pass
+        return total
