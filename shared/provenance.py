@@ -3,7 +3,7 @@
 Usage::
 
     machine()      # {"cpu": "Intel(R) Xeon(R) ...", "cores": 2, "memory_gib": 23.4, ...}
-    commit()       # "f74cc52d...", with "+dirty" when tracked files have changes
+    commit()       # "f74cc52d...", with "+dirty" when tracked files outside docs/ have changes
     provenance()   # both, and the time (what exports, launch and benchmarks record)
 """
 
@@ -61,7 +61,18 @@ def commit(tree: Path = ROOT) -> str:
             ["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "-C", str(tree), "status", "--porcelain", "--untracked-files=no"],
+            # docs/ holds what commands write (tables, cells, plots): not code
+            [
+                "git",
+                "-C",
+                str(tree),
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":(exclude)docs",
+            ],
             capture_output=True,
             text=True,
         ).stdout.strip()
