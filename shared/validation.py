@@ -80,3 +80,14 @@ def check_shape(field: str, arr: npt.NDArray[Any], shape: tuple[int | None, ...]
     if not ok:
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"{field} has shape {arr.shape}: expected {want}")
+
+
+def check_file(field: str, value: str | None) -> None:
+    """``value`` (when given) names a readable file."""
+    if value is None:
+        return
+    from pathlib import Path
+
+    p = Path(value)
+    if not p.is_file():
+        raise ConfigError(f"{field} = {value!r}: no such file (expected a readable file)")

@@ -88,8 +88,10 @@ def run_router(
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    session = zenoh.open(zenoh_config(mode="router", listen=listen, config_file=config_file))
-    log(f"router: listening on {list(listen)}")
+    conf = zenoh_config(mode="router", listen=listen, config_file=config_file)
+    session = zenoh.open(conf)
+    where = list(listen) or json.loads(conf.get_json("listen/endpoints"))
+    log(f"router: listening on {where}")
     if ready is not None:
         ready()
     try:
