@@ -183,16 +183,47 @@ os._exit(0)  # no wait on Zenoh's threads
 """
 
 
-def test_a_secure_site_mutual_tls_and_access_control(namespaces, tmp_path: Path) -> None:
-    """deploy/router-acl.json5 and client-tls.json5 as an operator uses them, certificates
-    made by deploy/make-certs at test time: learner and actors connect through the router with
-    their certificates and a run completes; a client without a certificate, with one from
-    another authority, or over plain TCP is refused; an actor's forged weights and acks never
-    reach the learner while its transitions do."""
+def play_unit(unit: Path, host: str, instance: str = "") -> list[str]:
+    """What systemd would run for an installed unit (this machine has no systemd): its
+    ExecStart with its EnvironmentFile's variables, %i and %H (the host: a namespace here)."""
+    import re
+    import shlex
+
+    lines = unit.read_text().splitlines()
+    env: dict[str, str] = {}
+    for line in lines:
+        if line.startswith("EnvironmentFile="):
+            for e in Path(line.split("=", 1)[1]).read_text().splitlines():
+                if e and not e.startswith("#"):
+                    k, v = e.split("=", 1)
+                    env[k] = v
+    cmd = next(x.split("=", 1)[1] for x in lines if x.startswith("ExecStart="))
+    cmd = cmd.replace("%i", instance).replace("%H", host)
+    cmd = re.sub(r"\$\{(\w+)\}", lambda m: env.get(m.group(1), ""), cmd)
+    words = []
+    for w in shlex.split(cmd.replace("$$", "\0")):  # $$ is systemd's escaped $
+        if re.fullmatch(r"\$\w+", w):  # $VAR as a word: split at whitespace
+            words += env.get(w[1:], "").split()
+        else:
+            words.append(w.replace("\0", "$"))
+    return words
+
+
+def test_a_secure_site_brought_up_by_the_deploy_scripts(namespaces, tmp_path: Path) -> None:
+    """A cluster operator's path, in four network namespaces: certificates by deploy/make-certs,
+    a host list brought up by deploy/site-up (a dry run first: it prints and installs nothing;
+    then --apply over a namespace 'ssh'), each host's role installed by deploy/install-role
+    (unit, Zenoh config with mutual TLS and access control, certificates, environment), and
+    the installed units run as systemd would: the learner and two actors connect through the
+    router with their certificates, the run completes and its end stops the actors. Then a
+    client without a certificate, with one from another authority, or over plain TCP is
+    refused, and an actor's forged weights and acks never reach the learner while its
+    transitions do."""
     import shutil
 
     if shutil.which("openssl") is None:
         pytest.skip("deploy/make-certs needs openssl")
+    repo = Path(__file__).parents[2]
     router_ip = namespaces["router"][1]
     tls = tmp_path / "tls"
     for args in (["ca"], ["host", "router.lab", router_ip], ["host", "learner.lab"],
@@ -201,55 +232,70 @@ def test_a_secure_site_mutual_tls_and_access_control(namespaces, tmp_path: Path)
     other = tmp_path / "other"
     for args in (["ca"], ["host", "actor-1.lab"]):
         subprocess.run([str(MAKE_CERTS), str(other), *args], check=True, capture_output=True)
-    deploy = Path(__file__).parents[2] / "deploy"
-
-    def config(name: str, host: str) -> str:
-        """The shipped file with this host's certificates where /etc/dextairity/tls/ is."""
-        d = tmp_path / "etc" / host
-        d.mkdir(parents=True)
-        shutil.copy(tls / "ca.pem", d / "ca.pem")
-        kind = "router" if host == "router.lab" else "client"
-        shutil.copy(tls / f"{host}-cert.pem", d / f"{kind}-cert.pem")
-        shutil.copy(tls / f"{host}-key.pem", d / f"{kind}-key.pem")
-        text = (deploy / name).read_text().replace("/etc/dextairity/tls", str(d))
-        (d / name).write_text(text)
-        return str(d / name)
-
-    router_cfg = config("router-acl.json5", "router.lab")
-    assert '"tcp/' not in Path(router_cfg).read_text()  # no plain-TCP listener
     ep = f"tls/{router_ip}:7447"
+    runs = tmp_path / "runs"
+    hosts = {role: namespaces[role][0] for role in ROLES}
+    small = f"--width 8 --blocks 0 --runs-root {runs}"
 
-    def run_in(role: str, *args: str, log: str) -> subprocess.Popen:
-        ns = namespaces[role][0]
-        cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "services.cli", *args]
-        return subprocess.Popen(cmd, stdout=(tmp_path / log).open("w"), stderr=subprocess.STDOUT)
+    def line(role: str, ns_role: str, name: str, *env: str) -> str:
+        root = tmp_path / "hosts" / ns_role
+        envs = " ".join(f"--env '{e}'" for e in env)
+        return (f"{role} {hosts[ns_role]} --secure --certs {tls} --name {name} "
+                f"--root {root} --prefix {repo} {envs}")  # fmt: skip
 
-    common = ["--run", "sec", "--runs-root", str(tmp_path / "runs"), "--mode", "client",
-              "--connect", ep, "--width", "8", "--blocks", "0"]  # fmt: skip
-    procs = [run_in("router", "router", "--config", router_cfg, log="router.log")]
+    site = tmp_path / "site.txt"
+    site.write_text("\n".join([
+        "# the test site: actors first here, site-up still starts the router first",
+        line("actor", "actor0", "actor-1.lab", "RUN=sec", f"ROUTER={ep}", "SLOT_BASE=0",
+             f"ARGS=--resolution 16 --max-steps 1 {small}"),
+        line("actor", "actor1", "actor-2.lab", "RUN=sec", f"ROUTER={ep}", "SLOT_BASE=100",
+             f"ARGS=--resolution 16 --max-steps 1 {small}"),
+        line("router", "router", "router.lab"),
+        line("learner", "learner", "learner.lab", "RUN=sec", f"ROUTER={ep}",
+             f"ARGS=--episodes 3 {small}"),
+    ]) + "\n")  # fmt: skip
+    site_up = [str(repo / "deploy" / "site-up"), str(site)]
+    dry = subprocess.run(site_up, capture_output=True, text=True, timeout=60)
+    assert dry.returncode == 0, dry.stderr
+    order = [x.split(":", 1)[0] for x in dry.stdout.splitlines()]
+    assert order == [hosts[r] for r in ("router", "learner", "actor0", "actor1")]
+    assert "dry run: nothing done" in dry.stderr and not (tmp_path / "hosts").exists()
+    ssh = str(repo / "tests" / "support" / "netns-ssh")
+    up = subprocess.run([*site_up, "--apply", "--ssh", ssh], capture_output=True, text=True,
+                        timeout=120)  # fmt: skip
+    assert up.returncode == 0, up.stderr + up.stdout
+    assert up.stdout.count("installed under") == 4
+    etc = {r: tmp_path / "hosts" / r / "etc" for r in ROLES}
+    assert '"tcp/' not in (etc["router"] / "dextairity" / "router.json5").read_text()
+    key = etc["actor0"] / "dextairity" / "tls" / "client-key.pem"
+    assert oct(key.stat().st_mode)[-3:] == "600"  # readable by its owner only
+
+    def start_unit(role: str, unit: str, log: str, instance: str = "") -> subprocess.Popen:
+        argv = play_unit(etc[role] / "systemd" / "system" / unit, role, instance)
+        cmd = ["ip", "netns", "exec", hosts[role], *argv]
+        return subprocess.Popen(cmd, stdout=(tmp_path / log).open("w"), stderr=subprocess.STDOUT,
+                                cwd=tmp_path)  # fmt: skip
+
+    procs = [start_unit("router", "dextairity-router.service", "router.log")]
     try:
-        learner = run_in("learner", "learner", *common, "--episodes", "3", "--zenoh-config",
-                         config("client-tls.json5", "learner.lab"), log="l.log")  # fmt: skip
+        learner = start_unit("learner", "dextairity-learner.service", "l.log")
         procs.append(learner)
-        actors = []
-        for k in range(2):
-            cert = config("client-tls.json5", f"actor-{k + 1}.lab")
-            args = ["--id", f"actor-{k + 1}", "--slot", str(k), "--task", "normal-rect",
-                    "--resolution", "16", "--max-steps", "1", "--zenoh-config", cert]  # fmt: skip
-            actors.append(run_in(f"actor{k}", "actor", *common, *args, log=f"a{k}.log"))
+        actors = [start_unit(f"actor{k}", "dextairity-actor@.service", f"a{k}.log", "0")
+                  for k in range(2)]  # fmt: skip
         procs += actors
         code = learner.wait(400)
         log = (tmp_path / "l.log").read_text()
         assert code == 0, log[-3000:] + (tmp_path / "router.log").read_text()[-2000:]
-        assert "actor-1 joined" in log and "actor-2 joined" in log
-        assert len(list((tmp_path / "runs" / "sec" / "episodes").glob("*/*.mcap"))) == 3
+        assert "actor actor0-0 joined" in log and "actor actor1-0 joined" in log
+        assert len(list((runs / "sec" / "episodes").glob("*/*.mcap"))) == 3
         for k, a in enumerate(actors):  # the run's end reached them through the router
             assert a.wait(60) == 0
             assert "the learner says the run is complete" in (tmp_path / f"a{k}.log").read_text()
+        assert "slot 100" in (tmp_path / "a1.log").read_text()  # SLOT_BASE + %i
         probe = tmp_path / "probe.py"
         probe.write_text(PROBE)
         res = subprocess.run(
-            ["ip", "netns", "exec", namespaces["actor0"][0], sys.executable, str(probe), ep,
+            ["ip", "netns", "exec", hosts["actor0"], sys.executable, str(probe), ep,
              str(tls), str(tls / "ca.pem"), str(other / "ca.pem")],
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
