@@ -52,8 +52,8 @@ def namespaces():
         msg = e.stderr.strip() if isinstance(e, subprocess.CalledProcessError) else str(e)
         pytest.skip(f"cannot make network namespaces here: {msg}")
     subnet = f"10.77.{int(tag, 16) % 250}"
-    yield {
-        role: (ns, f"{subnet}.{i + 1}")
+    yield {  # role: (namespace, address, the host side of its link: down = a partition)
+        role: (ns, f"{subnet}.{i + 1}", f"dxv{tag}{i}")
         for i, (role, ns) in enumerate(zip(ROLES, made, strict=True))
     }
     for ns in made:
@@ -312,3 +312,102 @@ def test_a_secure_site_brought_up_by_the_deploy_scripts(namespaces, tmp_path: Pa
                 p.wait(60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: Path) -> None:
+    """An actor's link taken down in the middle of an episode for longer than Zenoh's lease
+    (10 s) and brought back, then the learner's: the learner keeps training on the other actor
+    meanwhile and says the actor was lost and is back; the actors keep collecting while the
+    learner is away and resend; every acknowledged episode is stored, none twice, the one
+    cut by the partition whole."""
+    import time
+
+    from shared.recording.episodes import read_episode
+    from shared.transport.outbox import Outbox
+
+    router_ep = f"tcp/{namespaces['router'][1]}:7447"
+    runs = tmp_path / "runs"
+    common = ["--run", "part", "--runs-root", str(runs), "--mode", "client", "--connect",
+              router_ep, "--width", "8", "--blocks", "0"]  # fmt: skip
+
+    def run_in(role: str, *args: str, log: str) -> subprocess.Popen:
+        cmd = ["ip", "netns", "exec", namespaces[role][0], sys.executable, "-m", "services.cli",
+               *args]  # fmt: skip
+        return subprocess.Popen(cmd, stdout=(tmp_path / log).open("w"), stderr=subprocess.STDOUT)
+
+    def link(role: str, state: str) -> None:
+        _ip("link", "set", namespaces[role][2], state)
+
+    def wait(pred, timeout: float, what: str) -> None:
+        end = time.time() + timeout
+        while not pred():
+            assert time.time() < end, f"timed out waiting for {what}"
+            time.sleep(0.1)
+
+    llog = tmp_path / "l.log"
+
+    def stored(source: str) -> int:
+        return len(list((runs / "part" / "episodes" / source).glob("*.mcap")))
+
+    procs = [run_in("router", "router", "--listen", router_ep, log="router.log")]
+    try:
+        procs.append(run_in("learner", "learner", *common, "--episodes", "40", log="l.log"))
+        for k in range(2):
+            procs.append(run_in(f"actor{k}", "actor", *common, "--id", f"a{k}", "--slot", str(k),
+                                "--task", "normal-rect", "--resolution", "16", "--max-steps",
+                                "3", "--keep-sent", log=f"a{k}.log"))  # fmt: skip
+        box = Outbox(runs / "part" / "actors" / "a0", keep_sent=True)
+        wait(lambda: stored("a0") >= 1 and any(r for _, r in box.abandoned()), 300,
+             "a0 in the middle of an episode after one stored")  # fmt: skip
+        cut = next(e for e, r in box.abandoned() if r)
+        link("actor0", "down")
+        a1_before = stored("a1")
+        time.sleep(15.0)  # longer than the lease: the router drops a0's session
+        assert stored("a1") > a1_before, "the learner went on with the other actor"
+        assert "actor a0 lost" in llog.read_text()
+        link("actor0", "up")
+        wait(lambda: llog.read_text().count("actor a0 joined") >= 2, 120, "a0 back")
+        cut_file = runs / "part" / "episodes" / "a0" / f"{cut:06d}.mcap"
+        wait(cut_file.exists, 120, "the episode the partition cut")
+        # The learner's link: the actors keep collecting into their outboxes, then resend.
+        link("learner", "down")
+        boxes = [Outbox(runs / "part" / "actors" / f"a{k}", keep_sent=True) for k in range(2)]
+        time.sleep(3.0)  # what was in flight has landed
+        begun = [b.next_episode() for b in boxes]
+        acked = [len(b.sent()) for b in boxes]
+        time.sleep(12.0)
+        now = [b.next_episode() for b in boxes]
+        assert all(n > b for n, b in zip(now, begun, strict=True))  # they kept collecting
+        assert [len(b.sent()) for b in boxes] == acked  # no ack crossed the partition
+        n_before = stored("a0") + stored("a1")
+        link("learner", "up")
+        assert procs[1].wait(400) == 0, llog.read_text()[-3000:]
+        assert stored("a0") + stored("a1") >= n_before
+    finally:
+        for role in ("actor0", "learner"):
+            link(role, "up")
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    log = llog.read_text()
+    # a0: joined, lost and back (its partition), lost and back again (the learner's)
+    assert log.count("actor a0 lost") >= 2 and log.count("actor a0 joined") >= 3
+    assert log.count("actor a1 lost") >= 1 and log.count("actor a1 joined") >= 2
+    for k in range(2):
+        files = sorted((runs / "part" / "episodes" / f"a{k}").glob("*.mcap"))
+        names = [f.stem for f in files]
+        assert len(names) == len(set(names))  # one file per episode: nothing stored twice
+        sent = {e for e, _ in Outbox(runs / "part" / "actors" / f"a{k}", keep_sent=True).sent()}
+        assert sent <= {int(n) for n in names}, "every acknowledged episode is stored"
+        for f in files:
+            ep = read_episode(f)
+            if ep["end"].complete:
+                steps = [m["step"] for _, _, m in ep["transitions"]]
+                assert steps == list(range(ep["end"].transitions))  # whole, in order
+    ep = read_episode(cut_file)
+    assert ep["end"].complete, f"episode {cut} (cut by the partition) was stored whole"
