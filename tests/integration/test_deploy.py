@@ -3,6 +3,7 @@ Linux network namespaces joined by a bridge, talking only through the router."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -395,6 +396,12 @@ def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: P
             except subprocess.TimeoutExpired:
                 p.kill()
     log = llog.read_text()
+    # The run's view (its "alive" plot is the metrics' actor_ids): a0 there, gone, back.
+    from shared.recording.episodes import read_metrics
+
+    seen = [("a0" in m.actor_ids) for m in read_metrics(runs / "part" / "learner")]
+    changes = [a for a, b in itertools.pairwise(seen) if a != b]
+    assert changes[:2] == [True, False], seen  # lost, then back
     # a0: joined, lost and back (its partition), lost and back again (the learner's)
     assert log.count("actor a0 lost") >= 2 and log.count("actor a0 joined") >= 3
     assert log.count("actor a1 lost") >= 1 and log.count("actor a1 joined") >= 2
