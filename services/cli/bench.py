@@ -1,5 +1,6 @@
-"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag``: speed
-figures, printed side by side (``--json``: the report as JSON)."""
+"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag|soak``:
+speed figures, printed side by side (``--json``: the report as JSON); ``soak``: a long run's
+memory, open files and outboxes."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.fuzz import FuzzBenchConfig
 from shared.benchmarks.profile import ProfileBenchConfig
 from shared.benchmarks.sim import BenchConfig
+from shared.benchmarks.soak import SoakBenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
 from shared.options import Command, opt
 
@@ -142,6 +144,14 @@ def training_main(cfg: TrainingBenchConfig, args) -> int:
     return _print(run_training_bench(cfg), args, format_report)
 
 
+def soak_main(cfg: SoakBenchConfig, args) -> int:
+    from shared.benchmarks.soak import format_report, run_soak_bench
+
+    report = run_soak_bench(cfg, progress=not args.json)
+    _print(report, args, format_report)
+    return 0 if report["flat"] else 1
+
+
 def profile_main(cfg: ProfileBenchConfig, args) -> int:
     from shared.benchmarks.profile import format_report, run_profile_bench
 
@@ -243,6 +253,14 @@ COMMANDS = {
         "side by side with another checkout of the code (--baseline DIR)",
         TrainingBenchConfig,
         training_main,
+        extra=_json_flag,
+    ),
+    "soak": Command(
+        "bench soak",
+        "a real launch kept going for many minutes: memory, open files, threads and outboxes "
+        "sampled, the verdict whether they stay flat (exit 1 if not)",
+        SoakBenchConfig,
+        soak_main,
         extra=_json_flag,
     ),
     "view": Command(
