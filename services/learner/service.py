@@ -45,6 +45,7 @@ import queue
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -202,7 +203,9 @@ class LearnerService:
         """The sources alive now and their roles ("actor", "bridge")."""
         self.seen_actors: set[str] = set()
         self.live: LiveRerun | None = None
-        self.lags: list[int] = []
+        self.lags: deque[int] = deque(maxlen=256)
+        """The policy lag of the last transitions stored (bounded: a long run's memory stays
+        flat)."""
         self.inbox: queue.Queue = queue.Queue()
         self.hdr = Headers(self.run_id, "learner")
         self._weights_lock = threading.Lock()
@@ -479,7 +482,7 @@ class LearnerService:
         query.reply(keys.weights_latest(self.run_id), payload)
 
     def metrics(self) -> dict:
-        lag = sum(self.lags[-256:]) / max(1, len(self.lags[-256:]))
+        lag = sum(self.lags) / max(1, len(self.lags))
         return {
             "episodes": self.learner.episodes,
             "transitions": self.counts["transitions"],
