@@ -76,6 +76,7 @@ class EpisodeSender:
             with self._lock:
                 if self.box.ack(a.episode):
                     self.stats["acked"] += 1
+                self._last_send.pop(a.episode, None)  # bounded over a long run
 
     def _on_learner(self, sample: Any) -> None:
         if str(sample.kind).endswith("PUT"):
