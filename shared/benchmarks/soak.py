@@ -11,10 +11,11 @@ Every ``sample_s`` seconds: the resident memory (VmRSS), open file descriptors a
 the learner and of each actor (found by their command lines under the run's folder), each
 actor's outbox (episodes pending, MB) and the episodes stored. The verdict looks at the second
 half of the run (the first fills the replay up to ``capacity`` and warms the caches): the
-least-squares slope of each process's memory (MB per hour) and the growth of its open files;
-``flat`` when every memory slope is under ``max_rss_mb_per_h`` and no process gained more
-than ``max_fd_growth`` descriptors, and the outboxes stayed under ``max_pending``. With
-``plot``, a PNG of the series.
+least-squares slope of each process's memory (MB per hour) and the growth of its open files,
+judged only when every replay was full by then (their arrays' pages are committed as they
+fill: a replay still filling looks like a leak); ``flat`` when every memory slope is under
+``max_rss_mb_per_h``, no process gained more than ``max_fd_growth`` descriptors and the
+outboxes stayed under ``max_pending``. With ``plot``, a PNG of the series.
 """
 
 from __future__ import annotations
@@ -46,8 +47,10 @@ class SoakBenchConfig:
     """The cloth's particles per side (small: many episodes, many messages)."""
     max_steps: int = opt(2)
     """Interaction steps per episode."""
-    capacity: int = opt(2000)
-    """Each replay's capacity: it fills early, so a growing memory afterwards is a leak."""
+    capacity: int = opt(256)
+    """Each replay's capacity: it fills early (the grasp replay's 256 x 256 images are 196 kB
+    an entry, committed as they are written), so a growing memory afterwards is a leak; the
+    verdict needs them full by half time."""
     max_rss_mb_per_h: float = opt(50.0)
     """The verdict's bound on any process's memory slope over the second half, MB per hour."""
     max_fd_growth: int = opt(4)
@@ -83,6 +86,17 @@ def _procs(root: Path) -> dict[str, int]:
         elif "services.actor" in argv and "--id" in argv:
             out[argv[argv.index("--id") + 1]] = int(d.name)
     return out
+
+
+def _replay_sizes(log: Path) -> dict[str, int]:
+    """The replays' sizes in the learner's last progress line."""
+    import json
+
+    try:
+        lines = [x for x in log.read_text().splitlines() if x.startswith("progress ")]
+        return dict(json.loads(lines[-1][len("progress ") :])["replay_sizes"]) if lines else {}
+    except (OSError, ValueError, KeyError):
+        return {}
 
 
 def _status(pid: int) -> dict[str, float] | None:
@@ -145,6 +159,7 @@ def run_soak_bench(cfg: SoakBenchConfig | None = None, progress: bool = True) ->
                     s["outbox"][d.name] = {"pending": box.pending(),
                                            "mb": box.size_bytes() / 1e6}  # fmt: skip
                 s["stored"] = len(list((root / "soak" / "episodes").glob("*/*.mcap")))
+                s["replay"] = _replay_sizes(root / "soak" / "logs" / "learner.log")
                 samples.append(s)
                 bar.n = int(min(s["t"], 60 * cfg.minutes))
                 bar.set_postfix_str(
@@ -190,9 +205,13 @@ def summarise(cfg: SoakBenchConfig, samples: list[dict]) -> dict:
             "threads_last": every[-1]["threads"] if every else 0.0,
             "restarts": len(pids) - 1,
         }
+    full = [s["t"] for s in samples
+            if s.get("replay") and min(s["replay"].values()) >= cfg.capacity]  # fmt: skip
+    full_at = full[0] if full else None
+    judged = full_at is not None and bool(half) and full_at <= half[0]["t"]
     pending = max((o["pending"] for s in samples for o in s["outbox"].values()), default=0)
     outbox_mb = max((o["mb"] for s in samples for o in s["outbox"].values()), default=0.0)
-    flat = (
+    flat = judged and (
         all(abs(p["rss_mb_per_h"]) <= cfg.max_rss_mb_per_h for p in procs.values())
         and all(p["fd_growth"] <= cfg.max_fd_growth for p in procs.values())
         and pending <= cfg.max_pending
@@ -211,6 +230,8 @@ def summarise(cfg: SoakBenchConfig, samples: list[dict]) -> dict:
             "fd_growth": cfg.max_fd_growth,
             "pending": cfg.max_pending,
         },
+        "replays_full_at_min": None if full_at is None else full_at / 60.0,
+        "judged": judged,
         "flat": flat,
         "series": samples,
     }
@@ -259,7 +280,19 @@ def format_report(r: dict) -> str:
         )
     lines.append(
         f"outboxes: at most {r['outbox_pending_max']} episodes pending "
-        f"({r['outbox_mb_max']:.1f} MB); verdict: {'flat' if r['flat'] else 'NOT flat'} "
-        f"(bounds {r['bounds']})"
+        f"({r['outbox_mb_max']:.1f} MB)"
     )
+    full = r["replays_full_at_min"]
+    lines.append(
+        f"replays full (capacity {r['capacity']}) from minute {full:.1f}"
+        if full is not None
+        else f"replays never full (capacity {r['capacity']})"
+    )
+    if not r["judged"]:
+        lines.append(
+            "verdict: NOT JUDGED: the replays were still filling in the second half "
+            "(their memory grows until full); lower --capacity or run longer"
+        )
+    else:
+        lines.append(f"verdict: {'flat' if r['flat'] else 'NOT flat'} (bounds {r['bounds']})")
     return "\n".join(lines)

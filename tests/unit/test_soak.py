@@ -17,6 +17,7 @@ def _samples(rss, fds=None, pending=None):
                                   "threads": 16.0, "pid": 7}},
             "outbox": {"actor-0": {"pending": (pending or [1] * len(rss))[i], "mb": 1.0}},
             "stored": 10 * i,
+            "replay": {"grasp": min(64 * (i + 1), 256), "blow": 256},
         })  # fmt: skip
     return out
 
@@ -27,9 +28,10 @@ def test_slope_is_least_squares() -> None:
 
 
 def test_the_verdict_reads_the_second_half() -> None:
-    cfg = SoakBenchConfig(max_rss_mb_per_h=50.0)
+    cfg = SoakBenchConfig(max_rss_mb_per_h=50.0)  # capacity 256: full from minute 3
     filling = [300, 500, 700, 900, 900, 901, 900, 901]  # the replay fills, then flat
     r = summarise(cfg, _samples(filling))
+    assert r["judged"] and r["replays_full_at_min"] == 3.0
     assert r["flat"] and abs(r["processes"]["learner"]["rss_mb_per_h"]) < 50
     assert r["processes"]["learner"]["rss_mb_first"] == 300
     leaking = [300, 310, 320, 330, 340, 350, 360, 370]  # 10 MB a minute, all along
@@ -39,6 +41,14 @@ def test_the_verdict_reads_the_second_half() -> None:
     assert not r["flat"] and r["processes"]["learner"]["fd_growth"] == 9
     r = summarise(cfg, _samples(filling, pending=[1, 2, 40, 3, 1, 1, 1, 1]))
     assert not r["flat"] and r["outbox_pending_max"] == 40
+
+
+def test_no_verdict_while_the_replays_fill() -> None:
+    samples = _samples([300, 310, 320, 330, 340, 350, 360, 370])
+    for s in samples:
+        s["replay"]["grasp"] = 100  # never full: its memory may still be growing
+    r = summarise(SoakBenchConfig(), samples)
+    assert not r["judged"] and not r["flat"] and r["replays_full_at_min"] is None
 
 
 def test_bad_settings_are_refused_by_name() -> None:
