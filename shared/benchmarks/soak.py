@@ -52,7 +52,9 @@ class SoakBenchConfig:
     an entry, committed as they are written), so a growing memory afterwards is a leak; the
     verdict needs them full by half time."""
     max_rss_mb_per_h: float = opt(50.0)
-    """The verdict's bound on any process's memory slope over the second half, MB per hour."""
+    """The verdict's bound on any process's memory growth over the second half, MB per hour
+    (a falling memory is no leak: a 30-minute soak's learner read -194 MB/h, its checkpoint
+    spikes ebbing)."""
     max_fd_growth: int = opt(4)
     """The verdict's bound on any process's gain of open files over the second half."""
     max_pending: int = opt(16)
@@ -212,7 +214,7 @@ def summarise(cfg: SoakBenchConfig, samples: list[dict]) -> dict:
     pending = max((o["pending"] for s in samples for o in s["outbox"].values()), default=0)
     outbox_mb = max((o["mb"] for s in samples for o in s["outbox"].values()), default=0.0)
     flat = judged and (
-        all(abs(p["rss_mb_per_h"]) <= cfg.max_rss_mb_per_h for p in procs.values())
+        all(p["rss_mb_per_h"] <= cfg.max_rss_mb_per_h for p in procs.values())
         and all(p["fd_growth"] <= cfg.max_fd_growth for p in procs.values())
         and pending <= cfg.max_pending
     )

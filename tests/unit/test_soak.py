@@ -37,6 +37,8 @@ def test_the_verdict_reads_the_second_half() -> None:
     leaking = [300, 310, 320, 330, 340, 350, 360, 370]  # 10 MB a minute, all along
     r = summarise(cfg, _samples(leaking))
     assert not r["flat"] and r["processes"]["learner"]["rss_mb_per_h"] == pytest.approx(600)
+    falling = [300, 500, 700, 900, 950, 900, 850, 800]  # memory given back: no leak
+    assert summarise(cfg, _samples(falling))["flat"]
     r = summarise(cfg, _samples(filling, fds=[30, 30, 30, 30, 31, 33, 36, 40]))
     assert not r["flat"] and r["processes"]["learner"]["fd_growth"] == 9
     r = summarise(cfg, _samples(filling, pending=[1, 2, 40, 3, 1, 1, 1, 1]))
