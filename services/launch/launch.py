@@ -113,27 +113,56 @@ DISK_FULL = 3
 """An actor's exit code when its outbox cannot be written: not restarted (it would stop again)."""
 
 
+def _tail(path) -> str:
+    """The last three lines of a log, joined."""
+    lines = path.read_text(errors="replace").strip().splitlines()[-3:] if path.exists() else []
+    return " | ".join(lines)
+
+
 class _Proc:
     """One supervised service process: its command, its restarts and its crash-loop count."""
 
-    def __init__(self, name: str, cmd: list[str], log_path) -> None:
+    def __init__(self, name: str, cmd: list[str], log_path, label: str = "",
+                 restart_as: str = "") -> None:  # fmt: skip
         self.name, self.cmd, self.log_path = name, cmd, log_path
+        self.label = label or name
+        """How launch's messages name it ("the learner", "actor-0")."""
+        self.restart_as = restart_as
+        """How its restart differs, for the message (" with --resume")."""
         self.proc: subprocess.Popen | None = None
         self.started = 0.0
         self.restarts = 0
         self.strikes = 0
         """Crashes in a row that came within HEALTHY_S of their start."""
         self.due = 0.0
-        """When a crashed process is started again (backoff)."""
+        """When a crashed process is started again (backoff); 0: none is scheduled."""
         self.given_up = False
         self.finished = False
         """It exited 0 by itself: the learner told it the run is complete."""
         self.last_code: int | None = None
 
-    def crashed(self, now: float, healthy_s: float) -> float:
-        """Count a crash; the backoff before the restart (s)."""
+    def crashed(self, code: int, now: float, healthy_s: float, max_restarts: int) -> str:
+        """Count a crash: schedule the restart after a backoff, or give up on a crash loop
+        (``given_up``); what launch says."""
+        self.last_code = code
         self.strikes = self.strikes + 1 if now - self.started < healthy_s else 1
-        return min(BACKOFF_S * 2 ** (self.strikes - 1), MAX_BACKOFF_S)
+        if self.strikes > max_restarts:
+            self.given_up = True
+            return (f"{self.label} crashed {self.strikes} times in a row, each within "
+                    f"{healthy_s:g} s of its start (last exit code {code}): "
+                    f"{_tail(self.log_path)}; not restarted (see {self.log_path})")  # fmt: skip
+        wait = min(BACKOFF_S * 2 ** (self.strikes - 1), MAX_BACKOFF_S)
+        self.due = now + wait
+        return (f"{self.label} exited with code {code}; restarting it{self.restart_as} in "
+                f"{wait:g} s (restart {self.restarts + 1})")  # fmt: skip
+
+    def restart_now(self, now: float) -> bool:
+        """True (and the restart counted) once a scheduled restart is due."""
+        if self.due == 0.0 or now < self.due:
+            return False
+        self.due = 0.0
+        self.restarts += 1
+        return True
 
 
 BACKOFF_S = 1.0
@@ -179,6 +208,8 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
         "learner",
         _service("learner", *common, "--listen", endpoint, *learner_args, *rerun),
         logs / "learner.log",
+        label="the learner",
+        restart_as=" with --resume",
     )
     resume_cmd = _service("learner", *common, "--listen", endpoint, "--resume",
                           *to_argv(cfg, only=("episodes", "learner")), *rerun)  # fmt: skip
@@ -230,10 +261,6 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
                 return False
         return True
 
-    def tail(path) -> str:
-        lines = path.read_text(errors="replace").strip().splitlines()[-3:] if path.exists() else []
-        return " | ".join(lines)
-
     start_learner()
     if not wait_listening():
         pumpers[-1].join(5)
@@ -243,7 +270,7 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
         launch_log.close()
         raise ConfigError(
             f"the learner did not start (exit {learner.proc.returncode}): "
-            + tail(logs / "learner.log")
+            + _tail(logs / "learner.log")
             + f" (see {logs}/learner.log)"
         )
     learner.cmd = resume_cmd  # from now on the run exists: a restart resumes it
@@ -299,21 +326,12 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
                 break  # the run is complete (or the learner was stopped politely)
             if code is not None:
                 if learner.due == 0.0:  # a crash just now: back off, then resume it
-                    learner.last_code = code
-                    wait = learner.crashed(now, cfg.healthy_s)
-                    if learner.strikes > cfg.max_restarts:
-                        failure = (
-                            f"the learner crashed {learner.strikes} times in a row, each within "
-                            f"{cfg.healthy_s:g} s of its start (last exit code {code}): "
-                            f"{tail(learner.log_path)}; not restarted (see {learner.log_path})"
-                        )
+                    said = learner.crashed(code, now, cfg.healthy_s, cfg.max_restarts)
+                    if learner.given_up:
+                        failure = said
                         break
-                    learner.due = now + wait
-                    say(f"the learner exited with code {code}; restarting it with --resume in "
-                        f"{wait:g} s (restart {learner.restarts + 1})")  # fmt: skip
-                elif now >= learner.due:
-                    learner.due = 0.0
-                    learner.restarts += 1
+                    say(said)
+                elif learner.restart_now(now):
                     start_learner()
                     postfix()
                     if wait_listening():
@@ -325,28 +343,15 @@ def launch(cfg: LaunchConfig, progress: bool = True, argv: list[str] | None = No
                 if code is None:
                     continue
                 if a.due == 0.0:
-                    a.last_code = code
                     if code == 0:  # the learner told it the run is complete
-                        a.finished = True
-                        continue
-                    if code == DISK_FULL:
-                        a.given_up = True
+                        a.last_code, a.finished = code, True
+                    elif code == DISK_FULL:
+                        a.last_code, a.given_up = code, True
                         say(f"{a.name} stopped: its disk is full (see {a.log_path}); its outbox "
                             "stays and is sent when it starts again with space")  # fmt: skip
-                        continue
-                    wait = a.crashed(now, cfg.healthy_s)
-                    if a.strikes > cfg.max_restarts:
-                        a.given_up = True
-                        say(f"{a.name} crashed {a.strikes} times in a row, each within "
-                            f"{cfg.healthy_s:g} s of its start (last exit code {code}): "
-                            f"{tail(a.log_path)}; not restarted (see {a.log_path})")  # fmt: skip
-                        continue
-                    a.due = now + wait
-                    say(f"{a.name} exited with code {code}; restarting it in {wait:g} s "
-                        f"(restart {a.restarts + 1})")  # fmt: skip
-                elif now >= a.due:
-                    a.due = 0.0
-                    a.restarts += 1
+                    else:
+                        say(a.crashed(code, now, cfg.healthy_s, cfg.max_restarts))
+                elif a.restart_now(now):
                     start_actor(a)
                     postfix()
             if all(a.given_up or a.finished for a in actors) and any(a.given_up for a in actors):

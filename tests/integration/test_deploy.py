@@ -62,6 +62,18 @@ def namespaces():
     subprocess.run(["ip", "link", "del", bridge], capture_output=True)
 
 
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM every process still running, then wait for each (kill after 60 s)."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
 def test_router_learner_and_actors_in_separate_namespaces(namespaces, tmp_path: Path) -> None:
     def run_in(role: str, *args: str, log: str) -> subprocess.Popen:
         ns = namespaces[role][0]
@@ -113,14 +125,7 @@ def test_router_learner_and_actors_in_separate_namespaces(namespaces, tmp_path: 
         # Clients talk through the router only (the learner listens nowhere).
         assert f"connected to ['{router_ep}']" in log
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs)
 
 
 @pytest.mark.parametrize(
@@ -305,14 +310,7 @@ def test_a_secure_site_brought_up_by_the_deploy_scripts(namespaces, tmp_path: Pa
         assert out["no_cert"] and out["plain_tcp"] and out["other_ca"], out
         assert out["learner_got"] == ["dextairity/acl/transitions/actor-1"], out
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs)
 
 
 def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: Path) -> None:
@@ -387,14 +385,7 @@ def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: P
     finally:
         for role in ("actor0", "learner"):
             link(role, "up")
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs)
     log = llog.read_text()
     # The run's view (its "alive" plot is the metrics' actor_ids): a0 there, gone, back.
     from shared.recording.episodes import read_metrics
