@@ -362,6 +362,8 @@ class LearnerService:
             or sorted(p["views"]) != list(range(end.views))
         ):
             return  # more to come
+        if self.unstored and ep not in self.unstored:
+            self.retry_unstored()  # what a full disk held back is stored first, in order
         stored_index = self.learner.episodes if end.complete else None
         if not self._write(ep, p, end, stored_index):
             return  # not acknowledged: the actor keeps it, and it is tried again

@@ -391,6 +391,7 @@ def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: P
     from shared.recording.episodes import read_metrics
 
     seen = [("a0" in m.actor_ids) for m in read_metrics(runs / "part" / "learner")]
+    seen = seen[seen.index(True) :]  # from when it first joined
     changes = [a for a, b in itertools.pairwise(seen) if a != b]
     assert changes[:2] == [True, False], seen  # lost, then back
     # a0: joined, lost and back (its partition), lost and back again (the learner's)
