@@ -350,7 +350,8 @@ def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: P
 
     procs = [run_in("router", "router", "--listen", router_ep, log="router.log")]
     try:
-        procs.append(run_in("learner", "learner", *common, "--episodes", "40", log="l.log"))
+        # No --episodes: on a quiet machine a short run could end before the learner's cut.
+        procs.append(run_in("learner", "learner", *common, log="l.log"))
         for k in range(2):
             procs.append(run_in(f"actor{k}", "actor", *common, "--id", f"a{k}", "--slot", str(k),
                                 "--task", "normal-rect", "--resolution", "16", "--max-steps",
@@ -379,9 +380,14 @@ def test_partitions_lose_nothing_and_store_nothing_twice(namespaces, tmp_path: P
         assert all(n > b for n, b in zip(now, begun, strict=True))  # they kept collecting
         assert [len(b.sent()) for b in boxes] == acked  # no ack crossed the partition
         n_before = stored("a0") + stored("a1")
+        assert procs[1].poll() is None, "the learner is still running through its cut"
         link("learner", "up")
-        assert procs[1].wait(400) == 0, llog.read_text()[-3000:]
-        assert stored("a0") + stored("a1") >= n_before
+        for a in ("a0", "a1"):  # both lost and back from the learner's side
+            wait(lambda a=a: llog.read_text().count(f"actor {a} joined") >= (3 if a == "a0" else 2),
+                 120, f"{a} back after the learner's cut")  # fmt: skip
+        wait(lambda: stored("a0") + stored("a1") >= n_before + 4, 300, "the resent episodes")
+        procs[1].send_signal(signal.SIGTERM)  # it checkpoints and exits 0
+        assert procs[1].wait(120) == 0, llog.read_text()[-3000:]
     finally:
         for role in ("actor0", "learner"):
             link(role, "up")
