@@ -16,6 +16,7 @@ from shared.benchmarks.profile import ProfileBenchConfig
 from shared.benchmarks.sim import BenchConfig
 from shared.benchmarks.soak import SoakBenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
+from shared.benchmarks.transport import TransportBenchConfig
 from shared.options import Command, opt
 
 
@@ -117,14 +118,6 @@ class QuickConfig:
     """Shorter runs (noisier numbers)."""
 
 
-@dataclass(frozen=True)
-class TransportBenchConfig:
-    actors: int = opt(2)
-    """Actor (publisher) processes."""
-    quick: bool = opt(False)
-    """Fewer messages (noisier numbers)."""
-
-
 def learner_main(cfg: QuickConfig, args) -> int:
     from shared.benchmarks.learner import format_report, run_learner_bench
 
@@ -132,9 +125,11 @@ def learner_main(cfg: QuickConfig, args) -> int:
 
 
 def transport_main(cfg: TransportBenchConfig, args) -> int:
+    from services.learner.service import intake_cost
     from shared.benchmarks.transport import format_report, run_transport_bench
 
-    r = run_transport_bench(actors=cfg.actors, messages=100 if cfg.quick else 400)
+    quiet = (lambda s: None) if args.json else print
+    r = run_transport_bench(cfg, progress=quiet, intake=intake_cost)
     return _print(r, args, format_report)
 
 
@@ -242,7 +237,8 @@ COMMANDS = {
     ),
     "transport": Command(
         "bench transport",
-        "transitions/s through our code next to raw Zenoh, and weights latency",
+        "one learner's intake from many sources (outboxes, reliable puts, storing, acks) next "
+        "to raw Zenoh, and a weights version to many actors through shared memory and TCP",
         TransportBenchConfig,
         transport_main,
         extra=_json_flag,

@@ -81,7 +81,12 @@ from shared.schema.messages import (
     encode_run_end,
     encode_weights,
 )
-from shared.transport.session import DEFAULT_ENDPOINT, open_session, reliable_publisher
+from shared.transport.session import (
+    DEFAULT_ENDPOINT,
+    SharedPut,
+    open_session,
+    reliable_publisher,
+)
 from shared.validation import ConfigError, check_file, check_range
 from shared.viewing.target import RerunTarget, parse_target
 
@@ -209,6 +214,7 @@ class LearnerService:
         self.inbox: queue.Queue = queue.Queue()
         self.hdr = Headers(self.run_id, "learner")
         self._weights_lock = threading.Lock()
+        self._shared: SharedPut | None = None
         self._weights_payload = b""
         self._published = -1
         self.t0 = time.time()
@@ -475,7 +481,9 @@ class LearnerService:
         )
         with self._weights_lock:
             self._weights_payload = payload
-        self.pub_w.put(payload)
+        if self._shared is None:  # room for three versions: slow actors may still map one
+            self._shared = SharedPut(pool_bytes=max(32 << 20, 3 * len(payload)))
+        self._shared.put(self.pub_w, payload)  # actors on this host map it, others get a copy
         self._published = version
 
     def _on_query(self, query) -> None:
@@ -712,3 +720,42 @@ COMMAND = Command(
     description="Ingest transitions from actors and bridges over Zenoh, store each episode "
     "(MCAP and replay), acknowledge it, train, and publish versioned weights.",
 )
+
+
+def intake_cost(episodes, run: str, folder: Path) -> dict:
+    """The learner's own cost of taking episodes in, without transport or other processes
+    (``dextairity bench transport``): ``episodes`` ((source, transition payloads, end
+    payload), e.g. shared.benchmarks.transport.recorded_episodes) handed straight to a blow
+    learner's handlers (its Zenoh session real, connected to nothing); CPU per transition
+    taking in (decode, validate, keep) and storing (the MCAP file and its fsync, the replay,
+    the ack)."""
+    lc = LearnerConfig(stage="blow", updates_per_episode=0.0, capacity=1024)
+    cfg = LearnerServiceConfig(run=run, runs_root=str(folder), learner=lc,
+                               checkpoint_every=1 << 30)  # fmt: skip
+    svc = LearnerService(cfg, log=lambda s: None)
+    svc.session = open_session(listen=[])
+    take = store = 0.0
+    n = 0
+    try:
+        for source, transitions, end in episodes:
+            kt, ke = keys.transitions(run, source), keys.episodes(run, source)
+            c0 = time.process_time()
+            for p in transitions:
+                svc.on_transition(kt, p)
+            c1 = time.process_time()
+            svc.on_episode_end(ke, end)
+            take, store = take + c1 - c0, store + time.process_time() - c1
+            n += len(transitions)
+    finally:
+        svc.session.close()
+    if svc.counts["rejected"] or svc.learner.episodes != len(episodes):
+        raise RuntimeError(f"intake_cost: {svc.learner.episodes} of {len(episodes)} episodes "
+                           f"stored, {svc.counts['rejected']} messages rejected")  # fmt: skip
+    per = 1e6 * (take + store) / max(1, n)
+    return {
+        "transitions": n,
+        "cpu_us_per_transition": per,
+        "take_in_us": 1e6 * take / max(1, n),
+        "store_us": 1e6 * store / max(1, n),
+        "transitions_per_core_s": 1e6 / per if per else 0.0,
+    }

@@ -259,6 +259,7 @@ def _wait_for_room(cfg, sender, stop, run_over, stats, log) -> None:
     """Hold the next episode while the outbox is at its bound (``max_unacked`` episodes or
     ``max_outbox_mb``): no learner, or one far behind. Says why once, resends as due, and
     goes on when acknowledgements make room (or on a stop or the run's end)."""
+
     def full() -> tuple[int, float] | None:
         n, mb = sender.box.pending(), sender.box.size_bytes() / 1e6
         return (n, mb) if n >= cfg.max_unacked or mb >= cfg.max_outbox_mb else None

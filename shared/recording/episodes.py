@@ -20,7 +20,7 @@ CompressedImage, JPEG: the camera before every primitive), ``/view/value`` (foxg
 CompressedImage, 8-bit PNG: a learned choice's value map), ``/episode`` (dextairity.EpisodeEnd).
 Metadata records: ``run_config`` and ``episode`` (source, episode number and, once finished,
 method, task, seed, complete, and ``stored``: how many episodes the learner held before it).
-Chunks are small (64 KiB), so a crash loses at most the open chunk.
+Chunks are 1 MiB (about one episode of blow images): a crash loses at most the open chunk.
 
 The learner's metrics go to ``learner/metrics-<start time>.mcap`` (``/learner/metrics``,
 dextairity.LearnerMetrics), unchunked and flushed per message: a crash loses none.
@@ -42,13 +42,17 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding
 from mcap.writer import Writer as McapWriter
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from shared.schema import dextairity_pb2 as pb
 from shared.schema.messages import decode_transition
 from shared.validation import check_id
 
-CHUNK_BYTES = 64 << 10
+IMAGE_FIELD = pb.Transition.DESCRIPTOR.fields_by_name["image"].number
+CHUNK_BYTES = 1 << 20
+"""An episode file's chunks: each closes with a compression and a CRC of its bytes, so 64 kB
+chunks closed one per 49 kB blow image (102 us per transition stored, by bench transport's
+writer); 1 MB chunks hold ~20 (59 us). The learner writes an episode whole, in one go."""
 
 
 def episode_path(root: str | os.PathLike[str], source: str, episode: int) -> Path:
@@ -56,16 +60,71 @@ def episode_path(root: str | os.PathLike[str], source: str, episode: int) -> Pat
     return Path(root) / source / f"{int(episode):06d}.mcap"
 
 
+_DESCRIPTOR_SETS: dict[str, bytes] = {}
+"""Each message type's serialised FileDescriptorSet (an MCAP schema's data), made once: an
+episode file registers ten."""
+
+
+def _register(w: McapWriter, cls: Any) -> int:
+    name = cls.DESCRIPTOR.full_name
+    data = _DESCRIPTOR_SETS.get(name)
+    if data is None:
+        data = _DESCRIPTOR_SETS[name] = build_file_descriptor_set(cls).SerializeToString()
+    return w.register_schema(name=name, encoding="protobuf", data=data)
+
+
 def write_proto(w: McapWriter, schemas: dict[str, int], channels: dict[str, int], topic: str,
-                msg: Any, t: int, seq: int) -> None:  # fmt: skip
+                msg: Any, t: int, seq: int, data: bytes | None = None) -> None:  # fmt: skip
     """One protobuf message on ``topic`` of MCAP writer ``w``, its schema and channel
-    registered on first use (``schemas`` and ``channels``: the writer's ids so far)."""
+    registered on first use (``schemas`` and ``channels``: the writer's ids so far);
+    ``data``: ``msg`` already serialised (``msg`` may then be its class)."""
     if topic not in channels:
-        name = type(msg).DESCRIPTOR.full_name
+        cls = msg if isinstance(msg, type) else type(msg)
+        name = cls.DESCRIPTOR.full_name
         if name not in schemas:
-            schemas[name] = register_schema(w, type(msg))
+            schemas[name] = _register(w, cls)
         channels[topic] = w.register_channel(topic, MessageEncoding.Protobuf, schemas[name])
-    w.add_message(channels[topic], t, msg.SerializeToString(), t, seq)
+    w.add_message(channels[topic], t, msg.SerializeToString() if data is None else data, t, seq)
+
+
+def _split_field(payload: bytes, number: int) -> tuple[bytes, bytes]:
+    """A serialised protobuf message's length-delimited field ``number`` (its bytes: a
+    sub-message's serialisation) and the message without it; (b"", payload) if absent. The
+    message's fields are concatenated records, so cutting one out leaves a valid message."""
+    i, n = 0, len(payload)
+    while i < n:
+        start, key, shift = i, 0, 0
+        while True:  # the tag's varint
+            b = payload[i]
+            i += 1
+            key |= (b & 0x7F) << shift
+            shift += 7
+            if b < 0x80:
+                break
+        wire = key & 7
+        if wire == 0:  # varint
+            while payload[i] >= 0x80:
+                i += 1
+            i += 1
+        elif wire == 1:
+            i += 8
+        elif wire == 5:
+            i += 4
+        elif wire == 2:
+            length, shift = 0, 0
+            while True:
+                b = payload[i]
+                i += 1
+                length |= (b & 0x7F) << shift
+                shift += 7
+                if b < 0x80:
+                    break
+            if key >> 3 == number:
+                return payload[i : i + length], payload[:start] + payload[i + length :]
+            i += length
+        else:
+            raise ValueError(f"protobuf wire type {wire} at byte {start}: not a valid record")
+    return b"", payload
 
 
 class EpisodeWriter:
@@ -87,18 +146,18 @@ class EpisodeWriter:
         cfg = {k: json.dumps(v) for k, v in (run_config or {}).items()}
         self._w.add_metadata("run_config", cfg)
 
-    def _write(self, topic: str, msg: Any, t: int, seq: int) -> None:
-        write_proto(self._w, self._schemas, self._channels, topic, msg, t, seq)
+    def _write(self, topic: str, msg: Any, t: int, seq: int, data: bytes | None = None) -> None:
+        write_proto(self._w, self._schemas, self._channels, topic, msg, t, seq, data)
 
     def transition(self, payload: bytes) -> None:
-        """Record one transition, as its (validated) payload arrived."""
-        msg = pb.Transition.FromString(payload)
-        image = RawImage()
-        image.CopyFrom(msg.image)
-        msg.ClearField("image")
+        """Record one transition, as its (validated) payload arrived: its image's bytes as
+        they are on ``/camera/top/<net>``, the rest on ``/transition/<net>`` (cut apart, not
+        parsed and serialised again: the learner stores thousands a second)."""
+        image, rest = _split_field(payload, IMAGE_FIELD)
+        msg = pb.Transition.FromString(rest)
         t = msg.header.time_ns
-        self._write(f"/camera/top/{msg.net}", image, t, self.count)
-        self._write(f"/transition/{msg.net}", msg, t, self.count)
+        self._write(f"/camera/top/{msg.net}", RawImage, t, self.count, image)
+        self._write(f"/transition/{msg.net}", pb.Transition, t, self.count, rest)
         self.count += 1
 
     def view(self, payload: bytes) -> None:
@@ -205,7 +264,7 @@ class MetricsLog:
         self._file = self.path.open("wb")
         self._w = McapWriter(self._file, use_chunking=False)
         self._w.start(profile="", library="dextairity")
-        schema = register_schema(self._w, pb.LearnerMetrics)
+        schema = _register(self._w, pb.LearnerMetrics)
         self._channel = self._w.register_channel(
             "/learner/metrics", MessageEncoding.Protobuf, schema
         )

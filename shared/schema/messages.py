@@ -155,20 +155,22 @@ def decode_transition(payload: bytes) -> tuple[pb.Header, Sample, dict[str, int]
         raise ValueError(
             f"transition image is {im.width} x {im.height}: expected square, 16-1024 px"
         )
-    if im.step != px * im.width or len(im.data) != px * im.width * im.height:
+    data = im.data  # each read of a bytes field makes a new copy: read it once
+    if im.step != px * im.width or len(data) != px * im.width * im.height:
         raise ValueError(
-            f"transition image.data = {len(im.data)} bytes (step {im.step}): expected "
+            f"transition image.data = {len(data)} bytes (step {im.step}): expected "
             f"{px * im.width * im.height} ({px * im.width} per row)"
         )
+    # The arrays are views of one writable copy (the replay and the policies may write).
     if m.net == "bag":
-        image = np.frombuffer(im.data, np.float32).reshape(im.height, im.width).copy()
+        image = np.frombuffer(bytearray(data), np.float32).reshape(im.height, im.width)
         if not (np.isfinite(image).all() and 0.0 <= image.min() and image.max() <= MAX_HEIGHT):
             raise ValueError(f"transition image (heights): expected finite values in [0, "
                              f"{MAX_HEIGHT}] m")  # fmt: skip
         if m.target not in (0.0, 1.0):
             raise ValueError(f"transition target = {m.target}: expected 0 or 1 for net 'bag'")
     else:
-        image = np.frombuffer(im.data, np.uint8).reshape(im.height, im.width, 3).copy()
+        image = np.frombuffer(bytearray(data), np.uint8).reshape(im.height, im.width, 3)
     _check_unit("transition target", m.target, 0.0, 2.0)
     fields: dict[str, Any] = {"image": image, "target": np.float32(m.target)}
     if m.net in ("blow", "bag"):

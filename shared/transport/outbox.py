@@ -26,6 +26,8 @@ TRANSITION = b"T"
 VIEW = b"V"
 END = b"E"
 _HEAD = struct.Struct("<cI")
+Record = tuple[bytes, bytes]
+"""(kind, payload)."""
 
 
 class Outbox:
@@ -75,17 +77,22 @@ class Outbox:
             i += _HEAD.size + n
         return out
 
-    def _episodes(self) -> list[tuple[int, list[tuple[bytes, bytes]]]]:
+    def _episodes(self, only: set[int] | None = None) -> list[tuple[int, list[Record]]]:
         out = []
         for p in sorted((self.root / "outbox").glob("*.log")):
             e = int(p.stem)
-            if e not in self._files:
-                out.append((e, self._read(p)))
+            if e not in self._files and (only is None or e in only):
+                try:
+                    out.append((e, self._read(p)))
+                except FileNotFoundError:  # acknowledged meanwhile
+                    pass
         return out
 
-    def unacked(self) -> list[tuple[int, list[tuple[bytes, bytes]]]]:
-        """Finished episodes the learner has not acknowledged, oldest first."""
-        return [(e, recs) for e, recs in self._episodes() if recs and recs[-1][0] == END]
+    def unacked(self, only=None) -> list[tuple[int, list[tuple[bytes, bytes]]]]:
+        """Finished episodes the learner has not acknowledged, oldest first (``only``: of
+        these episode numbers; the others' files are not read)."""
+        pick = None if only is None else set(only)
+        return [(e, recs) for e, recs in self._episodes(pick) if recs and recs[-1][0] == END]
 
     def abandoned(self) -> list[tuple[int, list[tuple[bytes, bytes]]]]:
         """Episodes without an end record (the actor stopped in the middle)."""

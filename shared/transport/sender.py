@@ -7,6 +7,7 @@ Usage::
     e = sender.begin()                    # a new episode number (never reused)
     sender.send(e, TRANSITION, payload)   # on disk first, then put (VIEW, END likewise)
     sender.pump()                         # resend what waited RESEND_S without an ack
+    sender.wait_for_acks(3, timeout=1.0)  # until 3 episodes were acknowledged in all
     sender.drain(5.0)                     # at the end: wait a moment for the last acks
     sender.close()
 
@@ -47,6 +48,7 @@ class EpisodeSender:
         self.run, self.source, self.log = run, source, log
         self.box = Outbox(root, keep_sent)
         self._lock = threading.Lock()
+        self._acked = threading.Condition(self._lock)
         self._last_send: dict[int, float] = {}
         self.learner_seen = threading.Event()
         """Set when a learner's liveliness token appears (cleared by ``pump``)."""
@@ -76,6 +78,7 @@ class EpisodeSender:
             with self._lock:
                 if self.box.ack(a.episode):
                     self.stats["acked"] += 1
+                    self._acked.notify_all()
                 self._last_send.pop(a.episode, None)  # bounded over a long run
 
     def _on_learner(self, sample: Any) -> None:
@@ -108,22 +111,31 @@ class EpisodeSender:
             self.box.append(episode, kind, payload, sync=kind == END)
         self._pubs[kind].put(payload)
         if kind == END:
-            self._last_send[episode] = time.time()
+            with self._lock:
+                self._last_send[episode] = time.time()
 
     def pump(self) -> None:
         """Resend every unacknowledged episode at once if a learner (re)appeared, else those
-        that waited RESEND_S."""
+        that waited RESEND_S (only their files are read: a full outbox is gigabytes)."""
         force = self.learner_seen.is_set()
         self.learner_seen.clear()
         now = time.time()
         with self._lock:
-            todo = self.box.unacked()
+            due = None if force else [
+                e for e, t in self._last_send.items() if now - t > RESEND_S
+            ]  # fmt: skip
+            if due == []:
+                return
+            todo = self.box.unacked(due)
+            for e in set(due or ()) - {e for e, _ in todo}:
+                self._last_send.pop(e, None)  # acknowledged meanwhile
         for e, recs in todo:
-            if force or now - self._last_send.get(e, 0.0) > RESEND_S:
-                for kind, payload in recs:
-                    self._pubs[kind].put(payload)
-                self._last_send[e] = now
-                self.stats["resent"] += 1
+            for kind, payload in recs:
+                self._pubs[kind].put(payload)
+            with self._lock:
+                if e in self._last_send or force:
+                    self._last_send[e] = now
+            self.stats["resent"] += 1
 
     def resend_all(self) -> None:
         """Send every unacknowledged episode now (at start-up)."""
@@ -132,6 +144,12 @@ class EpisodeSender:
 
     def pending(self) -> int:
         return self.box.pending()
+
+    def wait_for_acks(self, count: int, timeout: float) -> bool:
+        """Wait (without polling) until this sender has had ``count`` acknowledgements in all;
+        False if ``timeout`` s passed first."""
+        with self._acked:
+            return self._acked.wait_for(lambda: self.stats["acked"] >= count, timeout)
 
     def drain(self, timeout: float, stop: threading.Event | None = None) -> None:
         """Wait up to ``timeout`` s for the learner to acknowledge what is pending (resending

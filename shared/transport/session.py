@@ -14,6 +14,12 @@ Congestion: Zenoh's default for puts is DROP (a full queue silently discards the
 Transitions, episode ends, acks and weights use BLOCK with RELIABLE delivery: a publisher
 waits for room instead of losing data. The learner never blocks on its subscribers: their
 callbacks only append to a queue that its main loop drains.
+
+Shared memory: between processes on one host Zenoh moves a put of 3 kB or more through its
+implicit shared-memory pool (16 MB, one per session) instead of the socket. A weights version
+(6-10 MB) does not fit that pool twice, so the learner puts it from a pool of its own
+(``SharedPut``): every actor on the learner's host maps the same buffer instead of receiving a
+copy over TCP; to other hosts Zenoh sends it over the network as usual.
 """
 
 from __future__ import annotations
@@ -76,6 +82,51 @@ def reliable_publisher(session: zenoh.Session, key: str):
         congestion_control=zenoh.CongestionControl.BLOCK,
         reliability=zenoh.Reliability.RELIABLE,
     )
+
+
+class SharedPut:
+    """Puts large payloads (weights) through a shared-memory pool of its own.
+
+    Usage::
+
+        shared = SharedPut(pool_bytes=64 << 20)
+        shared.put(pub, payload)        # falls back to a plain put without shared memory
+
+    ``pool_bytes`` should hold two or three payloads (one may still be mapped by slow
+    subscribers while the next is written). Where shared memory is not available (a container
+    without /dev/shm, a platform without it) every put is a plain one; ``enabled`` says which.
+    """
+
+    def __init__(self, pool_bytes: int) -> None:
+        self.pool_bytes = int(pool_bytes)
+        self.error = ""
+        try:
+            import zenoh.shm as shm
+
+            self._shm = shm
+            self._provider = shm.ShmProvider.default_backend(self.pool_bytes)
+        except Exception as e:  # no shared memory here: plain puts
+            self._provider, self.error = None, f"{type(e).__name__}: {e}"
+
+    @property
+    def enabled(self) -> bool:
+        return self._provider is not None
+
+    def put(self, pub, payload: bytes) -> bool:
+        """Put ``payload`` on ``pub``; True when it went through shared memory."""
+        if self._provider is None or len(payload) > self.pool_bytes:
+            pub.put(payload)
+            return False
+        shm = self._shm
+        try:  # buffers no subscriber maps any more are collected; never waits for one
+            buf = self._provider.alloc(len(payload), policy=shm.GarbageCollect())
+            buf[:] = payload
+        except Exception as e:
+            self.error = f"{type(e).__name__}: {e}"
+            pub.put(payload)
+            return False
+        pub.put(buf)
+        return True
 
 
 def run_router(

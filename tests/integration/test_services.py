@@ -383,13 +383,28 @@ def test_mcap_recover_command(tmp_path: Path) -> None:
 
 
 def test_bench_transport_json() -> None:
+    """A small bench transport: every episode of 6 sources in 2 processes stored once by a real
+    learner and acknowledged, the raw run received whole, and the weights reach every
+    subscriber through shared memory (and not with it off)."""
     res = subprocess.run(
-        cli("bench", "transport", "--quick", "--json"), capture_output=True, text=True, timeout=600
-    )
+        cli("bench", "transport", "--json", "--sources", "6", "--processes", "2", "--episodes",
+            "3", "--steps", "4", "--subscribers", "3", "--weights-mb", "1", "--repeats", "2",
+            "--cloths", "1"),
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     r = json.loads(res.stdout)
-    assert r["lost"] == 0 and r["ours"]["received"] == r["ours"]["sent"] == 200
-    assert r["ratio_vs_raw"] > 0 and r["weights_to_all_actors_s"] > 0
+    ours, raw = r["ingest"]["ours"], r["ingest"]["raw"]
+    assert ours["episodes_acked"] == ours["episodes_stored"] == ours["episodes_sent"] == 18
+    assert ours["transitions_stored"] == ours["sent"] == 72 and ours["rejected"] == 0
+    assert ours["lost"] == 0 and ours["complete"] and ours["learner_exit"] == 0
+    assert raw["received"] == raw["sent"] == 72 and r["met"]["nothing_lost"]
+    assert 0 < ours["episode_mb_on_disk"] < 4 * 49e3 * 1.2 / 1e6  # compressed images
+    assert r["ingest"]["ratio_vs_raw"] == ours["transitions_per_s"] / raw["transitions_per_s"]
+    assert r["weights"]["shm"]["through_shared_memory"]
+    assert not r["weights"]["tcp"]["through_shared_memory"]
+    assert len(r["weights"]["shm"]["to_all_ms_each"]) == 2
+    assert 1.0 < r["weights"]["mb"] < 8.0
 
 
 def test_a_second_environment_joins_a_run_as_a_bridge(tmp_path: Path) -> None:
@@ -471,3 +486,64 @@ def test_a_restarted_learner_quarantines_an_unreadable_episode_file(tmp_path: Pa
     assert kept.read_bytes() == (run / "episodes" / "a0" / "000002.mcap").read_bytes()[:300]
     assert svc.counts["quarantined"] == 1 and svc.metrics()["quarantined"] == 1
     assert any("unreadable" in s and str(kept) in s for s in said)
+
+
+def test_a_sender_resends_only_what_is_due_and_wakes_on_acks(tmp_path: Path) -> None:
+    """Over a real Zenoh session, a listening peer in the learner's place: a pump with nothing
+    due puts nothing (it used to read every unacknowledged file each call: a waiting actor read
+    its whole outbox every half second); the episodes older than RESEND_S are put again, each
+    record; the acks the peer puts back wake ``wait_for_acks`` and empty the outbox."""
+    import zenoh
+
+    from shared.schema import keys
+    from shared.schema.messages import encode_ack
+    from shared.transport import sender as sender_mod
+    from shared.transport.outbox import END
+    from shared.transport.sender import EpisodeSender
+    from shared.transport.session import open_session
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    peer = open_session(listen=[ep])
+    seen: list[str] = []
+    subs = [
+        peer.declare_subscriber(k, lambda s: seen.append(str(s.key_expr)))
+        for k in (keys.transitions("r", "a0"), keys.episodes("r", "a0"))
+    ]
+    session = open_session(connect=[ep])
+    try:
+        sender = EpisodeSender(session, "r", "a0", tmp_path / "a0", log=lambda s: None)
+        time.sleep(1.0)  # routes
+        h = Headers("r", "a0")
+        blow = Sample("blow", {"image": np.zeros((16, 16, 3), np.uint8), "target": 0.5,
+                               "a": np.zeros(2, np.float32)})  # fmt: skip
+        for _ in range(3):
+            e = sender.begin()
+            for i in range(2):
+                sender.send(e, TRANSITION, encode_transition(h.next(), blow, e, i))
+            sender.send(e, END, encode_episode_end(h.next(), episode=e, transitions=2,
+                                                   complete=True, coverage=[0.5]))  # fmt: skip
+        wait_for(lambda: len(seen) == 9, 20, "the first sends")
+        sender.pump()
+        time.sleep(0.5)
+        assert len(seen) == 9 and sender.stats["resent"] == 0  # nothing was due
+        sender._last_send[1] -= sender_mod.RESEND_S + 1  # episode 1 waited too long
+        sender.pump()
+        wait_for(lambda: len(seen) == 12, 20, "the resend")
+        assert sender.stats["resent"] == 1
+        assert sender.wait_for_acks(1, 0.2) is False  # none came: it times out
+        hp = Headers("r", "learner")
+        for e in range(3):
+            peer.put(keys.acks("r", "a0"), encode_ack(hp.next(), "a0", e),
+                     congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
+        assert sender.wait_for_acks(3, 20.0) is True
+        assert sender.pending() == 0 and sender.stats["acked"] == 3
+        sender._last_send.clear()
+        sender.learner_seen.set()  # a learner (re)appeared: everything unacked, i.e. nothing
+        sender.pump()
+        assert sender.stats["resent"] == 1
+        sender.close()
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+        peer.close()

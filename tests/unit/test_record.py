@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from shared.recording.episodes import EpisodeWriter, read_episode, recover
+from shared.recording.episodes import CHUNK_BYTES, EpisodeWriter, read_episode, recover
 from shared.schema.messages import (
     Headers,
     Sample,
@@ -74,9 +74,10 @@ def test_an_episode_file_holds_what_was_sent(tmp_path) -> None:
 
 
 def test_a_truncated_file_is_recovered_with_its_complete_messages(tmp_path) -> None:
-    path, sent = _write(tmp_path, 12, finish=False)  # crash: no summary, open chunk lost
+    n_sent = 3 * CHUNK_BYTES // (128 * 128 * 3) + 2  # three chunks and some
+    path, sent = _write(tmp_path, n_sent, finish=False)  # crash: no summary, open chunk lost
     size = path.stat().st_size
-    assert size > 64 << 10, "the test needs several chunks"
+    assert size > 2 * CHUNK_BYTES, "the test needs several chunks"
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: size - 1000])
     with pytest.raises(Exception):  # noqa: B017 - the plain reader cannot use it
@@ -85,7 +86,7 @@ def test_a_truncated_file_is_recovered_with_its_complete_messages(tmp_path) -> N
     kept = recover(cut, fixed)
     ep = read_episode(fixed)
     n = len(ep["transitions"])
-    assert 1 <= n < 12 and kept in (2 * n, 2 * n + 1)  # an image may precede its lost pair
+    assert 1 <= n < n_sent and kept in (2 * n, 2 * n + 1)  # an image may precede its lost pair
     for (_, sample, _meta), want in zip(ep["transitions"], sent, strict=False):
         np.testing.assert_array_equal(sample.fields["image"], want.fields["image"])
     assert [m["step"] for _, _, m in ep["transitions"]] == list(range(len(ep["transitions"])))
@@ -163,3 +164,39 @@ def test_a_camera_log_keeps_every_frame_its_depth_calibration_and_events(tmp_pat
     assert 0 < kept < 3 * n + 1
     part = read_camera_log(tmp_path / "fixed.mcap")
     assert part["metadata"]["episode"]["who"] == "ada" and len(part["frames"]["top"]) >= 3
+
+
+@pytest.mark.parametrize("net", ["blow", "grasp", "bag"])
+def test_a_transition_is_cut_into_its_image_and_the_rest_without_reencoding(net) -> None:
+    """What the episode file stores for a transition, cut from its payload's bytes: the image
+    is exactly the RawImage's serialisation and the rest parses to the same message without
+    it (every field, every net's layout)."""
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    from shared.recording.episodes import IMAGE_FIELD, _split_field
+    from shared.schema import dextairity_pb2 as pb
+
+    rng = np.random.default_rng(1)
+    if net == "bag":
+        image = rng.uniform(0, 1, (32, 32)).astype(np.float32)
+        fields = {"image": image, "a": np.array([0.1, 0.2, -0.3], np.float32), "target": 1.0}
+    elif net == "grasp":
+        fields = {"image": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8), "k": 3, "u": 60,
+                  "v": 2, "target": np.float32(0.7)}  # fmt: skip
+    else:
+        fields = {"image": rng.integers(0, 256, (128, 128, 3), dtype=np.uint8),
+                  "a": np.array([0.5, -1.0], np.float32), "target": np.float32(0.25)}  # fmt: skip
+    payload = encode_transition(Headers("r", "a0").next(), Sample(net, fields), 2**40, 7, 300)
+    image, rest = _split_field(payload, IMAGE_FIELD)
+    whole = pb.Transition.FromString(payload)
+    assert RawImage.FromString(image) == whole.image
+    assert image == whole.image.SerializeToString()
+    cut = pb.Transition.FromString(rest)
+    assert not cut.HasField("image") and len(rest) == len(payload) - len(image) - 3 - (
+        len(image) >= 1 << 14
+    )  # the tag and a 2- or 3-byte length went with it
+    whole.ClearField("image")
+    assert cut == whole
+    assert _split_field(rest, IMAGE_FIELD) == (b"", rest)  # no such field: unchanged
+    with pytest.raises((ValueError, IndexError)):
+        _split_field(b"\x0f\x01", IMAGE_FIELD)  # wire type 7 does not exist
