@@ -1,6 +1,6 @@
-"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag|soak``:
-speed figures, printed side by side (``--json``: the report as JSON); ``soak``: a long run's
-memory, open files and outboxes."""
+"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag|soak|
+crumple``: speed figures, printed side by side (``--json``: the report as JSON); ``soak``: a long
+run's memory, open files and outboxes; ``crumple``: how crumpled the starts are."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from pathlib import Path
 
 from shared.benchmarks.ab import AbBenchConfig
 from shared.benchmarks.bag import BagBenchConfig
+from shared.benchmarks.crumple import CrumpleBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.fuzz import FuzzBenchConfig
 from shared.benchmarks.profile import ProfileBenchConfig
@@ -139,6 +140,13 @@ def training_main(cfg: TrainingBenchConfig, args) -> int:
     return _print(run_training_bench(cfg), args, format_report)
 
 
+def crumple_main(cfg: CrumpleBenchConfig, args) -> int:
+    from shared.benchmarks.crumple import format_report, run_crumple_bench
+
+    quiet = (lambda s: None) if args.json else print
+    return _print(run_crumple_bench(cfg, progress=quiet), args, format_report)
+
+
 def soak_main(cfg: SoakBenchConfig, args) -> int:
     from shared.benchmarks.soak import format_report, run_soak_bench
 
@@ -249,6 +257,14 @@ COMMANDS = {
         "side by side with another checkout of the code (--baseline DIR)",
         TrainingBenchConfig,
         training_main,
+        extra=_json_flag,
+    ),
+    "crumple": Command(
+        "bench crumple",
+        "how crumpled the starts are (their coverage) as the model is and with one suspect "
+        "changed at a time (bending, air drag, self-friction, damping, hold, resolution)",
+        CrumpleBenchConfig,
+        crumple_main,
         extra=_json_flag,
     ),
     "soak": Command(

@@ -202,3 +202,23 @@ def test_bench_episode_json_reports_cpu_and_its_split() -> None:
     assert r["met"] == (r["cpu_s_per_episode"] <= r["goal_cpu_s_per_episode"])
     assert r["goal_cpu_s_per_episode"] == {"particle": 5.0, "triangle": 12.0}[r["contact"]]
     assert r["robot_s_per_episode"] > 10  # five grasps, lifts and up to 20 blow steps
+
+
+def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
+    """Two validation starts as is and with the air's drag off: every start's coverage, a
+    change that moves them (the suspect is applied), the paired difference of the same seeds,
+    the paper's start beside them; a wrong variant name is refused, naming it."""
+    res = run("bench", "crumple", "--json", "--task", "large-rect", "--seeds", "2",
+              "--variants", "no air drag")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads(res.stdout)
+    assert list(r["variants"]) == ["as is", "no air drag"]
+    base, off = r["variants"]["as is"], r["variants"]["no air drag"]
+    assert len(base["coverage"]) == len(off["coverage"]) == 2
+    assert all(0.05 < c <= 1.05 for c in base["coverage"] + off["coverage"])
+    assert base["coverage"] != off["coverage"]
+    want = float(np.mean(np.subtract(off["coverage"], base["coverage"])))
+    assert off["vs_as_is"] == pytest.approx(want)
+    assert r["paper_start"] == 0.315 and r["seeds"][0] >= 1_000_000 and r["seeds"][1] < 2_000_000
+    bad = run("bench", "crumple", "--variants", "no gravity")
+    assert bad.returncode != 0 and "variants" in bad.stderr and "no gravity" in bad.stderr

@@ -362,12 +362,12 @@ def test_launch_runs_a_learner_and_actors_until_e_episodes(tmp_path: Path) -> No
 
 
 def test_mcap_recover_command(tmp_path: Path) -> None:
-    from shared.recording.episodes import EpisodeWriter
+    from shared.recording.episodes import CHUNK_BYTES, EpisodeWriter
 
     w = EpisodeWriter(tmp_path, "a0", 0)
     h = Headers("r", "a0")
     img = np.random.default_rng(1).integers(0, 256, (128, 128, 3), dtype=np.uint8)
-    for i in range(8):
+    for i in range(2 * CHUNK_BYTES // img.nbytes + 2):  # two chunks closed, one open
         s = Sample("blow", {"image": img, "a": np.zeros(2, np.float32), "target": np.float32(0.1)})
         w.transition(encode_transition(h.next(), s, 0, i))
     w.abandon()
