@@ -38,6 +38,22 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
     "damping 1.0": {"sim": {"damping": 1.0}},
     "held until still (8 s)": {"crumple": {"max_hold_s": 8.0}},
     "resolution 64": {"asset": {"resolution": 64}},
+    "bending x0.1": {"sim": {"bending_rigidity": 0.1}},
+    "thickness 4 mm": {"sim": {"thickness": 0.004}},
+    "no height rejection": {"crumple": {"max_height": 10.0}},
+    "bending x0.25, resolution 64": {
+        "sim": {"bending_rigidity": 0.25},
+        "asset": {"resolution": 64},
+    },
+    "bending x0.1, resolution 64": {
+        "sim": {"bending_rigidity": 0.1},
+        "asset": {"resolution": 64},
+    },
+    "bending x0.1, thickness 4 mm": {"sim": {"bending_rigidity": 0.1, "thickness": 0.004}},
+    "bending x0.1, thickness 4 mm, resolution 64": {
+        "sim": {"bending_rigidity": 0.1, "thickness": 0.004},
+        "asset": {"resolution": 64},
+    },
 }
 """Each suspect: SimConfig fields (bending_rigidity as a factor of the task's own),
 ``crumple`` arguments, or the asset's resolution."""
