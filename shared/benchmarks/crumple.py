@@ -16,12 +16,12 @@ an episode does (``Cameras.table``, 4 mm cells); the report gives every start, t
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from shared.evaluation.evaluate import mean_ci95
 from shared.options import opt
 from shared.seeds import VALIDATION
 from shared.validation import check_choice, check_range
@@ -108,13 +108,6 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
     }
 
 
-def _interval(xs: list[float]) -> tuple[float, float]:
-    """Mean +- 1.96 standard errors (the eval's intervals)."""
-    a = np.asarray(xs)
-    h = 1.96 * a.std(ddof=1) / math.sqrt(len(a))
-    return float(a.mean() - h), float(a.mean() + h)
-
-
 def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
     seeds = [SEED0 + k for k in range(cfg.seeds)]
     names = ["as is", *[v for v in cfg.variants if v != "as is"]]
@@ -122,16 +115,13 @@ def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
     for name in names:
         progress(f"crumple: {cfg.task}, {name} ({cfg.seeds} starts) ...")
         r = _starts(cfg.task, seeds, VARIANTS[name])
-        r["mean"] = float(np.mean(r["coverage"]))
-        r["interval"] = _interval(r["coverage"])
-        r["change"] = VARIANTS[name]
+        st = mean_ci95(r["coverage"])
+        r["mean"], r["interval"], r["change"] = st["mean"], st["ci95"], VARIANTS[name]
         out[name] = r
     base = np.asarray(out["as is"]["coverage"])
-    for r in out.values():  # paired: the same seeds' draws
-        r["vs_as_is"] = float(np.mean(np.asarray(r["coverage"]) - base))
-        r["vs_as_is_interval"] = (
-            _interval(list(np.asarray(r["coverage"]) - base)) if r is not out["as is"] else (0, 0)
-        )
+    for r in out.values():  # paired: the same seeds' draws ("as is" against itself: 0 [0, 0])
+        st = mean_ci95((np.asarray(r["coverage"]) - base).tolist())
+        r["vs_as_is"], r["vs_as_is_interval"] = st["mean"], st["ci95"]
     return {
         "task": cfg.task,
         "seeds": [seeds[0], seeds[-1]],

@@ -55,6 +55,7 @@ from shared.schema.messages import (
     decode_weights,
     encode_episode_end,
     encode_transition,
+    encode_weights,
 )
 from shared.transport.session import free_port, reliable_publisher, zenoh_config
 from shared.validation import check_range
@@ -399,20 +400,14 @@ def _weights_payload(mb: float) -> tuple[bytes, int]:
         learner = Learner(cfg)
         version, blobs = learner.weights()
         arch = arch_of(learner.nets, width, cfg.blocks)
-        return encode_weights_payload(version, blobs, arch)
+        return encode_weights(Headers(RUN, "learner").next(), version + 1, blobs, "dextairity",
+                              "both", 0, arch)  # fmt: skip
 
     width, payload = 16, make(16)  # the widths go in 16s (the group norms')
     while len(payload) < mb * 1e6 and width < 512:
         width += 16
         payload = make(width)
     return payload, width
-
-
-def encode_weights_payload(version: int, blobs: dict, arch: dict) -> bytes:
-    from shared.schema.messages import encode_weights
-
-    return encode_weights(Headers(RUN, "learner").next(), version + 1, blobs, "dextairity",
-                          "both", 0, arch)  # fmt: skip
 
 
 def _subscriber_conf(endpoint: str, shm: bool):

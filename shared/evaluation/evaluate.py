@@ -209,7 +209,8 @@ def _job(
     return out
 
 
-def _stat(values: list[float]) -> dict[str, float]:
+def mean_ci95(values: list[float]) -> dict[str, float]:
+    """Mean, its 95% interval (mean +- 1.96 standard errors) and n."""
     a = np.asarray(values, np.float64)
     half = 1.96 * float(a.std(ddof=1)) / math.sqrt(len(a)) if len(a) > 1 else float("nan")
     m = float(a.mean())
@@ -238,8 +239,8 @@ def summarise(
         "task": task,
         "policy": policy,
         "episodes": len(eps),
-        "final_coverage": _stat([e["final"] for e in eps]),
-        "delta_coverage": _stat([e["delta"] for e in eps]),
+        "final_coverage": mean_ci95([e["final"] for e in eps]),
+        "delta_coverage": mean_ci95([e["delta"] for e in eps]),
         "coverage_per_step": steps.mean(axis=0).tolist(),
         "coverage_per_blow_step": np.mean(blows, axis=0).tolist() if blows else [],
         "gain_per_blow_step": _gain_stats(gains),
@@ -257,7 +258,7 @@ def _gain_stats(gains: list[list[float]]) -> list[dict[str, float]]:
     if not gains:
         return []
     a = np.asarray(gains, np.float64)
-    return [_stat(a[:, k].tolist()) for k in range(a.shape[1])]
+    return [mean_ci95(a[:, k].tolist()) for k in range(a.shape[1])]
 
 
 def format_gains(rows: list[dict[str, object]]) -> str:

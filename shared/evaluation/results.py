@@ -461,7 +461,7 @@ def render(out: Path) -> list[str]:
 def paired_differences(by: dict, tasks: list[str]) -> list[dict[str, object]]:
     """For each of PAIRS present on a cloth with the same seeds: the mean per-episode
     difference of final coverage and its 95% interval (1.96 standard errors)."""
-    from shared.evaluation.evaluate import _stat
+    from shared.evaluation.evaluate import mean_ci95
 
     out = []
     for t in tasks:
@@ -474,7 +474,7 @@ def paired_differences(by: dict, tasks: list[str]) -> list[dict[str, object]]:
             seeds = sorted(set(fa) & set(fb))
             if len(seeds) < 2:
                 continue
-            st = _stat([fa[x] - fb[x] for x in seeds])
+            st = mean_ci95([fa[x] - fb[x] for x in seeds])
             out.append({"task": t, "a": ROW_OF[a].name, "b": ROW_OF[b].name, "n": len(seeds),
                         "mean": st["mean"], "ci95": st["ci95"]})  # fmt: skip
     return out

@@ -87,38 +87,35 @@ def write_proto(w: McapWriter, schemas: dict[str, int], channels: dict[str, int]
     w.add_message(channels[topic], t, msg.SerializeToString() if data is None else data, t, seq)
 
 
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    """The protobuf varint at ``data[i]`` and the index after it."""
+    value, shift = 0, 0
+    while True:
+        b = data[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if b < 0x80:
+            return value, i
+
+
 def _split_field(payload: bytes, number: int) -> tuple[bytes, bytes]:
     """A serialised protobuf message's length-delimited field ``number`` (its bytes: a
     sub-message's serialisation) and the message without it; (b"", payload) if absent. The
     message's fields are concatenated records, so cutting one out leaves a valid message."""
     i, n = 0, len(payload)
     while i < n:
-        start, key, shift = i, 0, 0
-        while True:  # the tag's varint
-            b = payload[i]
-            i += 1
-            key |= (b & 0x7F) << shift
-            shift += 7
-            if b < 0x80:
-                break
+        start = i
+        key, i = _varint(payload, i)
         wire = key & 7
-        if wire == 0:  # varint
-            while payload[i] >= 0x80:
-                i += 1
-            i += 1
+        if wire == 0:
+            _, i = _varint(payload, i)
         elif wire == 1:
             i += 8
         elif wire == 5:
             i += 4
         elif wire == 2:
-            length, shift = 0, 0
-            while True:
-                b = payload[i]
-                i += 1
-                length |= (b & 0x7F) << shift
-                shift += 7
-                if b < 0x80:
-                    break
+            length, i = _varint(payload, i)
             if key >> 3 == number:
                 return payload[i : i + length], payload[:start] + payload[i + length :]
             i += length
