@@ -27,8 +27,7 @@ from tqdm import tqdm
 
 from shared.envs.bag import BAG_METHODS, MAX_BLOWS, BagEnv, run_bag_episode
 from shared.envs.config import BAG_TASKS
-from shared.evaluation.evaluate import _init_worker
-from shared.evaluation.evaluate import _stat as _mean_ci
+from shared.evaluation.evaluate import _init_worker, mean_ci95
 from shared.options import config_dict, opt
 from shared.provenance import provenance
 from shared.seeds import VALIDATION, check_eval_seeds
@@ -96,7 +95,7 @@ def _job(
 def _stat(values: list[float]) -> dict[str, object]:
     """Mean and 95% interval (mean +- 1.96 standard errors, within [0, 1]: both measures are
     fractions)."""
-    st = _mean_ci(values)
+    st = mean_ci95(values)
     lo, hi = st["ci95"]
     return st | {"ci95": [max(lo, 0.0), min(hi, 1.0)]}
 
