@@ -239,12 +239,19 @@ class Supervisor:
             self.dry_tcp[name] = pts[-1].copy()
 
     def move_together(
-        self, paths: dict[str, npt.ArrayLike], speed: float, acc: float, profile: str = "normal"
+        self,
+        paths: dict[str, npt.ArrayLike],
+        speed: float,
+        acc: float,
+        profile: str = "normal",
+        orientations: dict[str, npt.ArrayLike] | None = None,
     ) -> None:
         """Move several arms at once (both grippers holding one cloth): every path is checked
         from where its arm is, and the moving arms' paths against each other point by point
         (the i-th sampled points of two paths, which the arms pass at about the same time);
-        then they run in parallel. The first failure halts the others."""
+        then they run in parallel (each tool down, or with its axes ``orientations[name]``).
+        The first failure halts the others."""
+        rots = orientations or {}
         import threading
 
         sampled = {n: self.check_move(n, p, speed, acc, profile) for n, p in paths.items()}
@@ -262,13 +269,13 @@ class Supervisor:
                                       f"expected at least {lim} m")  # fmt: skip
         if self.dry_run or len(names) == 1:
             for n in names:
-                self._move(n, paths[n], speed, acc, profile, None)
+                self._move(n, paths[n], speed, acc, profile, rots.get(n))
             return
         errors: list[BaseException] = []
 
         def run(n: str) -> None:
             try:
-                self._move(n, paths[n], speed, acc, profile, None)
+                self._move(n, paths[n], speed, acc, profile, rots.get(n))
             except BaseException as e:  # raised below, in the caller's thread
                 errors.append(e)
                 self._halt(f"arm {n}: {e}")

@@ -79,16 +79,13 @@ class Cell:
         return "" if r.ok else f"blower pose: {r.reason}"
 
 
-def nozzle_rotation(yaw: float) -> npt.NDArray[np.float64]:
+def nozzle_rotation(yaw: float, pitch: float = NOZZLE_PITCH) -> npt.NDArray[np.float64]:
     """The nozzle's axes in the cell frame (3 x 3, columns x, y, z) at blow yaw ``yaw``: its z
-    (the jet) along +y turned by yaw toward -x and pitched down NOZZLE_PITCH; the rotation
-    taking z to the jet about the horizontal axis z x jet."""
+    (the jet) along +y turned by yaw toward -x and pitched by ``pitch`` (negative: down; the
+    cloth task's NOZZLE_PITCH, the bag task's r_x); the rotation taking z to the jet about the
+    horizontal axis z x jet."""
     d = np.array(
-        [
-            -math.sin(yaw) * math.cos(NOZZLE_PITCH),
-            math.cos(yaw) * math.cos(NOZZLE_PITCH),
-            math.sin(NOZZLE_PITCH),
-        ]
+        [-math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch), math.sin(pitch)]
     )
     z = np.array([0.0, 0.0, 1.0])
     axis = np.cross(z, d)

@@ -224,6 +224,35 @@ class Cameras:
             cfg.camera_height,
         )
 
+    def pinhole(
+        self,
+        x: npt.NDArray[np.float64],
+        tri: npt.NDArray[np.int64],
+        color,
+        intrinsics,
+        extrinsics: npt.NDArray[np.float64],
+        size: tuple[int, int],
+    ) -> View:
+        """What a real camera sees of the mesh: a pinhole model (``intrinsics`` [fx, fy, cx,
+        cy] in pixels, no distortion) at ``extrinsics`` (4 x 4 camera to world, the camera
+        looking along its +z, image x right and y down, as OpenCV's) with a ``size`` (width,
+        height) image. Depth is along the optical axis (a depth camera's), 0 where no mesh is
+        seen; triangles behind the camera are dropped. The bridge's simulated cameras."""
+        fx, fy, cx, cy = (float(v) for v in intrinsics)
+        ext = np.asarray(extrinsics, np.float64)
+        cam = (np.asarray(x, np.float64) - ext[:3, 3]) @ ext[:3, :3]
+        z = cam[:, 2]
+        tri = np.asarray(tri, np.int64)
+        tri = tri[(z[tri] > 1e-3).all(axis=1)]
+        zs = np.where(z > 1e-3, z, 1.0)
+        # OpenCV's pixel centres are integers; the rasteriser's are at integer + 0.5.
+        uv = np.stack([fx * cam[:, 0] / zs + cx, fy * cam[:, 1] / zs + cy], axis=1) + 0.5
+        w, h = int(size[0]), int(size[1])
+        far = 1e6
+        view = self._render(uv, z, x, tri, color, ext[:3, 2], w, h, far)
+        depth = np.where(view.mask, view.depth, 0.0).astype(np.float32)
+        return View(rgb=view.rgb, depth=depth, mask=view.mask)
+
     def front(self, x: npt.NDArray[np.float64], tri: npt.NDArray[np.int64], color) -> View:
         """Front view: looking along +y at the held cloth; u grows with x, v with -z."""
         (ew, eh), (w, h) = self.config.side_extent, self.config.side_resolution

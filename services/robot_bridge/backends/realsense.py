@@ -62,6 +62,7 @@ class RealSenseCamera(Camera):
         self.name, self.spec, self.timeout = name, spec, float(timeout)
         self._lock = threading.Lock()
         self._last: Frame | None = None
+        self._ended = False
         cfg = rs.config()
         self.recording = bool(spec.device)
         if self.recording:
@@ -116,10 +117,13 @@ class RealSenseCamera(Camera):
         with self._lock:
             if self._pipe is None:
                 raise NotConnected(f"camera {self.name}: closed")
+            if self._ended:  # a recording that ended holds its last frame, at once
+                return Frame(self._last.rgb, self._last.depth, time.monotonic())
             try:
                 frames = self._pipe.wait_for_frames(int(1000 * self.timeout))
             except RuntimeError as e:
                 if self.recording and self._last is not None:  # the recording ended
+                    self._ended = True
                     return Frame(self._last.rgb, self._last.depth, time.monotonic())
                 raise DeviceTimeout(f"camera {self.name}: no frame within {self.timeout} s "
                                     f"({e})") from e  # fmt: skip
