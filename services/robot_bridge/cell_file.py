@@ -23,9 +23,12 @@ WSG50: host, port) and ``[grippers.right]`` (an RG2 on the right arm's tool outp
 ``[pump]`` (the blower arm's standard digital output, maximum on-time, the blow zone's box);
 ``[cameras.top|front|side]`` (kind realsense or opencv, serial or device, ``intrinsics`` and
 ``distortion``, an optional 4 x 4 camera-to-cell ``extrinsics``); ``[cloths]`` (names and flat
-sizes in m); ``[board]`` (the ChArUco board of ``bridge calibrate``: squares, sizes, where it
-lies on the table). Unknown keys are
-refused (a typo must not silently keep a default).
+sizes in m); ``[bag]`` (where the bag cell's frame lies in the cell frame: the bag task's grips
+and blows, ``shared.sim.bag``, are given in it) and ``[bags]`` (the bags' names, a simulated
+bag's name such as bag-train, and each one's open threshold: m^2 of side-camera area,
+the paper's A-hat, measured on the fully opened bag); ``[board]`` (the ChArUco board of
+``bridge calibrate``: squares, sizes, where it lies on the table). Unknown keys are refused (a
+typo must not silently keep a default).
 """
 
 from __future__ import annotations
@@ -182,6 +185,19 @@ class BoardSpec:
 
 
 @dataclass(frozen=True)
+class BagCellSpec:
+    """The bag cell (``bridge run --task bag-...``): the simulator's bag frame in the cell."""
+
+    origin: Vec3 = (0.0, 0.0, 0.0)
+    """Where the bag frame's origin lies in the cell frame, m (its axes are the cell's): the
+    grasp box (mouth centres in y -0.1-0.1, z 0.53-0.67), the blow box (p_y -0.55 to -0.25,
+    p_z 0.35-0.95) and the side camera's plane (x = 0) are in that frame."""
+    hang_s: float = 1.0
+    """Seconds the bag is left to stop swinging once the grippers hold it, before the first
+    observation."""
+
+
+@dataclass(frozen=True)
 class CellFile:
     arms: dict[str, ArmSpec]
     limits: Limits = field(default_factory=Limits)
@@ -191,6 +207,9 @@ class CellFile:
     cloths: dict[str, tuple[float, float]] = field(default_factory=dict)
     board: BoardSpec = field(default_factory=BoardSpec)
     path: str = ""
+    bag: BagCellSpec = field(default_factory=BagCellSpec)
+    bags: dict[str, float] = field(default_factory=dict)
+    """Bag name -> open threshold, m^2 of side-camera area."""
 
 
 _DEFAULT_BASES = {"left": LEFT_BASE, "right": RIGHT_BASE, "blower": BLOWER_BASE}
@@ -282,7 +301,7 @@ def _host(where: str, host: str) -> None:
 
 def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
     """A CellFile from a parsed TOML document (see the module docstring)."""
-    top = {"arms", "limits", "grippers", "pump", "cameras", "cloths", "board"}
+    top = {"arms", "limits", "grippers", "pump", "cameras", "cloths", "board", "bag", "bags"}
     for k in raw:
         if k not in top:
             raise _fail(f"{path}: {k}", f"unknown section: expected one of {sorted(top)}")
@@ -394,7 +413,18 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
     if not 0 < board.marker_m < board.square_m <= 0.5:
         raise _fail(f"{path}: board.marker_m", f"{board.marker_m} with square_m = "
                     f"{board.square_m}: expected 0 < marker_m < square_m <= 0.5 m")  # fmt: skip
-    return CellFile(arms, limits, grippers, pump, cameras, cloths, board, path)
+    bag = _section(BagCellSpec, f"{path}: bag", raw.get("bag", {}))
+    if not 0.0 <= bag.hang_s <= 60.0:
+        raise _fail(f"{path}: bag.hang_s", f"{bag.hang_s}: expected 0-60 s")
+    bags = {}
+    for name, threshold in raw.get("bags", {}).items():
+        at = f"{path}: bags.{name}"
+        a = _number(at, threshold)
+        if not 0.001 <= a <= 1.0:
+            raise _fail(at, f"{threshold!r}: expected the bag's open threshold, 0.001-1.0 m^2 of "
+                        "side-camera area")  # fmt: skip
+        bags[name] = a
+    return CellFile(arms, limits, grippers, pump, cameras, cloths, board, path, bag, bags)
 
 
 def load_cell_file(path: str | Path) -> CellFile:

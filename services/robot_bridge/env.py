@@ -146,25 +146,12 @@ class RobotCell(Environment):
                 f"cloth = {cloth!r}: the cell file {cell.path} lists cloths "
                 f"{sorted(cell.cloths)} ([cloths] NAME = [width, length], m)"
             )
-        self.cell, self.sup, self.top, self.view = cell, supervisor, top, view
-        self._motion = (cell.limits.move_tcp_speed, cell.limits.move_tcp_acc)
-        """Speed and acceleration of every ordinary move (the cell file's limits)."""
-        self.cloth, self.operator, self._sleep = cloth, operator, sleep
-        self.attend: Attend = attend or (lambda message: None)
-        self.fault = ""
-        """What interrupted the last episode ("" when nothing did): the next reset recovers."""
-        self.recoveries: list[dict[str, str]] = []
-        """Every recovery: what stopped, which arms were recovered, when."""
-        self.cameras = {"top": top, **{n: c for n, c in (cameras or {}).items() if n != "top"}}
-        """Every camera the cell reads (the top one's frames also feed the policy)."""
+        self._base_init(cell, supervisor, top, operator, sleep, attend, cameras, record_to)
+        self.view, self.cloth = view, cloth
         self.front = front
         """The front camera and its view onto the simulator's front grid (the stretch)."""
         self.stretches = 0
         """1 cm widenings of the last grasp's stretch."""
-        self.record_to = None if record_to is None else Path(record_to)
-        self.camera_log: CameraLog | None = None
-        """The current episode's camera streams (``record_to``/SEED.mcap), or None."""
-        self.camera_logs: list[Path] = []
         w, h = cell.cloths[cloth]
         self.flat_area = w * h
         self.cams = view.cams
@@ -173,11 +160,30 @@ class RobotCell(Environment):
             ArraySpec((r, r, 3), np.uint8), ArraySpec((r, r), np.float32), ArraySpec((r, r), bool)
         )
         self._act_spec = ActionSpec((r, r), BLOW_PX, BLOW_RZ, kinds=("grasp", "blow", "place"))
+        self.half_width = 0.0
+
+    def _base_init(self, cell, supervisor, top, operator, sleep, attend, cameras,
+                   record_to) -> None:  # fmt: skip
+        """What every task's cell keeps: devices, recovery, the camera log."""
+        self.cell, self.sup, self.top = cell, supervisor, top
+        self._motion = (cell.limits.move_tcp_speed, cell.limits.move_tcp_acc)
+        """Speed and acceleration of every ordinary move (the cell file's limits)."""
+        self.operator, self._sleep = operator, sleep
+        self.attend: Attend = attend or (lambda message: None)
+        self.fault = ""
+        """What interrupted the last episode ("" when nothing did): the next reset recovers."""
+        self.recoveries: list[dict[str, str]] = []
+        """Every recovery: what stopped, which arms were recovered, when."""
+        self.cameras = {"top": top, **{n: c for n, c in (cameras or {}).items() if n != "top"}}
+        """Every camera the cell reads (the top one's frames also feed the policy)."""
+        self.record_to = None if record_to is None else Path(record_to)
+        self.camera_log: CameraLog | None = None
+        """The current episode's camera streams (``record_to``/SEED.mcap), or None."""
+        self.camera_logs: list[Path] = []
         self._holding = False
         self._blowing = False
-        self.half_width = 0.0
         self.reset_record: dict[str, str] = {}
-        """Who laid the current episode's cloth down, and when (UTC)."""
+        """Who laid the current episode's cloth down (hung its bag), and when (UTC)."""
         self._closed = False
 
     # ---------------------------------------------------------------- the contract
@@ -214,6 +220,12 @@ class RobotCell(Environment):
         if self._holding:
             self.step(Place())
         self._home(["left", "right", "blower"])
+        self._ask_operator(seed, recovered)
+        return self._read("reset")
+
+    def _ask_operator(self, seed: int, recovered: str) -> None:
+        """The operator resets the cell; who, when and any recovery kept for the episode's
+        notes, and its camera log opened."""
         record = dict(self.operator(int(seed)))
         if recovered:
             record["recovered"] = recovered
@@ -225,7 +237,6 @@ class RobotCell(Environment):
             models = {n: CameraModel(spec.intrinsics, spec.distortion, spec.extrinsics)
                       for n, spec in self.cell.cameras.items() if n in self.cameras}  # fmt: skip
             self.camera_log = CameraLog(self.record_to, seed, models, record)
-        return self._read("reset")
 
     def observe(self) -> Observation:
         return self._read("observe")
@@ -384,8 +395,11 @@ class RobotCell(Environment):
             if np.linalg.norm(self.sup.tcp(n) - home) > 0.005:
                 up = self.sup.tcp(n).copy()
                 up[2] = max(up[2], home[2])
-                rot = nozzle_rotation(0.0) if n == "blower" else None
-                self.sup.move_linear(n, [up, home], *self._motion, orientation=rot)
+                self.sup.move_linear(n, [up, home], *self._motion, orientation=self._home_axes(n))
+
+    def _home_axes(self, name: str):
+        """The tool's axes at home: the nozzle level ahead, the grippers down (None)."""
+        return nozzle_rotation(0.0) if name == "blower" else None
 
     def _both(self, left, right) -> None:
         self.sup.move_together({"left": left, "right": right}, *self._motion)

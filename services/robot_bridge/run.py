@@ -4,6 +4,8 @@ Usage::
 
     dextairity bridge run --run r1 --connect tcp/HOST:7447 --cell cell.toml --cloth towel
     dextairity bridge run ... --dry-run      # every command checked, nothing sent to the arms
+    dextairity bridge run --run b1 --connect tcp/HOST:7447 --cell bag-cell.toml \
+        --task bag-train --stage bag          # bag opening: the bag network, fine-tuned here
 
 Connects the cell's devices behind the safety supervisor (``connect``), the top camera's
 view onto the simulator's grids (``vision.TopView``), the empty table as the background (the
@@ -17,6 +19,11 @@ episode ends it incomplete; before the next one the operator is told what stoppe
 the cause is cleared) and the arms are unlocked, restarted and sent home (``env.RobotCell``).
 The controllers' watchdog is kicked by the supervisor's heartbeat thread. Ctrl-C stops it:
 the pump off, the cloth put down, the arms home.
+
+A bag task (``--task bag-train`` etc., ``--stage bag``) runs ``bag_env.RobotBagCell``
+instead: before each episode the arms take the seed's grip and the operator hangs the closed
+bag between the open fingers (Enter); the top camera's depth and the side camera's area make
+the same observations and rewards as the simulated bag's.
 """
 
 from __future__ import annotations
@@ -27,7 +34,10 @@ from dataclasses import dataclass
 
 from shared.acting.source import SourceConfig
 from shared.options import Command, nested, opt
-from shared.validation import check_range
+from shared.sim.bag import BAGS
+from shared.validation import ConfigError, check_range
+
+BAG_TASKS = tuple(BAGS)
 
 BRIDGE_SLOT = 9_999
 """The bridge's training slot by default (the actors take 0, 1, ...): its episodes' seeds
@@ -38,11 +48,13 @@ label them; a person crumples the cloth."""
 class BridgeRunConfig:
     cell: str = opt(metavar="CELL.toml")
     """The cell file (devices, limits, calibrated cameras, cloths)."""
-    cloth: str = opt()
-    """The cloth on the table: a name of the cell file's [cloths] (its flat size)."""
+    cloth: str = opt("")
+    """The cloth on the table (cloth-unfold): a name of the cell file's [cloths] (its flat
+    size)."""
     source: SourceConfig = nested(SourceConfig, source_id="bridge-0", slot=BRIDGE_SLOT)
-    task: str = opt("cloth-unfold", choices=("cloth-unfold",))
-    """What the cell does (bag opening follows)."""
+    task: str = opt("cloth-unfold", choices=("cloth-unfold", *BAG_TASKS))
+    """What the cell does: unfold a cloth, or open a bag (with --stage bag: the bag network;
+    the bag a name of the cell file's [bags], with its open threshold)."""
     dry_run: bool = opt(False)
     """Check every command against the safety limits and send none to the arms, grippers or
     pump (the cameras are read)."""
@@ -58,6 +70,9 @@ class BridgeRunConfig:
 
     def __post_init__(self) -> None:
         check_range("threshold", self.threshold, lo=1.0, hi=254.0)
+        if self.task == "cloth-unfold" and not self.cloth:
+            raise ConfigError("--cloth: missing: the cloth-unfold task needs the cloth on the "
+                              "table (a name of the cell file's [cloths])")  # fmt: skip
 
 
 def operator_prompt(cfg: BridgeRunConfig, cloth: str, log=print):
@@ -67,6 +82,18 @@ def operator_prompt(cfg: BridgeRunConfig, cloth: str, log=print):
                 "table of anything else, then press Enter")  # fmt: skip
             if sys.stdin.readline() == "":
                 raise KeyboardInterrupt  # stdin closed: nobody is there to reset the cloth
+        return {"who": cfg.operator}
+
+    return ask
+
+
+def bag_prompt(cfg: BridgeRunConfig, bag: str, log=print):
+    def ask(seed: int) -> dict[str, str]:
+        if cfg.wait:
+            log(f"bridge: hang the {bag} closed by its mouth corners between the open fingers "
+                f"(episode seed {seed}), then press Enter: the grippers close")  # fmt: skip
+            if sys.stdin.readline() == "":
+                raise KeyboardInterrupt  # stdin closed: nobody is there to hang the bag
         return {"who": cfg.operator}
 
     return ask
@@ -96,23 +123,35 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
 
         raise ConfigError(f"cell file {cell.path}: cameras.top: missing: the coverage is read "
                           "from the top camera")  # fmt: skip
-    view = TopView(cell.cameras["top"], threshold=cfg.threshold)
+    bag = cfg.task in BAG_TASKS
+    view = None if bag else TopView(cell.cameras["top"], threshold=cfg.threshold)
     with connect_cell(cell, dry_run=cfg.dry_run) as dev:
         from shared.runs import resolve_run
 
         run_dir = resolve_run(cfg.source.run, cfg.source.runs_root).dir
         record_to = run_dir / "actors" / cfg.source.source_id / "cameras"
         front = None
-        if "front" in cell.cameras:  # the stretch by the front camera
+        if "front" in cell.cameras and not bag:  # the stretch by the front camera
             front = (dev.cameras["front"], FrontView(cell.cameras["front"],
                                                      threshold=cfg.threshold))  # fmt: skip
-        env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
-                        operator_prompt(cfg, cfg.cloth, log),
-                        attend=operator_attend(cfg, log), cameras=dev.cameras,
-                        record_to=record_to if cfg.record_cameras else None,
-                        front=front)  # fmt: skip
+        keep = record_to if cfg.record_cameras else None
+        if bag:
+            from services.robot_bridge.bag_env import RobotBagCell
+
+            if "side" not in dev.cameras:
+                raise ConfigError(f"cell file {cell.path}: cameras.side: missing: the bag's "
+                                  "area is read from the side camera")  # fmt: skip
+            env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
+                               cfg.task, bag_prompt(cfg, cfg.task, log),
+                               attend=operator_attend(cfg, log), cameras=dev.cameras,
+                               record_to=keep, threshold=cfg.threshold)  # fmt: skip
+        else:
+            env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
+                            operator_prompt(cfg, cfg.cloth, log),
+                            attend=operator_attend(cfg, log), cameras=dev.cameras,
+                            record_to=keep, front=front)  # fmt: skip
         try:
-            if cfg.wait:
+            if cfg.wait and not bag:
                 log("bridge: clear the table (no cloth), then press Enter")
                 sys.stdin.readline()
             env.capture_background()

@@ -206,3 +206,145 @@ class TopView(_PlaneView):
         cov = coverage_from_mask(self._mask(table, self._bg[1], seen_table),
                                  self.cams.table_cell**2, flat_area)  # fmt: skip
         return Observation(out, out_depth, mask, cov)
+
+
+class SideView(_PlaneView):
+    """The side camera for the bag task: its image resampled onto the simulator's side view
+    (``shared.sim.bag.SIDE_RENDER``: looking along -x, u along y, v down z) in the bag's
+    mid-plane (x = 0 of the bag frame, whose origin is ``origin`` in the cell), the bag told
+    from the background (the grippers at the grip with no bag hung), and its area measured by
+    the simulator's own ``side_area`` (a morphological close, the largest blob, m^2). A bag's
+    points off the mid-plane (its width, along the camera's axis) are scaled by the camera's
+    perspective: a few % on a camera 2 m away; the open threshold is measured with the same
+    camera, so it cancels."""
+
+    def __init__(
+        self, spec: CameraSpec, origin=(0.0, 0.0, 0.0), threshold: float = 40.0,
+        name: str = "side",
+    ) -> None:  # fmt: skip
+        from shared.sim.bag import SIDE_RENDER
+
+        super().__init__(spec, Cameras(SIDE_RENDER), threshold, name)
+        (ew, eh), (w, h) = SIDE_RENDER.side_extent, SIDE_RENDER.side_resolution
+        ys = (np.arange(w) + 0.5) * ew / w - 0.5 * ew
+        zs = eh - (np.arange(h) + 0.5) * eh / h
+        gy, gz = np.meshgrid(ys, zs)
+        o = np.asarray(origin, np.float64)
+        self._side = self._maps(np.stack([np.full_like(gy, o[0]), gy + o[1], gz + o[2]], -1))
+        self._bg: np.ndarray | None = None
+
+    def set_background(self, rgb: npt.NDArray[np.uint8]) -> None:
+        """What the side camera sees with no bag hung (the grippers where they will hold it)."""
+        self._bg = self._sample(rgb, self._side)[0].astype(np.int16)
+
+    def image(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        """The side camera's frame on the simulator's side grid (what the viewers show)."""
+        return self._sample(rgb, self._side)[0]
+
+    def mask(self, rgb: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
+        """The bag on the simulator's side grid."""
+        if self._bg is None:
+            raise RuntimeError(f"camera {self.name}: set_background(no bag hung) first")
+        img, seen = self._sample(rgb, self._side)
+        return self._mask(img, self._bg, seen)
+
+    def area(self, rgb: npt.NDArray[np.uint8]) -> float:
+        """m^2 of bag the side camera sees (``shared.sim.bag.side_area`` of ``mask``)."""
+        from shared.sim.bag import side_area
+
+        return side_area(self.mask(rgb), self.cams)
+
+
+class BagTopView:
+    """The top depth camera for the bag task: every depth pixel that differs from the
+    background (the grippers at the grip, no bag: the arms drop out) by more than
+    ``min_change`` is back-projected into the cell, and the highest point over each pixel of
+    the simulator's bag image (``shared.envs.bag.TOP_VIEW``: 0.64 m square, 1 cm pixels,
+    centred on the bag frame's origin) makes a height map in the bag frame: the observation
+    the bag policy reads (``shared.envs.bag.heights``), its depth ``camera_height - height``
+    where the bag is, the table's distance elsewhere, as the simulator's."""
+
+    def __init__(self, spec: CameraSpec, origin=(0.0, 0.0, 0.0), min_change: float = 0.01,
+                 name: str = "top") -> None:  # fmt: skip
+        from shared.envs.bag import TOP_VIEW
+
+        if spec.intrinsics is None:
+            raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
+        if spec.extrinsics is None:
+            raise ConfigError(f"cameras.{name}.extrinsics: missing: run `dextairity bridge "
+                              "calibrate` first")  # fmt: skip
+        self.name, self.min_change = name, float(min_change)
+        self.cams = Cameras(TOP_VIEW)
+        self.origin = np.asarray(origin, np.float64)
+        self.intrinsics = np.asarray(spec.intrinsics, np.float64)
+        self.dist = None if spec.distortion is None else np.asarray(spec.distortion, np.float64)
+        self.cell_from_cam = np.asarray(spec.extrinsics, np.float64)
+        self._rays: np.ndarray | None = None
+        self._bg: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _ray_table(self, shape: tuple[int, int]) -> np.ndarray:
+        """(H, W, 2) normalised image coordinates of every pixel (undistorted)."""
+        if self._rays is None or self._rays.shape[:2] != shape:
+            import cv2
+
+            h, w = shape
+            fx, fy, cx, cy = self.intrinsics
+            u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            if self.dist is None:
+                self._rays = np.stack([(u - cx) / fx, (v - cy) / fy], axis=-1)
+            else:
+                k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+                pts = np.stack([u, v], -1).reshape(-1, 1, 2)
+                self._rays = cv2.undistortPoints(pts, k, self.dist).reshape(h, w, 2)
+        return self._rays
+
+    def set_background(self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray) -> None:
+        """What the camera sees with no bag hung (the grippers where they will hold it)."""
+        if depth is None:
+            raise ConfigError(f"camera {self.name}: no depth: the bag policy reads the top "
+                              "camera's depth (a RealSense)")  # fmt: skip
+        self._bg = (np.asarray(rgb), np.nan_to_num(np.asarray(depth, np.float32), nan=0.0))
+
+    def points(self, depth: npt.NDArray) -> tuple[np.ndarray, np.ndarray]:
+        """The cell points (N, 3) of the depth pixels that changed from the background, and
+        their pixels' flat indices."""
+        if self._bg is None:
+            raise RuntimeError(f"camera {self.name}: set_background(no bag hung) first")
+        d = np.nan_to_num(np.asarray(depth, np.float32), nan=0.0)
+        if d.shape != self._bg[1].shape:
+            raise ValueError(f"camera {self.name}: depth {d.shape}: expected the background's "
+                             f"{self._bg[1].shape}")  # fmt: skip
+        bg = self._bg[1]
+        changed = (d > 0) & ((bg <= 0) | (np.abs(d - bg) > self.min_change))
+        idx = np.flatnonzero(changed)
+        rays = self._ray_table(d.shape).reshape(-1, 2)[idx]
+        z = d.reshape(-1)[idx].astype(np.float64)
+        cam = np.stack([rays[:, 0] * z, rays[:, 1] * z, z], axis=1)
+        return cam @ self.cell_from_cam[:3, :3].T + self.cell_from_cam[:3, 3], idx
+
+    def observe(self, rgb: npt.NDArray[np.uint8], depth: npt.NDArray,
+                coverage: float = 0.0) -> Observation:  # fmt: skip
+        """The bag observation on the simulator's grid (see the class docstring)."""
+        cfg = self.cams.config
+        r, s, half = cfg.resolution, self.cams.top_pixel_size, 0.5 * cfg.workspace
+        pts, idx = self.points(depth)
+        local = pts - self.origin
+        u = np.floor((local[:, 0] + half) / s).astype(np.int64)
+        v = np.floor((half - local[:, 1]) / s).astype(np.int64)
+        keep = (u >= 0) & (u < r) & (v >= 0) & (v < r) & (local[:, 2] > 0.0)
+        u, v, z, idx = u[keep], v[keep], local[keep, 2], idx[keep]
+        height = np.zeros(r * r)
+        rgb_out = np.empty((r * r, 3), np.uint8)
+        rgb_out[:] = np.asarray(cfg.table_rgb, np.uint8)
+        if len(z):
+            cell = v * r + u
+            order = np.lexsort((z, cell))  # by cell, then height: each cell's highest last
+            cell, z, idx = cell[order], z[order], idx[order]
+            last = np.r_[cell[1:] != cell[:-1], True]
+            height[cell[last]] = z[last]
+            rgb_out[cell[last]] = np.asarray(rgb).reshape(-1, 3)[idx[last]]
+        mask = (height > 0).reshape(r, r)
+        out_depth = np.full((r, r), cfg.camera_height, np.float32)
+        out_depth[mask] = cfg.camera_height - np.minimum(height.reshape(r, r)[mask],
+                                                         cfg.camera_height)  # fmt: skip
+        return Observation(rgb_out.reshape(r, r, 3), out_depth, mask, coverage)

@@ -40,6 +40,7 @@ from shared.envs.contract import (
     ArraySpec,
     BagBlow,
     Environment,
+    EpisodeInterrupted,
     Observation,
     ObservationSpec,
     Shake,
@@ -98,6 +99,12 @@ class BagEpisode:
     cpu_s: float = 0.0
     robot_s: float = 0.0
     """Seconds the actions took on the arms (blowing and measuring; shaking)."""
+    notes: dict[str, str] = field(default_factory=dict)
+    """What the cell keeps with the episode (a robot cell: who hung the bag, when, the grip)."""
+    ended: str = ""
+    """Why the episode ended early ("" when it did not): a blow the cell refused, or a stop."""
+    interrupted: bool = False
+    """A robot cell stopped in the middle of an action (the episode is not trained on)."""
 
     @property
     def success(self) -> bool:
@@ -124,9 +131,6 @@ class BagEpisode:
 
     # What the source loop reports of an episode (shared.acting.source), in coverage terms:
     # a bag's coverage is its side area over its open threshold.
-    interrupted = False
-    ended = ""
-
     @property
     def coverage(self) -> list[float]:
         """The side area over the threshold at the start and after every blow (or shake)."""
@@ -142,7 +146,7 @@ class BagEpisode:
         return {"method": self.method, "task": self.task, "seed": self.seed,
                 "coverage": self.coverage, "blow_coverage": self.coverage[1:],
                 "held_coverage": self.coverage[:1], "ended": self.ended, "cpu_s": self.cpu_s,
-                "robot_s": self.robot_s, "notes": {}}  # fmt: skip
+                "robot_s": self.robot_s, "notes": dict(self.notes)}  # fmt: skip
 
 
 def bag_action_spec() -> ActionSpec:
@@ -331,8 +335,23 @@ def run_bag_episode(
         task=env.task, method=method, seed=int(seed), threshold=env.threshold, grip=env.grip,
         start_area=env.area,
     )  # fmt: skip
+    ep.notes = dict(env.notes())
+    try:
+        _bag_steps(env, method, policy, rng, max_blows, emit, show, on_step, obs, spec, ep)
+    except EpisodeInterrupted as e:
+        # A robot cell stopped mid-action: the blow under way reports nothing.
+        ep.ended, ep.interrupted = f"interrupted: {e}", True
+    ep.cpu_s = time.process_time() - t0
+    return ep
+
+
+def _bag_steps(env, method, policy, rng, max_blows, emit, show, on_step, obs, spec, ep) -> None:
+    """The actions of run_bag_episode; a refused one ends the episode (``ep.ended``)."""
     if method == "shake":
         res = env.step(Shake())
+        if res.refused:
+            ep.ended = f"refused: {res.refused}"
+            return
         ep.areas.append(res.executed["area"])
         ep.robot_s += res.seconds
         show(Step("shake", 0, 0, obs, Decision(Shake()), res.coverage,
@@ -342,6 +361,9 @@ def run_bag_episode(
         for b in range(max_blows):
             d = policy.bag_blow(env, obs, rng) if method == "dextairity" else fixed_blow()
             res = env.step(d.action)
+            if res.refused:
+                ep.ended = f"refused: {res.refused}"
+                return
             ep.robot_s += res.seconds
             ep.actions.append(d.action.as_tuple())
             ep.areas.append(res.executed["area"])
@@ -354,5 +376,3 @@ def run_bag_episode(
             obs = res.observation
             if opened:
                 break
-    ep.cpu_s = time.process_time() - t0
-    return ep

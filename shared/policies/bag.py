@@ -64,11 +64,23 @@ class BagPolicy:
         h = heights(obs, env.camera)
         cands = rng.uniform(-1.0, 1.0, (self.candidates, 3)).astype(np.float32)
         if rng.random() < self.eps:
-            rec = {"a": cands[0].copy(), "heights": h}
-            return Decision(spec.bag_blow(cands[0]), rec, {"policy": "explore"})
+            k = _first_accepted(env, spec, cands, range(len(cands)))
+            rec = {"a": cands[k].copy(), "heights": h}
+            return Decision(spec.bag_blow(cands[k]), rec, {"policy": "explore"})
         with torch.no_grad():
             scores = self.net(depth_tensor(h), torch.from_numpy(cands)).numpy().astype(np.float32)
-        k = int(np.argmax(scores))
+        k = _first_accepted(env, spec, cands, np.argsort(-scores, kind="stable"))
         prob = float(1.0 / (1.0 + np.exp(-scores[k])))
         info = {"policy": "learned", "candidates": cands, "scores": scores, "predicted": prob}
         return Decision(spec.bag_blow(cands[k]), {"a": cands[k].copy(), "heights": h}, info)
+
+
+def _first_accepted(env: Environment, spec, cands: npt.NDArray, order) -> int:
+    """The first candidate in ``order`` the cell can execute (``env.check``: the simulator
+    takes every pose of the blow box, a real blower arm not all of them); the first in
+    ``order`` when it takes none (its step then says why)."""
+    order = list(order)
+    for k in order:
+        if env.check(spec.bag_blow(cands[k])) is None:
+            return int(k)
+    return int(order[0])

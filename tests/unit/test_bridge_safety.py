@@ -121,6 +121,9 @@ def test_a_minimal_cell_file_takes_the_papers_cell_and_a_bad_one_names_the_field
     assert cell.arms["right"].tool_yaw_deg == 180.0  # the base's yaw unless given
     assert cell.arms["blower"].tcp_offset == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
     assert cell.arms["blower"].home == (0.0, -0.6, 0.3) and cell.board.squares_x == 7
+    assert cell.bag.origin == (0.0, 0.0, 0.0) and cell.bags == {}  # no bag cell
+    bag = parse_cell({**MINIMAL, "bag": {"origin": [0, 0.1, 0]}, "bags": {"bag-blue": 0.06}})
+    assert bag.bag.origin == (0.0, 0.1, 0.0) and bag.bags == {"bag-blue": 0.06}
     bad = [
         ({"arms": {"left": {"host": "a"}}}, "arms.right: missing"),
         ({**MINIMAL, "limits": {"max_tcp_sped": 0.3}}, "limits.max_tcp_sped: unknown key"),
@@ -155,6 +158,11 @@ def test_a_minimal_cell_file_takes_the_papers_cell_and_a_bad_one_names_the_field
          "arms.left.tcp_offset"),
         ({**MINIMAL, "board": {"marker_m": 0.05}}, "board.marker_m: 0.05 with square_m = 0.04"),
         ({**MINIMAL, "board": {"squares_x": 2}}, "board.squares_x: 2: expected 3-30"),
+        ({**MINIMAL, "bag": {"origin": [0, 0]}}, "bag.origin: [0, 0]: expected [x, y, z]"),
+        ({**MINIMAL, "bag": {"hang_s": 99}}, "bag.hang_s: 99.0: expected 0-60 s"),
+        ({**MINIMAL, "bags": {"bag-train": 5}}, "bags.bag-train: 5: expected the bag's open "
+                                                "threshold, 0.001-1.0 m^2"),
+        ({**MINIMAL, "bags": {"bag-train": "big"}}, "bags.bag-train: 'big': expected a finite"),
     ]  # fmt: skip
     for raw, needle in bad:
         with pytest.raises(CellFileError) as e:

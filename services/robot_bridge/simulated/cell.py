@@ -72,7 +72,13 @@ class SimulatedCell:
         cloths: dict[str, tuple[float, float]] | None = None,
         extra: str = "",
         motion_speedup: float = 1.0,
+        bases: dict[str, Sequence[float]] | None = None,
+        homes: dict[str, Sequence[float]] | None = None,
+        cameras: str | None = None,
     ) -> None:
+        """``bases`` and ``homes`` move arms from the paper's cell (the bag cell raises them);
+        ``cameras`` replaces the ``[cameras.top]`` section of recorded ``frames`` (cell file
+        text: a RealSense recording, a side camera)."""
         import cv2
 
         self.folder = Path(folder)
@@ -83,10 +89,12 @@ class SimulatedCell:
                       enumerate(("left", "right", "blower"))}  # fmt: skip
         self.controllers: dict[str, ControllerProcess] = {}
         self.wsg: SimWSG50 | None = None
+        self.bases = {n: tuple(_DEFAULT_BASES[n]) for n in self.hosts} | dict(bases or {})
+        self.homes = {n: tuple(_DEFAULT_HOME[n]) for n in self.hosts} | dict(homes or {})
         try:
             for n, host in self.hosts.items():
                 rot = nozzle_rotation(0.0) if n == "blower" else tool_down(_DEFAULT_YAW[n])
-                q0 = joints_for(_DEFAULT_BASES[n], _DEFAULT_YAW[n], _DEFAULT_HOME[n], rot)
+                q0 = joints_for(self.bases[n], _DEFAULT_YAW[n], self.homes[n], rot)
                 self.controllers[n] = ControllerProcess(
                     host, q0=q0, unlock_delay=0.3, motion_speedup=motion_speedup
                 )
@@ -96,14 +104,19 @@ class SimulatedCell:
             raise
         ext = [[float(x) for x in row] for row in np.asarray(extrinsics, np.float64)]
         cloths = cloths or {"towel": (0.7, 0.5)}
-        lines = [f'[arms.{n}]\nhost = "{h}"' for n, h in self.hosts.items()]
+        lines = [
+            f'[arms.{n}]\nhost = "{h}"\nbase = {[float(v) for v in self.bases[n]]}\n'
+            f"home = {[float(v) for v in self.homes[n]]}"
+            for n, h in self.hosts.items()
+        ]
         lines += [
             f'[grippers.left]\nkind = "wsg50"\nhost = "127.0.0.1"\nport = {self.wsg.address[1]}',
             '[grippers.right]\nkind = "rg2"\ntool_output = 0\nactuation_s = 0.2',
             "[limits]\nmax_state_age = 0.3  # shared cores: the simulated controllers' state "
             "may be a little late\nwatchdog_hz = 0.25  # and the heartbeat thread too",
-            f'[cameras.top]\nkind = "opencv"\ndevice = "{self.folder / "top_%03d.png"}"\n'
-            f"intrinsics = {[float(x) for x in intrinsics]}\nextrinsics = {ext}",
+            cameras
+            or f'[cameras.top]\nkind = "opencv"\ndevice = "{self.folder / "top_%03d.png"}"'
+            f"\nintrinsics = {[float(x) for x in intrinsics]}\nextrinsics = {ext}",
             "[cloths]\n" + "\n".join(f"{k} = [{w}, {h}]" for k, (w, h) in cloths.items()),
         ]
         self.cell_path = self.folder / "cell.toml"
