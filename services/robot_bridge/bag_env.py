@@ -27,9 +27,9 @@ cell's axes): the mouth's corners on a line along x, the blower on the -y side.
   camera's area at ``FPS`` for ``MEASURE_S`` (every frame kept in the camera log, labelled
   ``measure``); their mean is the blow's area; the pump off and the blower home (out of the
   top camera's view, as the simulator's unrendered nozzle is). A pose the blower cannot reach
-  (the supervisor's limits, or its flange beyond ``FLANGE_REACH`` of the shoulder, for the
-  nozzle's pitch) is refused before anything moves; the bag policy then takes its next best
-  candidate (``shared.policies.bag``).
+  (the supervisor's limits, or no joint solution for the nozzle's position and pitch) is
+  refused before anything moves; the bag policy then takes its next best candidate
+  (``shared.policies.bag``).
 - Shake: the paper's baseline, as the simulator does it: both grippers rock the bag along y by
   +-``SHAKE_AMPLITUDE`` for ``SHAKE_S * SHAKE_HZ`` cycles (blocking moves: slower than the
   simulator's 1 Hz at the cell's move speed), the side camera read after every swing; the
@@ -74,13 +74,6 @@ from shared.envs.contract import (
 )
 from shared.sim.bag import BAGS, BLOW_BOX, GraspPose, bag_spec
 from shared.validation import ConfigError
-
-SHOULDER_HEIGHT = 0.089
-"""The UR5's shoulder above its base, m."""
-FLANGE_REACH = 0.80
-"""How far the blower's flange may be from its shoulder, m: the UR5's upper arm and forearm
-(0.425 + 0.392 m) less a margin for the wrist; the nozzle's pitch sets where the flange is
-(behind the tip, along the jet)."""
 
 
 def grip_rotations(tilt: float) -> dict[str, npt.NDArray[np.float64]]:
@@ -263,18 +256,11 @@ class RobotBagCell(RobotCell):
         try:
             if isinstance(action, BagBlow):
                 tip, rot = self._nozzle(action)
-                spec = self.cell.arms["blower"]
-                flange = tip - float(spec.tcp_offset[2]) * rot[:, 2]
-                shoulder = np.asarray(spec.base) + (0.0, 0.0, SHOULDER_HEIGHT)
-                r = float(np.linalg.norm(flange - shoulder))
-                if r > FLANGE_REACH:
-                    return (f"bag-blow {action.as_tuple()}: the blower's flange would be "
-                            f"{r:.3f} m from its shoulder: expected at most {FLANGE_REACH} m "
-                            "(out of the UR5's reach)")  # fmt: skip
-                self.sup.check_move("blower", [tip], *self._motion)
+                self.sup.check_move("blower", [tip], *self._motion, orientation=rot)
             else:
+                rots = grip_rotations(self.pose.tilt if self.pose else 0.0)
                 for g, p in self._shake_paths().items():
-                    self.sup.check_move(g, p, *self._motion)
+                    self.sup.check_move(g, p, *self._motion, orientation=rots[g])
         except OutOfLimits as e:
             return str(e)
         return ""

@@ -147,7 +147,8 @@ class PumpSpec:
 @dataclass(frozen=True)
 class CameraSpec:
     kind: str = "realsense"
-    """realsense (pyrealsense2) or opencv (any VideoCapture source)."""
+    """realsense (pyrealsense2), opencv (any VideoCapture source) or simulated (a simulated
+    world's frames, ``simulated.camera``: the bridge's tests)."""
     serial: str = ""
     """The RealSense's serial number."""
     device: str = ""
@@ -386,12 +387,15 @@ def parse_cell(raw: dict[str, Any], path: str = "cell file") -> CellFile:
             raise _fail(f"{path}: cameras.{name}", f"unknown camera: expected one of "
                         f"{list(CAMERAS)}")  # fmt: skip
         spec = _section(CameraSpec, f"{path}: cameras.{name}", c)
-        if spec.kind not in ("realsense", "opencv"):
-            raise _fail(f"{path}: cameras.{name}.kind", f"{spec.kind!r}: expected realsense or "
-                        "opencv")  # fmt: skip
+        if spec.kind not in ("realsense", "opencv", "simulated"):
+            raise _fail(f"{path}: cameras.{name}.kind", f"{spec.kind!r}: expected realsense, "
+                        "opencv or simulated (a simulated world's camera)")  # fmt: skip
         if spec.kind == "opencv" and not spec.device:
             raise _fail(f"{path}: cameras.{name}.device", "missing: an opencv camera needs its "
                         "source (an index, a file or a URL)")  # fmt: skip
+        if spec.kind == "simulated" and ":" not in spec.device:
+            raise _fail(f"{path}: cameras.{name}.device", f"{spec.device!r}: a simulated camera "
+                        "needs its world's frame server, HOST:PORT")  # fmt: skip
         if spec.intrinsics is not None and (min(spec.intrinsics[:2]) <= 0
                                             or min(spec.intrinsics[2:]) < 0):  # fmt: skip
             raise _fail(f"{path}: cameras.{name}.intrinsics", f"{list(spec.intrinsics)}: "

@@ -103,6 +103,12 @@ class Arm(abc.ABC):
         the backend set one (the controller stops the arm itself when the bridge falls
         silent)."""
 
+    def unreachable(self, path: npt.NDArray[np.float64], orientation=None) -> str:
+        """Why the tool tip cannot be put at each point of ``path`` ((N, 3) cell frame, the
+        tool down or with its axes ``orientation``) by the arm's kinematics, "" when it can
+        (or when the backend has no kinematic model)."""
+        return ""
+
 
 class Gripper(abc.ABC):
     name: str

@@ -370,12 +370,12 @@ class RobotCell(Environment):
                 if points is None:
                     return why
                 left, right = points
-                for name, p in (("left", left), ("right", right)):
-                    self.sup.check_move(
-                        name, [(*p[:2], APPROACH_Z), (*p[:2], close_z(p))], *self._motion
-                    )
+                for name, p in (("left", left), ("right", right)):  # down, and up again
+                    path = [(*p[:2], APPROACH_Z), (*p[:2], close_z(p)), (*p[:2], LIFT_HEIGHT)]
+                    self.sup.check_move(name, path, *self._motion)
             elif isinstance(action, Blow):
-                self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], *self._motion)
+                self.sup.check_move("blower", blower_pose(action.px, action.rz)[:1], *self._motion,
+                                    orientation=nozzle_rotation(action.rz))  # fmt: skip
         except OutOfLimits as e:
             return str(e)
         return ""

@@ -135,10 +135,18 @@ class Supervisor:
         return np.asarray(pts[1:])
 
     def check_move(
-        self, name: str, path: npt.ArrayLike, speed: float, acc: float, profile: str = "normal"
+        self,
+        name: str,
+        path: npt.ArrayLike,
+        speed: float,
+        acc: float,
+        profile: str = "normal",
+        orientation: npt.ArrayLike | None = None,
     ) -> npt.NDArray[np.float64]:
         """Raise (OutOfLimits, NotConnected, EmergencyStop, ProtectiveStop) unless arm
-        ``name`` may move its tool through ``path``; returns the sampled points checked."""
+        ``name`` may move its tool (down, or with its axes ``orientation``) through ``path``:
+        every sampled point within the limits, every waypoint within the arm's kinematic
+        reach (``Arm.unreachable``); returns the sampled points checked."""
         if name not in self.arms:
             raise OutOfLimits(f"arm = {name!r}: expected one of {list(self.arms)}")
         if profile not in PROFILES:
@@ -187,6 +195,9 @@ class Supervisor:
                 if d < lim.min_clearance:
                     raise OutOfLimits(f"{where}: {d:.3f} m from arm {o}'s tool: expected at "
                                       f"least {lim.min_clearance} m")  # fmt: skip
+        why = self.arms[name].unreachable(pts_in.reshape(-1, 3), orientation)
+        if why:
+            raise OutOfLimits(why)
         if name == "blower" and self.pump_running():
             z_lo, z_hi = np.asarray(self.cell.pump.zone_min), np.asarray(self.cell.pump.zone_max)
             if np.any((pts < z_lo) | (pts > z_hi)):
@@ -218,7 +229,7 @@ class Supervisor:
         """Check, then move (the tool down, or with its axes ``orientation`` in the cell
         frame); a protective or emergency stop during the move stops the other arms and the
         pump before it is raised."""
-        self.check_move(name, path, speed, acc, profile)
+        self.check_move(name, path, speed, acc, profile, orientation)
         self._move(name, path, speed, acc, profile, orientation)
 
     def _move(self, name, path, speed, acc, profile, orientation) -> None:
@@ -254,7 +265,8 @@ class Supervisor:
         rots = orientations or {}
         import threading
 
-        sampled = {n: self.check_move(n, p, speed, acc, profile) for n, p in paths.items()}
+        sampled = {n: self.check_move(n, p, speed, acc, profile, rots.get(n))
+                   for n, p in paths.items()}  # fmt: skip
         names = list(sampled)
         for i, a in enumerate(names):
             for b in names[i + 1 :]:

@@ -204,7 +204,8 @@ def test_a_shake_and_a_blow_episode_on_the_simulated_bag_cell(sim, rec, tmp_path
 
 def test_a_blow_the_blower_cannot_reach_is_refused_before_anything_moves(sim) -> None:
     """The blow box's top corner, pitched down hard: the nozzle's tip is within the limits but
-    its flange would be out of the UR5's reach; check says so and the step moves nothing."""
+    no joint solution puts the nozzle there at that pitch; check says so and the step moves
+    nothing."""
     from dataclasses import replace
 
     from services.robot_bridge.bag_env import RobotBagCell
@@ -232,7 +233,7 @@ def test_a_blow_the_blower_cannot_reach_is_refused_before_anything_moves(sim) ->
         env.reset(SEED)
         far = BagBlow(-0.25, 0.95, np.radians(-75.0))
         why = env.check(far)
-        assert why and "flange" in why and "out of the UR5's reach" in why
+        assert why and "no joint solution from the arm's joints (out of the UR5's reach)" in why
         assert env.check(BagBlow(*FIXED_BLOW.as_tuple())) is None
         sent = len(dev.supervisor.log)
         out = env.step(far)

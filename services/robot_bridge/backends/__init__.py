@@ -20,6 +20,10 @@ from services.robot_bridge.devices import Camera
 def open_camera(name: str, spec: CameraSpec, timeout: float = 2.0) -> Camera:
     """The camera a cell file's ``[cameras.NAME]`` describes (NotConnected when it does not
     open, saying why)."""
+    if spec.kind == "simulated":  # a simulated world's camera (the bridge's tests)
+        from services.robot_bridge.simulated.camera import SimulatedCamera
+
+        return SimulatedCamera(name, spec, timeout=max(timeout, 5.0))
     if spec.kind == "opencv":
         from services.robot_bridge.backends.opencv_camera import OpenCVCamera
 

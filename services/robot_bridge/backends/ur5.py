@@ -496,6 +496,31 @@ class UR5Arm(Arm):
         profile = float(sum(np.linalg.norm(legs, axis=1) / speed + speed / acc))
         self._follow(what, op0, pts[-1], path=len(poses) > 1, limit=2 * profile + 2.0)
 
+    def unreachable(self, path: npt.NDArray[np.float64], orientation=None) -> str:
+        """The UR5's DH kinematics (``services.robot_bridge.kinematics``): each point's pose
+        solved from the arm's joints (then from the previous point's solution), as a
+        controller's linear move solves it; "" with no tool offset set (the controller's TCP
+        is not known here). The real controller's own solver may take a few poses at the
+        edge of the reach that this refuses."""
+        from services.robot_bridge.kinematics import pose_to_matrix, rotvec_to_matrix, solve_ik
+
+        if self.tcp_offset is None:
+            return ""
+        rot = rotvec_to_matrix(self.frame.tool_down(self.tool_yaw) if orientation is None
+                               else self.frame.rotvec_in_base(orientation))  # fmt: skip
+        tcp = pose_to_matrix(self.tcp_offset)
+        q = self.state().q
+        for p in np.asarray(path, np.float64).reshape(-1, 3):
+            goal = np.eye(4)
+            goal[:3, :3], goal[:3, 3] = rot, self.frame.to_base(p)
+            q = solve_ik(goal, q, tcp)
+            if q is None:
+                axes = "down" if orientation is None else "at the move's orientation"
+                return (f"arm {self.name}: ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) with the tool "
+                        f"{axes}: no joint solution from the arm's joints (out of the UR5's "
+                        "reach)")  # fmt: skip
+        return ""
+
     def _follow(self, what: str, op0: int, target, path: bool, limit: float) -> None:
         """Wait for the async move to end, raising as soon as the state says it cannot."""
         start, seen = time.monotonic(), False

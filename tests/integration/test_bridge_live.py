@@ -1,0 +1,175 @@
+"""The simulated cell with a world under it (services.robot_bridge.simulated.scene): a cloth in
+our simulator that the simulated arms (driven by the real ur_rtde client) grasp, carry and blow
+at, seen by cameras rendered as it moves. A bridge episode then runs closed loop: the policy
+chooses its grasp on what the top camera renders, the fabric the grippers close on is what
+they carry, the jet blows where the nozzle points, and the coverage the bridge reads is the
+simulator's own; `bridge run` with an operator at its terminal (this test, answering its
+prompts) streams such an episode to a learner."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from services.robot_bridge.cell_file import load_cell_file
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(importlib.util.find_spec("rtde_control") is None,
+                       reason='ur_rtde is not installed: pip install -e ".[robot]"'),
+]  # fmt: skip
+
+TOWEL = (0.7, 0.5)
+SPEEDUP = 4.0
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    from services.robot_bridge.simulated.cell import SimulatedCell
+    from services.robot_bridge.simulated.scene import LiveCamera, LiveScene
+    from tests.support import camera_frames as cf
+
+    scene = LiveScene({"top": LiveCamera(cf.K, cf.extrinsics(), cf.SIZE),
+                       "front": LiveCamera(cf.FRONT_K, cf.front_extrinsics(), cf.FRONT_SIZE,
+                                           table=False)}, speedup=SPEEDUP)  # fmt: skip
+    try:
+        with SimulatedCell(tmp_path_factory.mktemp("live"), [], cf.K, cf.extrinsics(),
+                           first_host=91, motion_speedup=SPEEDUP, cloths={"towel": TOWEL},
+                           cameras=scene.cell_file_cameras()) as cell:  # fmt: skip
+            scene.attach(cell)
+            yield scene, cell
+    finally:
+        scene.stop()
+
+
+def sim_coverage(scene) -> float:
+    """The coverage of the scene's cloth as the simulator measures it (its own top view)."""
+    from shared.sim.coverage import coverage_from_mask
+    from shared.sim.render import Cameras
+
+    sim = scene.world.sim
+    cams = Cameras()
+    mask = cams.table(sim.positions(0), sim.triangles(0))
+    return coverage_from_mask(mask, cams.table_cell**2, TOWEL[0] * TOWEL[1])
+
+
+def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
+    """Grasp, lift, stretch by the front camera, two blow steps, place: the grippers close on
+    the cloth and carry it (the simulator's grippers follow the arms' tool tips), the jet
+    blows while the pump runs, the cloth lands on the table again, and the bridge's coverage
+    before and after is the simulator's within 0.05."""
+    import time
+
+    from services.robot_bridge.connect import connect_cell
+    from services.robot_bridge.env import RobotCell
+    from services.robot_bridge.vision import FrontView, TopView
+    from shared.envs.episode import run_episode
+    from shared.policies.heuristic import HeuristicPolicy
+
+    scene, sim = live
+    cell = load_cell_file(sim.cell_path)
+    dev = connect_cell(cell)
+    laid: list[int] = []
+    start: list[float] = []
+
+    def operator(seed: int) -> dict[str, str]:
+        scene.lay_cloth(*TOWEL, seed=seed)
+        laid.append(seed)
+        start.append(sim_coverage(scene))
+        time.sleep(0.5)  # let the physics catch up with the new cloth
+        return {"who": "sim"}
+
+    front = (dev.cameras["front"], FrontView(cell.cameras["front"]))
+    env = RobotCell(cell, dev.supervisor, dev.cameras["top"], TopView(cell.cameras["top"]),
+                    "towel", operator, cameras=dev.cameras, front=front)  # fmt: skip
+    try:
+        scene.clear()
+        env.capture_background()
+        ep = run_episode(env, "dextairity-fixed", HeuristicPolicy("dextairity-fixed"),
+                         1_000_021, max_steps=1)  # fmt: skip
+        assert laid == [1_000_021] and ep.ended == "", ep.ended
+        # The grippers closed on the cloth and carried it; the jet blew.
+        assert [a for a, _n in scene.grasps] == ["left", "right"]
+        assert all(n > 0 for _a, n in scene.grasps), scene.grasps
+        assert scene.pump_on_s > 2.0
+        # The cloth lies on the table again, and the bridge saw what the simulator has.
+        x = scene.world.sim.positions(0)
+        assert x[:, 2].max() < 0.15 and not env.holding
+        assert ep.coverage[0] == pytest.approx(start[0], abs=0.05)
+        assert ep.coverage[-1] == pytest.approx(sim_coverage(scene), abs=0.05)
+        assert ep.coverage[-1] > ep.coverage[0] - 0.1
+    finally:
+        env.close()
+        dev.close()
+
+
+def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tmp_path) -> None:
+    """`dextairity bridge run` (waiting for Enter, as at a real cell) into a learner over
+    Zenoh: this test is the operator, clearing the table and laying the crumpled towel when
+    the bridge asks; the episode the learner stores starts and ends at the simulator's own
+    coverage, its grasp closed both grippers on the cloth and the jet blew."""
+    import re
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from shared.recording.episodes import read_episode
+    from shared.transport.session import free_port
+
+    scene, sim = live
+    scene.grasps.clear()
+    blown = scene.pump_on_s
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    common = ["--run", "lv", "--runs-root", str(tmp_path)]
+    nets = ["--width", "8", "--blocks", "0"]
+    log = tmp_path / "learner.log"
+    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
+                                "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
+                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    out: list[str] = []
+    start: list[float] = []
+    try:
+        deadline = time.time() + 120
+        while "listening" not in log.read_text() and time.time() < deadline:
+            time.sleep(0.2)
+        bridge = subprocess.Popen([sys.executable, "-m", "services.cli", "bridge", "run",
+                                   *common, "--connect", ep, "--cell", str(sim.cell_path),
+                                   "--cloth", "towel", "--operator", "sim", "--episodes", "1",
+                                   "--max-steps", "1", *nets], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  bufsize=1)  # fmt: skip
+
+        def operator() -> None:
+            for line in bridge.stdout:
+                out.append(line)
+                if m := re.search(r"lay the towel down crumpled \(episode seed (\d+)\)", line):
+                    scene.lay_cloth(*TOWEL, seed=int(m.group(1)))
+                    time.sleep(0.5)
+                    start.append(sim_coverage(scene))
+                elif "clear the table (no cloth)" in line:
+                    scene.clear()
+                else:
+                    continue
+                bridge.stdin.write("\n")
+                bridge.stdin.flush()
+
+        t = threading.Thread(target=operator, daemon=True)
+        t.start()
+        assert bridge.wait(400) == 0, "".join(out)[-3000:]
+        t.join(10)
+        assert learner.wait(300) == 0, log.read_text()[-3000:]
+    finally:
+        for p in (learner, locals().get("bridge")):
+            if p is not None and p.poll() is None:
+                p.kill()
+    (path,) = sorted((tmp_path / "lv").glob("episodes/*/*.mcap"))
+    got = read_episode(path)
+    end = got["end"]
+    assert path.parent.name == "bridge-0" and end.complete and dict(end.notes)["who"] == "sim"
+    assert len(start) == 1 and end.coverage[0] == pytest.approx(start[0], abs=0.05)
+    assert end.coverage[-1] == pytest.approx(sim_coverage(scene), abs=0.05)
+    assert [a for a, _n in scene.grasps] == ["left", "right"]
+    assert all(n > 0 for _a, n in scene.grasps) and scene.pump_on_s > blown
+    assert len(got["transitions"]) >= 1
