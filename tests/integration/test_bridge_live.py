@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 
+import numpy as np
 import pytest
 
 from services.robot_bridge.cell_file import load_cell_file
@@ -88,6 +89,7 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
         env.capture_background()
         ep = run_episode(env, "dextairity-fixed", HeuristicPolicy("dextairity-fixed"),
                          1_000_021, max_steps=1)  # fmt: skip
+        print(f"cloth: coverage {ep.coverage}, the simulator's {start[0]:.3f} at the start")
         assert laid == [1_000_021] and ep.ended == "", ep.ended
         # The grippers closed on the cloth and carried it; the jet blew.
         assert [a for a, _n in scene.grasps] == ["left", "right"]
@@ -173,3 +175,75 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
     assert [a for a, _n in scene.grasps] == ["left", "right"]
     assert all(n > 0 for _a, n in scene.grasps) and scene.pump_on_s > blown
     assert len(got["transitions"]) >= 1
+
+
+@pytest.fixture(scope="module")
+def live_bag(tmp_path_factory):
+    """The bag cell (as in test_bridge_bag: the arms on pedestals) with a world under it."""
+    from services.robot_bridge.simulated.cell import SimulatedCell
+    from services.robot_bridge.simulated.scene import LiveCamera, LiveScene
+    from shared.sim.bag import bag_spec, open_threshold
+    from tests.integration.test_bridge_bag import BASES, HOMES
+    from tests.support import bag_frames as bf
+
+    scene = LiveScene({"top": LiveCamera(bf.TOP_K, bf.top_extrinsics(), bf.TOP_SIZE, depth=True),
+                       "side": LiveCamera(bf.SIDE_K, bf.side_extrinsics(), bf.SIDE_SIZE,
+                                          table=False)}, speedup=SPEEDUP)  # fmt: skip
+    extra = (f"[bag]\norigin = {list(bf.ORIGIN)}\nhang_s = 0.5\n"
+             f"[bags]\nbag-train = {open_threshold(bag_spec('bag-train'))}\n"
+             "[pump]\nzone_min = [-0.2, -0.55, 0.3]\nzone_max = [0.2, -0.15, 1.0]\n")  # fmt: skip
+    try:
+        with SimulatedCell(tmp_path_factory.mktemp("livebag"), [], bf.TOP_K,
+                           bf.top_extrinsics(), first_host=101, motion_speedup=SPEEDUP,
+                           bases=BASES, homes=HOMES, cameras=scene.cell_file_cameras(),
+                           extra=extra) as cell:  # fmt: skip
+            scene.attach(cell)
+            yield scene, cell
+    finally:
+        scene.stop()
+
+
+def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_does_not(live_bag):
+    """The bag cell closed loop: the operator (this test) hangs the simulator's bag where the
+    grippers hold it; the fixed blow, made by the simulated blower arm, opens it within four
+    blows as the side camera sees it, and the areas the bridge measured are the simulator's
+    own at those moments within 10 %; shaking the closed bag opens nothing."""
+    import time
+
+    from services.robot_bridge.bag_env import RobotBagCell
+    from services.robot_bridge.connect import connect_cell
+    from shared.envs.bag import run_bag_episode
+    from tests.support.bag_frames import ORIGIN
+
+    scene, sim = live_bag
+    cell = load_cell_file(sim.cell_path)
+    dev = connect_cell(cell)
+
+    def operator(seed: int) -> dict[str, str]:
+        scene.hang_bag("bag-train", seed, ORIGIN)
+        return {"who": "sim"}
+
+    env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
+                       "bag-train", operator, cameras=dev.cameras)  # fmt: skip
+    try:
+        env.capture_background()
+        scene.clear()
+        t0 = time.monotonic()
+        blow = run_bag_episode(env, "dextairity-fixed", 1_000_011)
+        assert blow.ended == "" and blow.success, (blow.areas, env.threshold)
+        assert scene.pump_on_s > 1.0
+        # The simulator's side area at the frames the bridge measured (the last 2 s of each
+        # blow's 4 s of air) against the bridge's mean of them.
+        sim_areas = [a for t, a in scene.truth["side"] if t > t0]
+        assert max(sim_areas) >= 0.9 * env.threshold
+        assert blow.areas[-1] == pytest.approx(float(np.mean(sim_areas[-40:])), rel=0.10), (
+            blow.areas,
+            sim_areas[-40:],
+        )
+        print(f"bag: the bridge's areas {blow.areas}, threshold {env.threshold:.4f}, the "
+              f"simulator's {np.mean(sim_areas[-40:]):.4f}")
+        shake = run_bag_episode(env, "shake", 1_000_012)
+        assert shake.ended == "" and not shake.success  # its largest area below the threshold
+    finally:
+        env.close()
+        dev.close()

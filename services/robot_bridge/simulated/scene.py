@@ -50,8 +50,9 @@ MAX_STEP_S = 0.1
 """At most this much simulated time per physics step, s."""
 TABLE_RGB = (52, 74, 58)
 """The table's colour (a dark green mat, unlike every cloth's colour)."""
-BACKDROP_RGB = (40, 110, 60)
-"""The backdrop behind held fabric (a green screen)."""
+BACKDROP_RGB = (20, 62, 26)
+"""The backdrop behind held fabric (a dark green screen: a shaded grey bag differs from it by
+more than the views' colour threshold)."""
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,9 @@ class LiveScene:
         """Each gripper closing: which, and how many particles it took."""
         self.pump_on_s = 0.0
         """Simulated seconds the jet has blown."""
+        self.truth: dict[str, list[tuple[float, float]]] = {n: [] for n in cameras}
+        """Per camera, at every frame served: (wall-clock time, what the simulator itself
+        measures of its fabric then: a bag's side area in m^2, a cloth's coverage)."""
 
     # ------------------------------------------------------------ the cell file
     def cell_file_cameras(self) -> str:
@@ -211,6 +215,9 @@ class LiveScene:
             depth = None if depth is None else depth.copy()
             with self._lock:
                 meshes = [] if self.world is None else self.world.meshes()
+                measure = None if self.world is None else self.world.measure()
+            if measure is not None:
+                self.truth[name].append((time.monotonic(), measure))
             for x, tri, color in meshes:
                 v = self._render.pinhole(x, tri, color, cam.intrinsics, cam.extrinsics, cam.size)
                 rgb[v.mask] = v.rgb[v.mask]
@@ -219,6 +226,15 @@ class LiveScene:
             return rgb, depth
 
         return frame
+
+
+_CAMS: list[Cameras] = []
+
+
+def _cams() -> Cameras:
+    if not _CAMS:
+        _CAMS.append(Cameras())
+    return _CAMS[0]
 
 
 def _jet_angles(rot: np.ndarray) -> tuple[float, float]:
@@ -230,8 +246,8 @@ def _jet_angles(rot: np.ndarray) -> tuple[float, float]:
 class ClothWorld:
     """One cloth in ``ClothSim``, in the cell frame (the simulator's is the cell's)."""
 
-    def __init__(self, sim, color) -> None:
-        self.sim, self.color = sim, color
+    def __init__(self, sim, color, flat_area: float) -> None:
+        self.sim, self.color, self.flat_area = sim, color, float(flat_area)
 
     @staticmethod
     def lay(width: float, height: float, seed: int, crumpled: bool, resolution: int):
@@ -244,7 +260,7 @@ class ClothWorld:
         sim = ClothSim([asset], SimConfig(), AirConfig(), [int(seed)])
         if crumpled:
             crumple(sim, [int(seed)])
-        return ClothWorld(sim, asset.color)
+        return ClothWorld(sim, asset.color, width * height)
 
     def grasp(self, g: int, tip: np.ndarray) -> int:
         return self.sim.grasp(0, g, tip, radius=GRASP_RADIUS)
@@ -267,6 +283,14 @@ class ClothWorld:
 
     def meshes(self):
         return [(self.sim.positions(0), self.sim.triangles(0), self.color)]
+
+    def measure(self) -> float:
+        """The cloth's coverage as the simulator measures it (its own top view)."""
+        from shared.sim.coverage import coverage_from_mask
+
+        cams = _cams()
+        mask = cams.table(self.sim.positions(0), self.sim.triangles(0))
+        return coverage_from_mask(mask, cams.table_cell**2, self.flat_area)
 
 
 class BagWorld:
@@ -314,3 +338,7 @@ class BagWorld:
     def meshes(self):
         sim = self.scene.sim
         return [(sim.positions(0) + self.origin, sim.triangles(0), self.scene.spec.color)]
+
+    def measure(self) -> float:
+        """The bag's side area as the simulator measures it (its own side view), m^2."""
+        return self.scene.side_area()
