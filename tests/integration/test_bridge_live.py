@@ -44,15 +44,10 @@ def live(tmp_path_factory):
         scene.stop()
 
 
-def sim_coverage(scene) -> float:
-    """The coverage of the scene's cloth as the simulator measures it (its own top view)."""
-    from shared.sim.coverage import coverage_from_mask
-    from shared.sim.render import Cameras
-
-    sim = scene.world.sim
-    cams = Cameras()
-    mask = cams.table(sim.positions(0), sim.triangles(0))
-    return coverage_from_mask(mask, cams.table_cell**2, TOWEL[0] * TOWEL[1])
+def seen_by_the_simulator(scene, since: int) -> list[float]:
+    """The simulator's own coverage of its cloth at each top frame served since the
+    ``since``-th (``LiveScene.truth``: measured as the frame was rendered)."""
+    return [c for _t, c in scene.truth["top"][since:]]
 
 
 def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
@@ -72,12 +67,12 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
     cell = load_cell_file(sim.cell_path)
     dev = connect_cell(cell)
     laid: list[int] = []
-    start: list[float] = []
+    start: list[int] = []
 
     def operator(seed: int) -> dict[str, str]:
         scene.lay_cloth(*TOWEL, seed=seed)
         laid.append(seed)
-        start.append(sim_coverage(scene))
+        start.append(len(scene.truth["top"]))
         time.sleep(0.5)  # let the physics catch up with the new cloth
         return {"who": "sim"}
 
@@ -89,7 +84,8 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
         env.capture_background()
         ep = run_episode(env, "dextairity-fixed", HeuristicPolicy("dextairity-fixed"),
                          1_000_021, max_steps=1)  # fmt: skip
-        print(f"cloth: coverage {ep.coverage}, the simulator's {start[0]:.3f} at the start")
+        truth = seen_by_the_simulator(scene, start[0])
+        print(f"cloth: coverage {ep.coverage}, the simulator's {truth[0]:.3f}, {truth[-1]:.3f}")
         assert laid == [1_000_021] and ep.ended == "", ep.ended
         # The grippers closed on the cloth and carried it; the jet blew.
         assert [a for a, _n in scene.grasps] == ["left", "right"]
@@ -98,8 +94,8 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
         # The cloth lies on the table again, and the bridge saw what the simulator has.
         x = scene.world.sim.positions(0)
         assert x[:, 2].max() < 0.15 and not env.holding
-        assert ep.coverage[0] == pytest.approx(start[0], abs=0.05)
-        assert ep.coverage[-1] == pytest.approx(sim_coverage(scene), abs=0.05)
+        assert ep.coverage[0] == pytest.approx(truth[0], abs=0.05)
+        assert ep.coverage[-1] == pytest.approx(truth[-1], abs=0.05)
         assert ep.coverage[-1] > ep.coverage[0] - 0.1
     finally:
         env.close()
@@ -109,8 +105,9 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
 def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tmp_path) -> None:
     """`dextairity bridge run` (waiting for Enter, as at a real cell) into a learner over
     Zenoh: this test is the operator, clearing the table and laying the crumpled towel when
-    the bridge asks; the episode the learner stores starts and ends at the simulator's own
-    coverage, its grasp closed both grippers on the cloth and the jet blew."""
+    the bridge asks; the episode the learner stores was acted with the learner's weights,
+    starts and ends at the simulator's own coverage, its grasp closed both grippers on the
+    cloth and the jet blew."""
     import re
     import subprocess
     import sys
@@ -131,7 +128,7 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
                                 "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
                                stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
     out: list[str] = []
-    start: list[float] = []
+    start: list[int] = []
     try:
         deadline = time.time() + 120
         while "listening" not in log.read_text() and time.time() < deadline:
@@ -149,7 +146,7 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
                 if m := re.search(r"lay the towel down crumpled \(episode seed (\d+)\)", line):
                     scene.lay_cloth(*TOWEL, seed=int(m.group(1)))
                     time.sleep(0.5)
-                    start.append(sim_coverage(scene))
+                    start.append(len(scene.truth["top"]))
                 elif "clear the table (no cloth)" in line:
                     scene.clear()
                 else:
@@ -170,11 +167,17 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
     got = read_episode(path)
     end = got["end"]
     assert path.parent.name == "bridge-0" and end.complete and dict(end.notes)["who"] == "sim"
-    assert len(start) == 1 and end.coverage[0] == pytest.approx(start[0], abs=0.05)
-    assert end.coverage[-1] == pytest.approx(sim_coverage(scene), abs=0.05)
+    assert len(start) == 1
+    truth = seen_by_the_simulator(scene, start[0])
+    assert end.coverage[0] == pytest.approx(truth[0], abs=0.05)
+    assert end.coverage[-1] == pytest.approx(truth[-1], abs=0.05)
     assert [a for a, _n in scene.grasps] == ["left", "right"]
     assert all(n > 0 for _a, n in scene.grasps) and scene.pump_on_s > blown
     assert len(got["transitions"]) >= 1
+    # It acted with the learner's weights (the version it loaded; -1 would be its own).
+    (version,) = re.findall(r"bridge-0: episode 0 seed \d+ .* weights v(-?\d+)", "".join(out))
+    assert int(version) >= 0
+    assert all(m["weights_version"] == int(version) for _h, _s, m in got["transitions"])
 
 
 @pytest.fixture(scope="module")
@@ -240,8 +243,10 @@ def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_does_not
             blow.areas,
             sim_areas[-40:],
         )
-        print(f"bag: the bridge's areas {blow.areas}, threshold {env.threshold:.4f}, the "
-              f"simulator's {np.mean(sim_areas[-40:]):.4f}")
+        print(
+            f"bag: the bridge's areas {blow.areas}, threshold {env.threshold:.4f}, the "
+            f"simulator's {np.mean(sim_areas[-40:]):.4f}"
+        )
         shake = run_bag_episode(env, "shake", 1_000_012)
         assert shake.ended == "" and not shake.success  # its largest area below the threshold
     finally:
