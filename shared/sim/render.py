@@ -13,6 +13,8 @@ grippers' line at the bottom). Depth is the distance from the camera plane
 (``camera_height - z``; the table reads ``camera_height``). The front camera looks along +y
 (from the blower toward the cloth), the side camera along -x; their depth is the distance from
 their image plane at y = -1 m and x = +1 m. Rendered on demand, never per physics step.
+``Cameras.pinhole`` renders the same meshes through a real camera's pinhole model instead (the
+robot bridge's simulated cameras).
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ import pytest
 
 from services.robot_bridge.cell_file import load_cell_file
 from services.robot_bridge.connect import connect_cell
+from services.robot_bridge.devices import OutOfLimits
 from services.robot_bridge.env import GRASP_Z, RobotCell
 from services.robot_bridge.simulated.cell import SimulatedCell
 from services.robot_bridge.simulated.ur_controller import pose_to_matrix
@@ -145,6 +146,16 @@ def test_an_action_the_cell_cannot_do_is_refused_before_anything_moves(sim) -> N
         assert len(dev.supervisor.log) == n  # nothing was sent
         with pytest.raises(ValueError, match="blow px"):
             env.check(Blow(0.5, 0.0))  # out of the action's bounds
+        # Within every limit (0.88 m from the right arm's base, under the 0.9 m reach limit)
+        # but beyond its kinematics with the tool down: refused by the DH model, nothing sent.
+        far = (-0.045, -0.2127, 0.3)
+        assert (
+            np.linalg.norm(np.subtract(far, load_cell_file(sim.cell_path).arms["right"].base)) < 0.9
+        )
+        with pytest.raises(OutOfLimits, match=r"arm right: \(-0.045, -0.213, 0.300\) with the "
+                           r"tool down: no joint solution"):  # fmt: skip
+            dev.supervisor.move_linear("right", [far], 0.2, 1.0)
+        assert len(dev.supervisor.log) == n
     finally:
         env.close()
         dev.close()
