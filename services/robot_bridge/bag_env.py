@@ -20,8 +20,11 @@ cell's axes): the mouth's corners on a line along x, the blower on the -y side.
   0.2 x 0.14 m box, the spacing in [l - 0.05, l], the tilt 0-30 deg), each tool pointing
   along x at its mouth corner, tilted with the mouth. With no bag hung the top camera's depth
   and the side camera's image are kept as the backgrounds (the arms at the grip drop out of
-  both); the operator hangs the closed bag between the open fingers (Enter); the grippers
-  close; after ``[bag] hang_s`` the side camera's area is the start area.
+  both; a bag still held from the last episode is let go first and the operator asked to
+  take it away); the operator hangs the closed bag between the open fingers (Enter); the
+  grippers close; after ``[bag] hang_s`` the side camera's area is the start area. A grip
+  the arms cannot reach stops the run naming ``[bag] origin`` (the cell file's geometry
+  does not hold the paper's grasp box).
 - BagBlow (p_y, p_z, r_x): the nozzle to (0, p_y, p_z) of the bag frame pitched by r_x (the
   pump off while it moves), the pump on, ``BLOW_ON_S`` of air, then still blowing the side
   camera's area at ``FPS`` for ``MEASURE_S`` (every frame kept in the camera log, labelled
@@ -101,7 +104,7 @@ class RobotBagCell(RobotCell):
         attend: Attend | None = None,
         cameras: dict[str, Camera] | None = None,
         record_to=None,
-        threshold: float = 40.0,
+        colour_threshold: float = 40.0,
     ) -> None:
         if bag not in BAGS:
             raise ConfigError(f"bag = {bag!r}: expected one of {list(BAGS)} (its simulated twin "
@@ -121,7 +124,7 @@ class RobotBagCell(RobotCell):
         self.side = side
         self.origin = np.asarray(cell.bag.origin, np.float64)
         self.top_view = BagTopView(cell.cameras["top"], self.origin)
-        self.side_view = SideView(cell.cameras["side"], self.origin, threshold)
+        self.side_view = SideView(cell.cameras["side"], self.origin, colour_threshold)
         self._check_blow_zone()
         self.pose: GraspPose | None = None
         self._last_side: npt.NDArray[np.uint8] | None = None
@@ -181,11 +184,19 @@ class RobotBagCell(RobotCell):
             self.sup.set_pump(False)
             self._blowing = False
         self._home(["blower"])
+        held = self._holding
         for g in ("left", "right"):
             self.sup.gripper(g, "open")
         self._holding = False
+        if held:  # the last bag, let go: out of the cameras' view before the backgrounds
+            self.attend("the bag is let go: take it out of the cell, then confirm")
         self.pose = GraspPose.draw(self.spec, np.random.default_rng(int(seed)))
-        self._to_grip(self.pose)
+        try:
+            self._to_grip(self.pose)
+        except OutOfLimits as e:
+            raise ConfigError(f"the grip of seed {seed} ({self.pose}) is out of this cell's "
+                              f"reach: {e}; move [bag] origin (or the arms' bases) so the "
+                              "grasp box is reachable") from e  # fmt: skip
         top = self.top.frame()
         self.top_view.set_background(top.rgb, top.depth)
         self.side_view.set_background(self.side.frame().rgb)
@@ -289,7 +300,7 @@ class RobotBagCell(RobotCell):
                 areas = self._shake()
                 self.area = max(areas)
                 executed = {"areas": areas, "area": self.area}
-        except STOPS as e:
+        except (*STOPS, OutOfLimits) as e:  # a stop, or a limit met mid-primitive
             self._event(f"{kind}: interrupted: {e}")
             self._interrupt(f"{kind}: {e}")
         self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s, side area "

@@ -27,8 +27,9 @@ What each primitive does (the simulator's numbers, ``shared.envs.unfold``):
   it never turns its wrist far in a linear move); both grippers lower to 2 cm 5 cm forward,
   open, lift clear and go home; SETTLE_S for the cloth to come to rest.
 
-A protective stop, an emergency stop, a stopped program or a lost controller in the middle of
-a primitive halts everything (the supervisor: every arm stopped, the pump off, the grippers
+A protective stop, an emergency stop, a stopped program, a lost controller, or a limit met in
+the middle of a primitive (a later move of it that the check before it did not cover) halts
+everything (the supervisor: every arm stopped, the pump off, the grippers
 stopped) and raises ``EpisodeInterrupted``: the episode is reported incomplete. The next
 ``reset`` recovers the cell before the operator lays a cloth down: it tells the operator what
 stopped (``attend``: wait until they have cleared the cause), unlocks and restarts the arms'
@@ -288,7 +289,7 @@ class RobotCell(Environment):
                 executed = self._blow(action)
             else:
                 self._place()
-        except STOPS as e:
+        except (*STOPS, OutOfLimits) as e:  # a stop, or a limit met mid-primitive
             self._event(f"{kind}: interrupted: {e}")
             self._interrupt(f"{kind}: {e}")
         self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s")

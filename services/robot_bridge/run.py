@@ -144,7 +144,7 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
             env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
                                cfg.task, bag_prompt(cfg, cfg.task, log),
                                attend=operator_attend(cfg, log), cameras=dev.cameras,
-                               record_to=keep, threshold=cfg.threshold)  # fmt: skip
+                               record_to=keep, colour_threshold=cfg.threshold)  # fmt: skip
         else:
             env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
                             operator_prompt(cfg, cfg.cloth, log),

@@ -176,7 +176,7 @@ def test_a_shake_and_a_blow_episode_on_the_simulated_bag_cell(sim, rec, tmp_path
         tip = np.asarray(ORIGIN) + (0.0, FIXED_BLOW.p_y, FIXED_BLOW.p_z)
         jet = np.array([0.0, np.cos(FIXED_BLOW.r_x), np.sin(FIXED_BLOW.r_x)])
         for seconds, where in spells:
-            assert seconds >= 4.0
+            assert seconds >= 3.9  # 2 s of air, then 2 s measuring (sampled every ~20 ms)
             for p, r in where:
                 assert np.allclose(p, tip, atol=0.004)
                 assert np.allclose(r[:, 2], jet, atol=0.01)
@@ -209,7 +209,7 @@ def test_a_blow_the_blower_cannot_reach_is_refused_before_anything_moves(sim) ->
     from dataclasses import replace
 
     from services.robot_bridge.bag_env import RobotBagCell
-    from services.robot_bridge.cell_file import PumpSpec
+    from services.robot_bridge.cell_file import BagCellSpec, PumpSpec
     from services.robot_bridge.connect import connect_cell
     from shared.validation import ConfigError
 
@@ -227,6 +227,14 @@ def test_a_blow_the_blower_cannot_reach_is_refused_before_anything_moves(sim) ->
     ):
         RobotBagCell(replace(cell, pump=PumpSpec()), dev.supervisor, dev.cameras["top"],
                      dev.cameras["side"], "bag-train", operator=dict)  # fmt: skip
+    # A cell whose bag frame the arms cannot reach: the first grip stops the run, naming why.
+    away = replace(cell, bag=BagCellSpec(origin=(0.0, 1.3, 0.0)),
+                   pump=PumpSpec(zone_min=(-0.2, 0.7, 0.3), zone_max=(0.2, 1.1, 1.0)))  # fmt: skip
+    far_env = RobotBagCell(away, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
+                           "bag-train", operator=dict)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"the grip of seed 1000011 .* is out of this cell's "
+                       r"reach: arm left: .*; move \[bag\] origin"):  # fmt: skip
+        far_env.reset(SEED)
     env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
                        "bag-train", operator=lambda seed: {"who": "t"})  # fmt: skip
     try:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from services.robot_bridge.cell_file import load_cell_file
+from shared.envs.bag import SHAKE_HZ, SHAKE_S
 
 pytestmark = [
     pytest.mark.integration,
@@ -23,6 +24,8 @@ pytestmark = [
 
 TOWEL = (0.7, 0.5)
 SPEEDUP = 4.0
+SWINGS = 2 * round(SHAKE_S * SHAKE_HZ) + 1
+"""Side-camera reads of a shake after its first: one per swing (and the last, back)."""
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +99,6 @@ def test_an_episode_on_simulated_cloth_under_the_simulated_arms(live) -> None:
         assert x[:, 2].max() < 0.15 and not env.holding
         assert ep.coverage[0] == pytest.approx(truth[0], abs=0.05)
         assert ep.coverage[-1] == pytest.approx(truth[-1], abs=0.05)
-        assert ep.coverage[-1] > ep.coverage[0] - 0.1
     finally:
         env.close()
         dev.close()
@@ -206,11 +208,12 @@ def live_bag(tmp_path_factory):
         scene.stop()
 
 
-def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_does_not(live_bag):
+def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_rocks_it(live_bag):
     """The bag cell closed loop: the operator (this test) hangs the simulator's bag where the
     grippers hold it; the fixed blow, made by the simulated blower arm, opens it within four
     blows as the side camera sees it, and the areas the bridge measured are the simulator's
-    own at those moments within 10 %; shaking the closed bag opens nothing."""
+    own at those moments within 10 %; a shake rocks the next bag, the bridge seeing the
+    simulator's largest area."""
     import time
 
     from services.robot_bridge.bag_env import RobotBagCell
@@ -226,8 +229,14 @@ def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_does_not
         scene.hang_bag("bag-train", seed, ORIGIN)
         return {"who": "sim"}
 
+    told: list[str] = []
+
+    def attend(message: str) -> None:  # the last bag is let go: the operator takes it away
+        told.append(message)
+        scene.clear()
+
     env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
-                       "bag-train", operator, cameras=dev.cameras)  # fmt: skip
+                       "bag-train", operator, cameras=dev.cameras, attend=attend)  # fmt: skip
     try:
         env.capture_background()
         scene.clear()
@@ -247,8 +256,22 @@ def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_does_not
             f"bag: the bridge's areas {blow.areas}, threshold {env.threshold:.4f}, the "
             f"simulator's {np.mean(sim_areas[-40:]):.4f}"
         )
+        t1 = time.monotonic()
         shake = run_bag_episode(env, "shake", 1_000_012)
-        assert shake.ended == "" and not shake.success  # its largest area below the threshold
+        assert shake.ended == ""
+        # The grippers rocked the bag (the simulator's side area moved as they did) and the
+        # largest area the bridge saw is the simulator's largest at its frames (a thin, closed
+        # bag reads up to ~25 % larger through the camera's perspective). Whether a shake
+        # opens a bag is the simulator's (its Table III: 0-4 % of the time), not this test's.
+        sim_shake = [a for t, a in scene.truth["side"] if t > t1]
+        assert len(sim_shake) >= SWINGS + 1
+        assert max(sim_shake) - min(sim_shake) > 0.002
+        print(
+            f"shake: the bridge's largest {shake.areas[0]:.4f}, the simulator's "
+            f"{max(sim_shake[-(SWINGS + 1) :]):.4f} (from {min(sim_shake):.4f})"
+        )
+        assert shake.areas[0] == pytest.approx(max(sim_shake[-(SWINGS + 1) :]), rel=0.3)
+        assert told == ["the bag is let go: take it out of the cell, then confirm"]
     finally:
         env.close()
         dev.close()

@@ -110,18 +110,26 @@ class SimulatedCamera(Camera):
             raise ConfigError(f"cameras.{name}.device = {spec.device!r}: expected HOST:PORT of "
                               "a simulated world's frame server")  # fmt: skip
         self.name, self.timeout = name, float(timeout)
+        self.address, self.device = (host, int(port)), spec.device
         self._lock = threading.Lock()
+        self._closed = False
+        self._conn: socket.socket | None = None
+        self._connect()
+
+    def _connect(self) -> socket.socket:
         try:
-            self._conn: socket.socket | None = socket.create_connection(
-                (host, int(port)), timeout=timeout
-            )
+            self._conn = socket.create_connection(self.address, timeout=self.timeout)
         except OSError as e:
-            raise NotConnected(f"camera {name}: no frame server at {spec.device} ({e})") from e
+            raise NotConnected(f"camera {self.name}: no frame server at {self.device} "
+                               f"({e})") from e  # fmt: skip
+        return self._conn
 
     def frame(self) -> Frame:
         with self._lock:
-            if self._conn is None:
+            if self._closed:
                 raise NotConnected(f"camera {self.name}: closed")
+            if self._conn is None:  # the last read failed part-way: a fresh stream
+                self._connect()
             try:
                 self._conn.sendall(self.name.encode() + b"\n")
                 magic, w, h, has_depth, _stamp = HEADER.unpack(_recv_exact(self._conn, HEADER.size))
@@ -135,13 +143,22 @@ class SimulatedCamera(Camera):
                     raw = _recv_exact(self._conn, w * h * 4)
                     depth = np.frombuffer(raw, np.float32).reshape(h, w).copy()
             except TimeoutError as e:
+                self._drop()
                 raise DeviceTimeout(f"camera {self.name}: no frame within {self.timeout} s") from e
-            except (ConnectionError, OSError) as e:
+            except (ConnectionError, OSError, NotConnected) as e:
+                self._drop()
+                if isinstance(e, NotConnected):
+                    raise
                 raise NotConnected(f"camera {self.name}: the frame server went away ({e})") from e
             return Frame(rgb.copy(), depth, time.monotonic())
 
+    def _drop(self) -> None:
+        """Forget a stream a failed read left part-way (the next read reconnects)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
     def close(self) -> None:
         with self._lock:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+            self._closed = True
+            self._drop()

@@ -16,7 +16,8 @@ What it reads is what the world would feel, not what the bridge says: every ~20-
 three simulated controllers' tool tips and outputs (their own state, ``fault("state")``),
 the WSG50's finger width and the RG2's tool output. A gripper that closes (the WSG50 below
 ``WSG_CLOSED`` mm, the RG2's output on) holds the fabric within ``GRASP_RADIUS`` of its
-fingertips (``ClothSim.grasp``) and carries it with its tool tip until it opens; the pump's
+fingertips (``ClothSim.grasp``) and carries it with its tool tip (in straight lines between
+the tips read) until it opens; the pump's
 output switches the jet, the nozzle at the blower's tool tip along its tool axis. The
 physics advances by the wall-clock time since its last step times ``speedup`` (the arms'
 motion speed-up), at most ``MAX_STEP_S`` of simulated time a step: on a busy machine the
@@ -104,6 +105,8 @@ class LiveScene:
         self._thread: threading.Thread | None = None
         self.steps = 0
         self.sim_time = 0.0
+        self.error = ""
+        """Why the physics thread stopped ("" while it runs, or after a clean stop)."""
         self.grasps: list[tuple[str, int]] = []
         """Each gripper closing: which, and how many particles it took."""
         self.pump_on_s = 0.0
@@ -174,6 +177,17 @@ class LiveScene:
         return BaseFrame.of(spec).to_cell(st["tcp"][:3]), rz @ pose_to_matrix(st["tcp"])[:3, :3]
 
     def _run(self) -> None:
+        try:
+            self._follow()
+        except BaseException as e:  # kept and said: a frozen world must not look like a bug
+            self.error = f"{type(e).__name__}: {e}"
+            import sys
+            import traceback
+
+            print(f"LiveScene: the physics thread stopped: {self.error}", file=sys.stderr)
+            traceback.print_exc()
+
+    def _follow(self) -> None:
         last = time.monotonic()
         held = [False, False]
         while not self._stop.is_set():
@@ -191,15 +205,16 @@ class LiveScene:
             with self._lock:
                 w = self.world
                 if w is not None:
+                    targets = {}
                     for g, arm in enumerate(("left", "right")):
                         if closed[g] and not held[g]:
                             self.grasps.append((arm, w.grasp(g, tips[arm][0])))
                         elif not closed[g] and held[g]:
                             w.release(g)
                         if closed[g]:
-                            w.move_gripper(g, tips[arm][0])
+                            targets[g] = tips[arm][0]
                     w.blower(pump, *tips["blower"])
-                    w.advance(dt)
+                    w.advance(dt, targets)
                     self.pump_on_s += dt if pump else 0.0
                 held = closed
                 self.sim_time += dt
@@ -268,21 +283,23 @@ class ClothWorld:
     def release(self, g: int) -> None:
         self.sim.release(0, g)
 
-    def move_gripper(self, g: int, tip: np.ndarray) -> None:
-        if self.sim.holding(0, g):
-            self.sim.move_gripper(0, g, tip)
-
     def blower(self, on: bool, tip: np.ndarray, rot: np.ndarray) -> None:
         yaw, pitch = _jet_angles(rot)
         self.sim.set_blower(0, on=on, position=tip, yaw=yaw, pitch=pitch, snap=True)
 
-    def advance(self, seconds: float) -> None:
+    def advance(self, seconds: float, targets: dict[int, np.ndarray]) -> None:
+        """``seconds`` of physics, the holding grippers moving in straight lines to their
+        ``targets`` over them (not in one frame: a jump would fling the fabric)."""
         frames = int(round(seconds / self.sim.config.dt))
-        if frames > 0:
+        held = {g: t for g, t in targets.items() if self.sim.holding(0, g)}
+        if frames > 0 and held:
+            self.sim.move_grippers_linear(0, held, frames)
+        elif frames > 0:
             self.sim.step(frames)
 
     def meshes(self):
-        return [(self.sim.positions(0), self.sim.triangles(0), self.color)]
+        """A copy (the kernels change the simulator's arrays in place as it steps)."""
+        return [(self.sim.positions(0).copy(), self.sim.triangles(0), self.color)]
 
     def measure(self) -> float:
         """The cloth's coverage as the simulator measures it (its own top view)."""
@@ -320,20 +337,23 @@ class BagWorld:
     def release(self, g: int) -> None:
         self.scene.sim.release(0, self._g[g])
 
-    def move_gripper(self, g: int, tip: np.ndarray) -> None:
-        if self.scene.sim.holding(0, self._g[g]):
-            self.scene.sim.move_gripper(0, self._g[g], tip - self.origin)
-
     def blower(self, on: bool, tip: np.ndarray, rot: np.ndarray) -> None:
         _yaw, pitch = _jet_angles(rot)
         p = tip - self.origin
         self.scene.sim.set_blower(0, on=on, position=(float(p[0]), float(p[1]), float(p[2])),
                                   yaw=0.0, pitch=pitch, snap=True)  # fmt: skip
 
-    def advance(self, seconds: float) -> None:
-        frames = int(round(seconds / self.scene.sim.config.dt))
-        if frames > 0:
-            self.scene.step(frames)
+    def advance(self, seconds: float, targets: dict[int, np.ndarray]) -> None:
+        """As ``ClothWorld.advance``, a frame at a time (the bag's air acts every frame)."""
+        sim = self.scene.sim
+        frames = int(round(seconds / sim.config.dt))
+        held = {self._g[g]: t - self.origin for g, t in targets.items()
+                if sim.holding(0, self._g[g])}  # fmt: skip
+        start = {g: sim.gripper_position(0, g) for g in held}
+        for f in range(1, frames + 1):
+            for g, t in held.items():
+                sim.move_gripper(0, g, start[g] + (t - start[g]) * (f / frames))
+            self.scene.step(1)
 
     def meshes(self):
         sim = self.scene.sim
