@@ -52,8 +52,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from services.robot_bridge.devices import Camera, DeviceError, OutOfLimits
-from services.robot_bridge.env import STOPS, Attend, Operator, RobotCell
+from services.robot_bridge.devices import Camera, OutOfLimits
+from services.robot_bridge.env import Attend, Operator, RobotCell
 from services.robot_bridge.vision import BagTopView, SideView
 from shared.envs.bag import (
     BLOW_ON_S,
@@ -72,7 +72,6 @@ from shared.envs.contract import (
     BagBlow,
     Observation,
     ObservationSpec,
-    StepResult,
     kind_of,
 )
 from shared.sim.bag import BAGS, BLOW_BOX, GraspPose, bag_spec
@@ -280,34 +279,22 @@ class RobotBagCell(RobotCell):
         """The nozzle's tip (cell frame) and axes for a blow."""
         return self.origin + (0.0, action.p_y, action.p_z), nozzle_rotation(0.0, action.r_x)
 
-    def step(self, action: Action) -> StepResult:
-        self._act_spec.validate(action)
-        self._live()
-        kind = kind_of(action)
-        obs = self._read(f"before {kind}")
-        why = self._refusal(action)
-        if why:
-            self._event(f"{kind}: refused: {why}")
-            return StepResult(obs, refused=why, flat_area=self.threshold)
-        t0 = time.monotonic()
-        executed: dict[str, Any] = {}
-        try:
-            if isinstance(action, BagBlow):
-                areas = self._blow(action)
-                self.area = float(np.mean(areas))
-                executed = {"pose": action.as_tuple(), "areas": areas, "area": self.area}
-            else:
-                areas = self._shake()
-                self.area = max(areas)
-                executed = {"areas": areas, "area": self.area}
-        except (*STOPS, OutOfLimits) as e:  # a stop, or a limit met mid-primitive
-            self._event(f"{kind}: interrupted: {e}")
-            self._interrupt(f"{kind}: {e}")
-        self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s, side area "
-                    f"{self.area * 1e4:.0f} cm^2 (open at {self.threshold * 1e4:.0f})")  # fmt: skip
-        after = self._read(f"after {kind}")
-        return StepResult(after, executed=executed, coverage=after.coverage,
-                          flat_area=self.threshold, seconds=time.monotonic() - t0)  # fmt: skip
+    @property
+    def flat_area(self) -> float:
+        """What a step's coverage is normalised by: the open threshold (as ``BagEnv``'s)."""
+        return self.threshold
+
+    def _execute(self, action: Action, obs: Observation) -> dict[str, Any]:
+        if isinstance(action, BagBlow):
+            areas = self._blow(action)
+            self.area = float(np.mean(areas))
+            return {"pose": action.as_tuple(), "areas": areas, "area": self.area}
+        areas = self._shake()
+        self.area = max(areas)
+        return {"areas": areas, "area": self.area}
+
+    def _outcome(self) -> str:
+        return f", side area {self.area * 1e4:.0f} cm^2 (open at {self.threshold * 1e4:.0f})"
 
     def _blow(self, action: BagBlow) -> list[float]:
         tip, rot = self._nozzle(action)
@@ -359,20 +346,8 @@ class RobotBagCell(RobotCell):
             areas.append(self._side_area("shake"))
         return areas
 
-    def close(self) -> None:
-        """Pump off, the bag let go, every arm home (each tried; idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        self._finish_log()
-        try:
-            if self._blowing or self.sup.pump_running():
-                self.sup.set_pump(False)
-            self._home(["blower"])
-            if self._holding:
-                for g in ("left", "right"):
-                    self.sup.gripper(g, "open")
-                self._holding = False
-            self._home(["left", "right"])
-        except DeviceError as e:
-            self.sup.events.append(f"close: {e}")
+    def _let_go(self) -> None:
+        """What closing does with a held bag: lets it go."""
+        for g in ("left", "right"):
+            self.sup.gripper(g, "open")
+        self._holding = False

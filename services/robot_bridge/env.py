@@ -283,19 +283,27 @@ class RobotCell(Environment):
         t0 = time.monotonic()
         executed: dict[str, Any] = {}
         try:
-            if isinstance(action, Grasp):
-                executed = self._grasp(action, obs)
-            elif isinstance(action, Blow):
-                executed = self._blow(action)
-            else:
-                self._place()
+            executed = self._execute(action, obs)
         except (*STOPS, OutOfLimits) as e:  # a stop, or a limit met mid-primitive
             self._event(f"{kind}: interrupted: {e}")
             self._interrupt(f"{kind}: {e}")
-        self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s")
+        self._event(f"{kind}: executed in {time.monotonic() - t0:.2f} s{self._outcome()}")
         after = self._read(f"after {kind}")
         return StepResult(after, executed=executed, coverage=after.coverage,
                           flat_area=self.flat_area, seconds=time.monotonic() - t0)  # fmt: skip
+
+    def _execute(self, action: Action, obs: Observation) -> dict[str, Any]:
+        """Carry out an action the checks accepted; what it did."""
+        if isinstance(action, Grasp):
+            return self._grasp(action, obs)
+        if isinstance(action, Blow):
+            return self._blow(action)
+        self._place()
+        return {}
+
+    def _outcome(self) -> str:
+        """What the camera log's event of an executed action adds to its time ("")."""
+        return ""
 
     def _interrupt(self, why: str) -> None:
         """Everything halted (the supervisor did it for a failed move: again for a failed
@@ -350,10 +358,14 @@ class RobotCell(Environment):
             if self._blowing or self.sup.pump_running():
                 self.sup.set_pump(False)
             if self._holding:
-                self._put_down()
+                self._let_go()
             self._home(["blower", "left", "right"])
         except DeviceError as e:
             self.sup.events.append(f"close: {e}")
+
+    def _let_go(self) -> None:
+        """What closing does with a held cloth: puts it down."""
+        self._put_down()
 
     # ---------------------------------------------------------------- checks
     def _live(self) -> None:

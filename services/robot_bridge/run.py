@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from shared.acting.source import SourceConfig
@@ -75,25 +76,15 @@ class BridgeRunConfig:
                               "table (a name of the cell file's [cloths])")  # fmt: skip
 
 
-def operator_prompt(cfg: BridgeRunConfig, cloth: str, log=print):
+def operator_prompt(cfg: BridgeRunConfig, request: Callable[[int], str], log=print):
+    """Before each episode: ask the operator ``request(seed)``, wait for Enter (with
+    --wait); who did it, for the episode's notes."""
+
     def ask(seed: int) -> dict[str, str]:
         if cfg.wait:
-            log(f"bridge: lay the {cloth} down crumpled (episode seed {seed}), clear the "
-                "table of anything else, then press Enter")  # fmt: skip
+            log(f"bridge: {request(seed)}, then press Enter")
             if sys.stdin.readline() == "":
-                raise KeyboardInterrupt  # stdin closed: nobody is there to reset the cloth
-        return {"who": cfg.operator}
-
-    return ask
-
-
-def bag_prompt(cfg: BridgeRunConfig, bag: str, log=print):
-    def ask(seed: int) -> dict[str, str]:
-        if cfg.wait:
-            log(f"bridge: hang the {bag} closed by its mouth corners between the open fingers "
-                f"(episode seed {seed}), then press Enter: the grippers close")  # fmt: skip
-            if sys.stdin.readline() == "":
-                raise KeyboardInterrupt  # stdin closed: nobody is there to hang the bag
+                raise KeyboardInterrupt  # stdin closed: nobody is there to reset the cell
         return {"who": cfg.operator}
 
     return ask
@@ -119,8 +110,6 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
 
     cell = load_cell_file(cfg.cell)
     if "top" not in cell.cameras:
-        from shared.validation import ConfigError
-
         raise ConfigError(f"cell file {cell.path}: cameras.top: missing: the coverage is read "
                           "from the top camera")  # fmt: skip
     bag = cfg.task in BAG_TASKS
@@ -138,18 +127,24 @@ def run_bridge(cfg: BridgeRunConfig, log=print) -> dict:
         if bag:
             from services.robot_bridge.bag_env import RobotBagCell
 
-            if "side" not in dev.cameras:
-                raise ConfigError(f"cell file {cell.path}: cameras.side: missing: the bag's "
-                                  "area is read from the side camera")  # fmt: skip
-            env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras["side"],
-                               cfg.task, bag_prompt(cfg, cfg.task, log),
+            def hang(seed: int) -> str:
+                return (f"hang the {cfg.task} closed by its mouth corners between the open "
+                        f"fingers (episode seed {seed}): the grippers close")  # fmt: skip
+
+            # No side camera: RobotBagCell refuses the cell file, naming cameras.side.
+            env = RobotBagCell(cell, dev.supervisor, dev.cameras["top"], dev.cameras.get("side"),
+                               cfg.task, operator_prompt(cfg, hang, log),
                                attend=operator_attend(cfg, log), cameras=dev.cameras,
                                record_to=keep, colour_threshold=cfg.threshold)  # fmt: skip
         else:
+
+            def lay(seed: int) -> str:
+                return (f"lay the {cfg.cloth} down crumpled (episode seed {seed}), clear the "
+                        "table of anything else")  # fmt: skip
+
             env = RobotCell(cell, dev.supervisor, dev.cameras["top"], view, cfg.cloth,
-                            operator_prompt(cfg, cfg.cloth, log),
-                            attend=operator_attend(cfg, log), cameras=dev.cameras,
-                            record_to=keep, front=front)  # fmt: skip
+                            operator_prompt(cfg, lay, log), attend=operator_attend(cfg, log),
+                            cameras=dev.cameras, record_to=keep, front=front)  # fmt: skip
         try:
             if cfg.wait and not bag:
                 log("bridge: clear the table (no cloth), then press Enter")

@@ -48,17 +48,22 @@ def _grid(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64]) -> npt.NDArr
     return np.stack([gx, gy, np.zeros_like(gx)], axis=-1)
 
 
+def _check_calibrated(spec: CameraSpec, name: str) -> None:
+    """A camera the views map onto the cell needs its pinhole model and its pose."""
+    if spec.intrinsics is None:
+        raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
+    if spec.extrinsics is None:
+        raise ConfigError(f"cameras.{name}.extrinsics: missing: run `dextairity bridge "
+                          "calibrate` first")  # fmt: skip
+
+
 class _PlaneView:
     """A calibrated camera's image resampled at known points of the cell (a plane's grid),
     and the cloth told from the empty background there."""
 
     def __init__(self, spec: CameraSpec, cams: Cameras | None, threshold: float,
                  name: str) -> None:  # fmt: skip
-        if spec.intrinsics is None:
-            raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
-        if spec.extrinsics is None:
-            raise ConfigError(f"cameras.{name}.extrinsics: missing: run `dextairity bridge "
-                              "calibrate` first")  # fmt: skip
+        _check_calibrated(spec, name)
         if not 0 < threshold < 255:
             raise ConfigError(f"threshold = {threshold}: expected 0-255 (a colour difference)")
         self.name, self.threshold = name, float(threshold)
@@ -268,11 +273,7 @@ class BagTopView:
                  name: str = "top") -> None:  # fmt: skip
         from shared.envs.bag import TOP_VIEW
 
-        if spec.intrinsics is None:
-            raise ConfigError(f"cameras.{name}.intrinsics: missing: expected [fx, fy, cx, cy]")
-        if spec.extrinsics is None:
-            raise ConfigError(f"cameras.{name}.extrinsics: missing: run `dextairity bridge "
-                              "calibrate` first")  # fmt: skip
+        _check_calibrated(spec, name)
         self.name, self.min_change = name, float(min_change)
         self.cams = Cameras(TOP_VIEW)
         self.origin = np.asarray(origin, np.float64)

@@ -84,18 +84,6 @@ def sim(tmp_path_factory, rec):
         yield s
 
 
-def tcp_pose(sim, arm: str) -> tuple[np.ndarray, np.ndarray]:
-    """The tool tip (cell frame) and its axes (cell frame), from the simulated controller."""
-    from services.robot_bridge.backends.ur5 import BaseFrame
-    from services.robot_bridge.simulated.ur_controller import pose_to_matrix
-
-    spec = load_cell_file(sim.cell_path).arms[arm]
-    st = sim.controllers[arm].fault("state")["tcp"]
-    yaw = np.radians(spec.yaw_deg)
-    rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    return BaseFrame.of(spec).to_cell(st[:3]), rz @ pose_to_matrix(st)[:3, :3]
-
-
 class PumpWatch:
     """Samples the blower's pump output and tool tip every 20 ms: each spell the pump was on,
     its length and where the nozzle was."""
@@ -113,7 +101,7 @@ class PumpWatch:
             if on and on_since is None:
                 on_since, where = time.monotonic(), []
             if on:
-                where.append(tcp_pose(self.sim, "blower"))
+                where.append(self.sim.tool("blower"))
             if not on and on_since is not None:
                 self.spells.append((time.monotonic() - on_since, where))
                 on_since = None
@@ -145,7 +133,7 @@ def test_a_shake_and_a_blow_episode_on_the_simulated_bag_cell(sim, rec, tmp_path
         # The arms took the seed's grip (the simulator's own draw), each tool along x.
         pose = env.pose
         for arm, sx in (("left", -1.0), ("right", 1.0)):
-            p, r = tcp_pose(sim, arm)
+            p, r = sim.tool(arm)
             want = np.asarray(ORIGIN) + (sx * 0.5 * pose.spacing, pose.y, pose.z)
             assert np.allclose(p, want, atol=0.004), (arm, p, want)
             assert r[0, 2] == pytest.approx(-sx, abs=0.01)  # the approach axis points inward
@@ -199,7 +187,7 @@ def test_a_shake_and_a_blow_episode_on_the_simulated_bag_cell(sim, rec, tmp_path
     assert [m.split(":")[0] for _t, m in log["events"]] == ["bag-blow", "bag-blow"]
     assert dev.supervisor.events == []
     for arm in ("left", "right", "blower"):
-        assert np.allclose(tcp_pose(sim, arm)[0], cell.arms[arm].home, atol=0.004)
+        assert np.allclose(sim.tool(arm)[0], cell.arms[arm].home, atol=0.004)
 
 
 def test_a_blow_the_blower_cannot_reach_is_refused_before_anything_moves(sim) -> None:
@@ -269,6 +257,7 @@ def test_bridge_run_streams_a_bag_episode_to_a_learner_fine_tuning_the_bag_netwo
     from shared.recording.episodes import read_episode
     from shared.transport.session import free_port
     from tests.support import bag_frames as bf
+    from tests.support.learner import start_learner
 
     for i, f in enumerate(rec.side):
         cv2.imwrite(str(tmp_path / f"side_{i:03d}.png"), np.ascontiguousarray(f[..., ::-1]))
@@ -282,15 +271,11 @@ def test_bridge_run_streams_a_bag_episode_to_a_learner_fine_tuning_the_bag_netwo
     ep = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", "bb", "--runs-root", str(tmp_path)]
     log = tmp_path / "learner.log"
-    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
-                                "--listen", ep, "--stage", "bag", "--episodes", "1",
-                                "--min-replay", "1", "--init", "weights/bag-train",
-                                "--explore-from", "1600", "--validation-every", "11"],
-                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    fine_tune = ["--init", "weights/bag-train", "--explore-from", "1600", "--validation-every",
+                 "11"]  # fmt: skip
+    learner = start_learner([*common, "--listen", ep, "--stage", "bag", "--episodes", "1",
+                             "--min-replay", "1", *fine_tune], log)  # fmt: skip
     try:
-        deadline = time.time() + 120
-        while "listening" not in log.read_text() and time.time() < deadline:
-            time.sleep(0.2)
         res = subprocess.run([sys.executable, "-m", "services.cli", "bridge", "run", *common,
                               "--connect", ep, "--cell", str(cell_path), "--task", "bag-train",
                               "--stage", "bag", "--no-wait", "--operator", "ada",

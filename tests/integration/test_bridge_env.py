@@ -59,10 +59,7 @@ def cell_env(sim, dry_run: bool, who: list, **kw):
 
 def tcp(sim, arm: str) -> np.ndarray:
     """The tool tip in the cell frame, from the simulated controller itself."""
-    from services.robot_bridge.backends.ur5 import BaseFrame
-
-    spec = load_cell_file(sim.cell_path).arms[arm]
-    return BaseFrame.of(spec).to_cell(sim.controllers[arm].fault("state")["tcp"][:3])
+    return sim.tool(arm)[0]
 
 
 def test_an_episode_moves_the_arms_the_grippers_and_the_pump_as_the_actions_say(sim) -> None:
@@ -175,14 +172,14 @@ def test_bridge_run_streams_real_cell_episodes_to_the_learner_through_a_stop(sim
 
     from shared.recording.episodes import read_episode
     from shared.transport.session import free_port
+    from tests.support.learner import start_learner
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     common = ["--run", "rb", "--runs-root", str(tmp_path)]
     nets = ["--width", "8", "--blocks", "0"]
     log = tmp_path / "learner.log"
-    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
-                                "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
-                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    learner = start_learner([*common, "--listen", ep, "--episodes", "1", "--min-replay", "1",
+                             *nets], log)  # fmt: skip
     done = threading.Event()
     stopped: list[float] = []
 
@@ -198,9 +195,6 @@ def test_bridge_run_streams_real_cell_episodes_to_the_learner_through_a_stop(sim
 
     watcher = threading.Thread(target=stop_the_left_arm_mid_blow, daemon=True)
     try:
-        deadline = time.time() + 120
-        while "listening" not in log.read_text() and time.time() < deadline:
-            time.sleep(0.2)
         watcher.start()
         res = subprocess.run([sys.executable, "-m", "services.cli", "bridge", "run", *common,
                               "--connect", ep, "--cell", str(sim.cell_path), "--cloth", "towel",

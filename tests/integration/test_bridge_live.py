@@ -118,6 +118,7 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
 
     from shared.recording.episodes import read_episode
     from shared.transport.session import free_port
+    from tests.support.learner import start_learner
 
     scene, sim = live
     scene.grasps.clear()
@@ -126,15 +127,11 @@ def test_bridge_run_with_an_operator_at_its_terminal_on_simulated_cloth(live, tm
     common = ["--run", "lv", "--runs-root", str(tmp_path)]
     nets = ["--width", "8", "--blocks", "0"]
     log = tmp_path / "learner.log"
-    learner = subprocess.Popen([sys.executable, "-m", "services.cli", "learner", *common,
-                                "--listen", ep, "--episodes", "1", "--min-replay", "1", *nets],
-                               stdout=log.open("w"), stderr=subprocess.STDOUT)  # fmt: skip
+    learner = start_learner([*common, "--listen", ep, "--episodes", "1", "--min-replay", "1",
+                             *nets], log)  # fmt: skip
     out: list[str] = []
     start: list[int] = []
     try:
-        deadline = time.time() + 120
-        while "listening" not in log.read_text() and time.time() < deadline:
-            time.sleep(0.2)
         bridge = subprocess.Popen([sys.executable, "-m", "services.cli", "bridge", "run",
                                    *common, "--connect", ep, "--cell", str(sim.cell_path),
                                    "--cloth", "towel", "--operator", "sim", "--episodes", "1",

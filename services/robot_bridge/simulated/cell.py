@@ -120,7 +120,24 @@ class SimulatedCell:
             "[cloths]\n" + "\n".join(f"{k} = [{w}, {h}]" for k, (w, h) in cloths.items()),
         ]
         self.cell_path = self.folder / "cell.toml"
+        self._cell = None
+        """The cell file, read when first needed (``tool``)."""
         self.cell_path.write_text("\n".join(lines) + "\n" + extra)
+
+    def tool(self, arm: str, state: dict | None = None):
+        """Arm ``arm``'s tool tip and axes (3 x 3) in the cell frame, from its simulated
+        controller's own state (``state``: one already read, ``fault("state")``)."""
+        from services.robot_bridge.backends.ur5 import BaseFrame
+        from services.robot_bridge.cell_file import load_cell_file
+
+        if self._cell is None:
+            self._cell = load_cell_file(self.cell_path)
+        spec = self._cell.arms[arm]
+        st = state if state is not None else self.controllers[arm].fault("state")
+        yaw = math.radians(spec.yaw_deg)
+        rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
+                       [0.0, 0.0, 1.0]])  # fmt: skip
+        return BaseFrame.of(spec).to_cell(st["tcp"][:3]), rz @ pose_to_matrix(st["tcp"])[:3, :3]
 
     def stop(self) -> None:
         if self.wsg is not None:

@@ -149,7 +149,7 @@ class LiveScene:
     def hang_bag(self, bag: str, seed: int, origin) -> None:
         """The operator's reset of a bag cell: the closed bag hung between the grippers where
         they are now (their tool tips are its mouth corners)."""
-        tips = [self._tcp("left"), self._tcp("right")]
+        tips = [self.cell.tool("left"), self.cell.tool("right")]
         world = BagWorld.hang(bag, seed, np.asarray(origin, np.float64), tips)
         with self._lock:
             self.world = world
@@ -165,17 +165,6 @@ class LiveScene:
         self.server.stop()
 
     # ------------------------------------------------------------ following the devices
-    def _tcp(self, arm: str, state: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
-        from services.robot_bridge.backends.ur5 import BaseFrame
-        from services.robot_bridge.simulated.ur_controller import pose_to_matrix
-
-        spec = self._spec.arms[arm]
-        st = state if state is not None else self.cell.controllers[arm].fault("state")
-        yaw = math.radians(spec.yaw_deg)
-        rz = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
-                       [0.0, 0.0, 1.0]])  # fmt: skip
-        return BaseFrame.of(spec).to_cell(st["tcp"][:3]), rz @ pose_to_matrix(st["tcp"])[:3, :3]
-
     def _run(self) -> None:
         try:
             self._follow()
@@ -195,7 +184,7 @@ class LiveScene:
                 states = {n: c.fault("state") for n, c in self.cell.controllers.items()}
             except (RuntimeError, ValueError, OSError):
                 return  # the cell stopped
-            tips = {n: self._tcp(n, st) for n, st in states.items()}
+            tips = {n: self.cell.tool(n, st) for n, st in states.items()}
             closed = [self.cell.wsg.width < WSG_CLOSED,
                       bool(states["right"]["digital_output_bits"] >> 16 & 1)]  # fmt: skip
             pump = bool(states["blower"]["digital_output_bits"] >> self._spec.pump.output & 1)
@@ -243,15 +232,6 @@ class LiveScene:
         return frame
 
 
-_CAMS: list[Cameras] = []
-
-
-def _cams() -> Cameras:
-    if not _CAMS:
-        _CAMS.append(Cameras())
-    return _CAMS[0]
-
-
 def _jet_angles(rot: np.ndarray) -> tuple[float, float]:
     """(yaw, pitch) of a nozzle whose jet is its tool's z axis (``ClothSim.set_blower``)."""
     d = rot[:, 2]
@@ -263,6 +243,7 @@ class ClothWorld:
 
     def __init__(self, sim, color, flat_area: float) -> None:
         self.sim, self.color, self.flat_area = sim, color, float(flat_area)
+        self._cams = Cameras()
 
     @staticmethod
     def lay(width: float, height: float, seed: int, crumpled: bool, resolution: int):
@@ -305,7 +286,7 @@ class ClothWorld:
         """The cloth's coverage as the simulator measures it (its own top view)."""
         from shared.sim.coverage import coverage_from_mask
 
-        cams = _cams()
+        cams = self._cams
         mask = cams.table(self.sim.positions(0), self.sim.triangles(0))
         return coverage_from_mask(mask, cams.table_cell**2, self.flat_area)
 
