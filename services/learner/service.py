@@ -403,7 +403,7 @@ class LearnerService:
         w = None
         try:
             w = EpisodeWriter(self.dir / "episodes", ep[0], ep[1],
-                              run_config=asdict(self.cfg.learner))  # fmt: skip
+                              run_config=asdict(self.cfg.learner), staged=True)  # fmt: skip
             for step in sorted(p["steps"]):
                 w.transition(p["steps"][step][0])
             for index in sorted(p["views"]):
@@ -411,8 +411,7 @@ class LearnerService:
             w.finish(end, stored=stored_index)
         except OSError as e:
             if w is not None:
-                w.abandon()
-                w.path.unlink(missing_ok=True)
+                w.discard()
             if ep not in self.unstored:
                 self.log(f"learner: could not store {ep[0]} episode {ep[1]}: {e}; not "
                          f"acknowledged, kept in memory, tried again every {RETRY_S:g} s (free "

@@ -131,10 +131,14 @@ class EpisodeWriter:
         source: str,
         episode: int,
         run_config: dict[str, Any] | None = None,
+        staged: bool = False,
     ) -> None:
+        """``staged``: written under ``NAME.mcap.part`` and renamed into place by ``finish``, so
+        the episode's name never holds a partial file (the learner's store)."""
         self.path = episode_path(root, source, episode)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = self.path.open("wb")
+        self._open_path = self.path.with_name(self.path.name + ".part") if staged else self.path
+        self._file = self._open_path.open("wb")
         self._w = McapWriter(self._file, chunk_size=CHUNK_BYTES)
         self._w.start(profile="", library="dextairity")
         self._schemas: dict[str, int] = {}
@@ -194,7 +198,14 @@ class EpisodeWriter:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
+        if self._open_path != self.path:
+            os.replace(self._open_path, self.path)
         return self.path
+
+    def discard(self) -> None:
+        """Close and remove what was written (a store that failed)."""
+        self.abandon()
+        self._open_path.unlink(missing_ok=True)
 
     def abandon(self) -> None:
         """Close without an end (the file stays, truncated: ``recover`` reads it). A close
