@@ -12,10 +12,18 @@ Large, X-Large, Shirt and Dress (``PAPER_START``). Each variant crumples the sam
 (the same draws: lift point, height, yaw) in one batched simulation and measures each start as
 an episode does (``Cameras.table``, 4 mm cells); the report gives every start, the mean with a
 95 % interval (1.96 standard errors), the mean's change from "as is" and the CPU seconds per start.
+
+A looser model crumples tighter but may no longer be opened by the jet (the air was calibrated
+with the model as it is). ``--jet`` also runs, for every variant, the physics tests' jet scene
+(``scenes.blow_half_folded``: a 0.9 m square folded in half, at the variant's resolution, with
+its model changes and the task's contact model), blown into the fold and aimed away: the
+coverage before and after each, and whether it passes as the physics tests require (into the
+fold gains more than ``FOLD_OPENS``, aimed away changes less than ``AWAY_CHANGES``).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -54,6 +62,20 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
         "sim": {"bending_rigidity": 0.1, "thickness": 0.004},
         "asset": {"resolution": 64},
     },
+    "resolution 80": {"asset": {"resolution": 80}},
+    "bending x0.03": {"sim": {"bending_rigidity": 0.03}},
+    "bending x0.03, resolution 64": {
+        "sim": {"bending_rigidity": 0.03},
+        "asset": {"resolution": 64},
+    },
+    "bending x0.1, resolution 80": {
+        "sim": {"bending_rigidity": 0.1},
+        "asset": {"resolution": 80},
+    },
+    "bending x0.03, thickness 4 mm, resolution 64": {
+        "sim": {"bending_rigidity": 0.03, "thickness": 0.004},
+        "asset": {"resolution": 64},
+    },
 }
 """Each suspect: SimConfig fields (bending_rigidity as a factor of the task's own),
 ``crumple`` arguments, or the asset's resolution."""
@@ -67,6 +89,8 @@ class CrumpleBenchConfig:
     """Starts per variant (validation seeds from SEED0)."""
     variants: tuple[str, ...] = opt(tuple(VARIANTS))
     """Which suspects (names of VARIANTS; "as is" is always measured)."""
+    jet: bool = opt(False)
+    """Also blow each variant's half-folded square (the physics tests' jet scene)."""
 
     def __post_init__(self) -> None:
         check_choice("task", self.task, tuple(PAPER_START))
@@ -75,21 +99,34 @@ class CrumpleBenchConfig:
             check_choice("variants", v, tuple(VARIANTS))
 
 
-def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) -> dict:
-    from shared.sim.catalog import DEFAULT_RESOLUTION, named_asset, task_contact
-    from shared.sim.cloth import ClothSim
+def _sim_config(task: str, change: dict[str, dict[str, float]]):
+    """The task's SimConfig with a variant's model changes (bending as a factor)."""
+    from shared.sim.catalog import task_contact
     from shared.sim.config import SimConfig
-    from shared.sim.coverage import coverage_from_mask
-    from shared.sim.crumple import crumple
-    from shared.sim.render import Cameras
 
-    res = int(change.get("asset", {}).get("resolution", DEFAULT_RESOLUTION))
-    assets = [named_asset(task, s, res) for s in seeds]
     cfg = SimConfig(contact=task_contact(task))
     sim_change = dict(change.get("sim", {}))
     if "bending_rigidity" in sim_change:
         sim_change["bending_rigidity"] *= cfg.bending_rigidity
-    cfg = replace(cfg, **sim_change)
+    return replace(cfg, **sim_change)
+
+
+def _resolution(change: dict[str, dict[str, float]]) -> int:
+    from shared.sim.catalog import DEFAULT_RESOLUTION
+
+    return int(change.get("asset", {}).get("resolution", DEFAULT_RESOLUTION))
+
+
+def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) -> dict:
+    from shared.sim.catalog import named_asset
+    from shared.sim.cloth import ClothSim
+    from shared.sim.coverage import coverage_from_mask
+    from shared.sim.crumple import crumple
+    from shared.sim.render import Cameras
+
+    res = _resolution(change)
+    assets = [named_asset(task, s, res) for s in seeds]
+    cfg = _sim_config(task, change)
     c0 = time.process_time()
     sim = ClothSim(assets, cfg, seeds=seeds)
     reports = crumple(sim, seeds, **change.get("crumple", {}))
@@ -108,6 +145,27 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
     }
 
 
+def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
+    """The jet scene with a variant's model: blown into the fold and aimed away."""
+    from shared.sim import scenes
+    from shared.sim.assets import rectangle
+    from shared.sim.cloth import ClothSim
+
+    out: dict[str, float | bool | str] = {"contact": _sim_config(task, change).contact}
+    c0 = time.process_time()
+    for name, yaw in (("into", 0.0), ("away", math.pi)):
+        sim = ClothSim([rectangle(0.9, 0.9, resolution=_resolution(change))],
+                       _sim_config(task, change))  # fmt: skip
+        before, after = scenes.blow_half_folded(sim, 0, yaw=yaw)
+        out["before"], out[name] = before, after
+    out["gain_into"] = out["into"] - out["before"]
+    out["change_away"] = out["away"] - out["before"]
+    out["opens"] = bool(out["gain_into"] > scenes.FOLD_OPENS)
+    out["away_still"] = bool(abs(out["change_away"]) < scenes.AWAY_CHANGES)
+    out["cpu_s"] = time.process_time() - c0
+    return out
+
+
 def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
     seeds = [SEED0 + k for k in range(cfg.seeds)]
     names = ["as is", *[v for v in cfg.variants if v != "as is"]]
@@ -117,6 +175,9 @@ def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
         r = _starts(cfg.task, seeds, VARIANTS[name])
         st = mean_ci95(r["coverage"])
         r["mean"], r["interval"], r["change"] = st["mean"], st["ci95"], VARIANTS[name]
+        if cfg.jet:
+            progress(f"crumple: {name}: the jet on a half-folded square ...")
+            r["jet"] = _jet(cfg.task, VARIANTS[name])
         out[name] = r
     base = np.asarray(out["as is"]["coverage"])
     for r in out.values():  # paired: the same seeds' draws ("as is" against itself: 0 [0, 0])
@@ -144,4 +205,11 @@ def format_report(r: dict) -> str:
                f"   vs as is {100 * v['vs_as_is']:+5.1f} [{100 * dlo:+5.1f}, {100 * dhi:+5.1f}]")
             + f"   {v['cpu_s_per_start']:.1f} CPU-s a start"
         )  # fmt: skip
+        if "jet" in v:
+            j = v["jet"]
+            lines.append(
+                f"  {'':24s} the jet ({j['contact']}): into the fold {100 * j['before']:.1f} -> "
+                f"{100 * j['into']:.1f} % ({'opens' if j['opens'] else 'does NOT open'}), aimed "
+                f"away {100 * j['change_away']:+.1f} ({'still' if j['away_still'] else 'MOVES'})"
+            )
     return "\n".join(lines)

@@ -7,6 +7,7 @@ Usage::
     hold_near_edge(sim, 0, height=0.10, width=0.82)
     aim_blower(sim, 0)                       # the paper's pose: 3 cm up, 5 cm behind, -10 deg
     sim.step(250)
+    before, after = blow_half_folded(ClothSim([rectangle(0.9, 0.9)]), 0)   # the jet's test
 
 The cell's frame: grippers hold the cloth's near edge (toward -y) on the grippers' line, the
 blower stands 5 cm behind that line (further toward -y) blowing forward (+y) across the table.
@@ -28,6 +29,10 @@ NOZZLE_BEHIND = 0.05
 """The paper: 5 cm from the grippers' holding position."""
 NOZZLE_PITCH = math.radians(-10.0)
 """The paper: -10 deg pitch."""
+FOLD_OPENS = 0.12
+"""``blow_half_folded`` toward the fold: the coverage it must gain (the physics tests')."""
+AWAY_CHANGES = 0.03
+"""``blow_half_folded`` aimed away: the most the coverage may change."""
 
 
 def fold_in_half(
@@ -122,3 +127,30 @@ def aim_blower(sim: ClothSim, c: int, x: float = 0.0, yaw: float = 0.0, on: bool
         pitch=NOZZLE_PITCH,
         snap=True,
     )
+
+
+def blow_half_folded(sim: ClothSim, c: int, yaw: float = 0.0) -> tuple[float, float]:
+    """The jet's behaviour scene (the physics tests', and ``bench crumple --jet``): cloth c
+    folded in half, its near corners held 0.82 m apart at 0.10 m, blown 2.5 s from the paper's
+    pose turned by ``yaw`` (0: into the fold, pi: away from the cloth), then laid down 5 cm
+    forward, released and left 1.5 s. Its coverage (``CoverageMeter``) before and after: a fold
+    the jet opens gains more than FOLD_OPENS; blowing away changes less than AWAY_CHANGES."""
+    from shared.sim.coverage import CoverageMeter
+
+    meter = CoverageMeter()
+
+    def coverage() -> float:
+        return meter.coverage(sim.positions(c), sim.triangles(c), sim.assets[c].flat_area)
+
+    fold_in_half(sim, c)
+    hold_near_edge(sim, c, height=0.10, width=0.82)
+    before = coverage()
+    aim_blower(sim, c, yaw=yaw)
+    sim.step(250)
+    sim.set_blower(c, on=False)
+    y = sim.gripper_position(c, 0)[1]
+    move_grippers(sim, c, {0: (-0.41, y + 0.05, 0.02), 1: (0.41, y + 0.05, 0.02)}, 0.5)
+    for g in range(2):
+        sim.release(c, g)
+    sim.step(150)
+    return before, coverage()

@@ -207,9 +207,11 @@ def test_bench_episode_json_reports_cpu_and_its_split() -> None:
 def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     """Two validation starts as is and with the air's drag off: every start's coverage, a
     change that moves them (the suspect is applied), the paired difference of the same seeds,
-    the paper's start beside them; a wrong variant name is refused, naming it."""
+    the paper's start beside them, and the jet on a half-folded square with each variant's
+    model (as is it opens the fold as the physics tests require); a wrong variant name is
+    refused, naming it."""
     res = run("bench", "crumple", "--json", "--task", "large-rect", "--seeds", "2",
-              "--variants", "no air drag")  # fmt: skip
+              "--variants", "no air drag", "--jet")  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     r = json.loads(res.stdout)
     assert list(r["variants"]) == ["as is", "no air drag"]
@@ -220,5 +222,13 @@ def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     want = float(np.mean(np.subtract(off["coverage"], base["coverage"])))
     assert off["vs_as_is"] == pytest.approx(want)
     assert r["paper_start"] == 0.315 and r["seeds"][0] >= 1_000_000 and r["seeds"][1] < 2_000_000
+    for v in (base, off):
+        jet = v["jet"]
+        assert jet["contact"] == "particle" and jet["before"] < 0.55
+        assert jet["gain_into"] == pytest.approx(jet["into"] - jet["before"])
+        assert jet["opens"] == (jet["gain_into"] > 0.12)
+        assert jet["away_still"] == (abs(jet["away"] - jet["before"]) < 0.03)
+    assert base["jet"]["opens"] and base["jet"]["away_still"]
+    assert off["jet"]["into"] != base["jet"]["into"]  # the variant's model blew it
     bad = run("bench", "crumple", "--variants", "no gravity")
     assert bad.returncode != 0 and "variants" in bad.stderr and "no gravity" in bad.stderr

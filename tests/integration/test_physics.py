@@ -194,31 +194,20 @@ def test_a_grasp_through_touching_layers_stays_calm() -> None:
 
 def _blow_half_folded(yaw: float, contact: str = "triangle") -> tuple[float, float]:
     sim = ClothSim([rectangle(0.9, 0.9, resolution=40)], SimConfig(contact=contact))
-    scenes.fold_in_half(sim, 0)
-    scenes.hold_near_edge(sim, 0, height=0.10, width=0.82)
-    before = coverage(sim)
-    scenes.aim_blower(sim, 0, yaw=yaw)
-    sim.step(250)
-    sim.set_blower(0, on=False)
-    y = sim.gripper_position(0, 0)[1]
-    scenes.move_grippers(sim, 0, {0: (-0.41, y + 0.05, 0.02), 1: (0.41, y + 0.05, 0.02)}, 0.5)
-    for g in range(2):
-        sim.release(0, g)
-    sim.step(150)
-    return before, coverage(sim)
+    return scenes.blow_half_folded(sim, 0, yaw=yaw)
 
 
 @pytest.mark.parametrize("contact", CONTACTS)
 def test_blower_unfolds_a_half_folded_cloth(contact: str) -> None:
     before, after = _blow_half_folded(yaw=0.0, contact=contact)
     assert before < 0.55
-    assert after > before + 0.12
+    assert after > before + scenes.FOLD_OPENS
 
 
 @pytest.mark.parametrize("contact", CONTACTS)
 def test_blower_aimed_away_does_nothing(contact: str) -> None:
     before, after = _blow_half_folded(yaw=math.pi, contact=contact)
-    assert abs(after - before) < 0.03
+    assert abs(after - before) < scenes.AWAY_CHANGES
 
 
 @pytest.mark.parametrize("contact", [*CONTACTS, "off"])
