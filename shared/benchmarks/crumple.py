@@ -72,6 +72,9 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
         "sim": {"bending_rigidity": 0.1},
         "asset": {"resolution": 80},
     },
+    "thickness 12 mm": {"sim": {"thickness": 0.012}},
+    "bending x0.1, thickness 12 mm": {"sim": {"bending_rigidity": 0.1, "thickness": 0.012}},
+    "bending x0.03, thickness 12 mm": {"sim": {"bending_rigidity": 0.03, "thickness": 0.012}},
     "bending x0.03, thickness 4 mm, resolution 64": {
         "sim": {"bending_rigidity": 0.03, "thickness": 0.004},
         "asset": {"resolution": 64},
@@ -142,6 +145,7 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
         "attempts": [r.attempts for r in reports],
         "cpu_s_per_start": cpu / len(seeds),
         "resolution": res,
+        "thickness_m": [float(t) for t in sim.thickness],  # capped at 0.45 x each spacing
     }
 
 
@@ -158,6 +162,7 @@ def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
                        _sim_config(task, change))  # fmt: skip
         before, after = scenes.blow_half_folded(sim, 0, yaw=yaw)
         out["before"], out[name] = before, after
+        out["thickness_m"] = float(sim.thickness[0])  # capped at 0.45 x the spacing
     out["gain_into"] = out["into"] - out["before"]
     out["change_away"] = out["away"] - out["before"]
     out["opens"] = bool(out["gain_into"] > scenes.FOLD_OPENS)
@@ -204,11 +209,13 @@ def format_report(r: dict) -> str:
             + ("" if name == "as is" else
                f"   vs as is {100 * v['vs_as_is']:+5.1f} [{100 * dlo:+5.1f}, {100 * dhi:+5.1f}]")
             + f"   {v['cpu_s_per_start']:.1f} CPU-s a start"
+            + f", layers {1000 * float(np.mean(v['thickness_m'])):.1f} mm"
         )  # fmt: skip
         if "jet" in v:
             j = v["jet"]
             lines.append(
-                f"  {'':24s} the jet ({j['contact']}): into the fold {100 * j['before']:.1f} -> "
+                f"  {'':24s} the jet ({j['contact']}, layers {1000 * j['thickness_m']:.1f} mm): "
+                f"into the fold {100 * j['before']:.1f} -> "
                 f"{100 * j['into']:.1f} % ({'opens' if j['opens'] else 'does NOT open'}), aimed "
                 f"away {100 * j['change_away']:+.1f} ({'still' if j['away_still'] else 'MOVES'})"
             )
