@@ -131,10 +131,11 @@ def aim_blower(sim: ClothSim, c: int, x: float = 0.0, yaw: float = 0.0, on: bool
 
 def blow_half_folded(sim: ClothSim, c: int, yaw: float = 0.0) -> tuple[float, float]:
     """The jet's behaviour scene (the physics tests', and ``bench crumple --jet``): cloth c
-    folded in half, its near corners held 0.82 m apart at 0.10 m, blown 2.5 s from the paper's
-    pose turned by ``yaw`` (0: into the fold, pi: away from the cloth), then laid down 5 cm
-    forward, released and left 1.5 s. Its coverage (``CoverageMeter``) before and after: a fold
-    the jet opens gains more than FOLD_OPENS; blowing away changes less than AWAY_CHANGES."""
+    folded in half, its bottom layer's near corners held 0.82 m apart at 0.10 m, blown 2.5 s
+    from the paper's pose turned by ``yaw`` (0: into the fold, pi: away from the cloth), then
+    laid down 5 cm forward, released and left 1.5 s. Its coverage (``CoverageMeter``) before
+    and after: a fold the jet opens gains more than FOLD_OPENS; blowing away changes less than
+    AWAY_CHANGES."""
     from shared.sim.coverage import CoverageMeter
 
     meter = CoverageMeter()
@@ -143,7 +144,10 @@ def blow_half_folded(sim: ClothSim, c: int, yaw: float = 0.0) -> tuple[float, fl
         return meter.coverage(sim.positions(c), sim.triangles(c), sim.assets[c].flat_area)
 
     fold_in_half(sim, c)
-    hold_near_edge(sim, c, height=0.10, width=0.82)
+    # The bottom layer's near corners only: the top layer's free corners lie 1-2 cm from them
+    # (folded back over the fold's half-cylinder), and a 2 cm grasp also took those of a
+    # looser fold, which the jet then could not turn over.
+    hold_near_edge(sim, c, height=0.10, width=0.82, radius=0.01)
     before = coverage()
     aim_blower(sim, c, yaw=yaw)
     sim.step(250)
