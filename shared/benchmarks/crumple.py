@@ -72,9 +72,6 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
         "sim": {"bending_rigidity": 0.1},
         "asset": {"resolution": 80},
     },
-    "thickness 12 mm": {"sim": {"thickness": 0.012}},
-    "bending x0.1, thickness 12 mm": {"sim": {"bending_rigidity": 0.1, "thickness": 0.012}},
-    "bending x0.03, thickness 12 mm": {"sim": {"bending_rigidity": 0.03, "thickness": 0.012}},
     "bending x0.03, thickness 4 mm, resolution 64": {
         "sim": {"bending_rigidity": 0.03, "thickness": 0.004},
         "asset": {"resolution": 64},
