@@ -230,7 +230,8 @@ def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
         assert jet["away_still"] == (abs(jet["away"] - jet["before"]) < 0.03)
     assert base["jet"]["opens"] and base["jet"]["away_still"]
     # The particle model's layers are a spacing apart: 0.9 m / 39 on the jet's square.
-    assert base["jet"]["thickness_m"] == pytest.approx(0.9 / 39, rel=1e-3) and len(base["thickness_m"]) == 2
+    assert base["jet"]["thickness_m"] == pytest.approx(0.9 / 39, rel=1e-3)
+    assert len(base["thickness_m"]) == 2
     assert off["jet"]["into"] != base["jet"]["into"]  # the variant's model blew it
     bad = run("bench", "crumple", "--variants", "no gravity")
     assert bad.returncode != 0 and "variants" in bad.stderr and "no gravity" in bad.stderr
