@@ -152,14 +152,13 @@ def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
     from shared.sim.assets import rectangle
     from shared.sim.cloth import ClothSim
 
-    out: dict[str, float | bool | str] = {"contact": _sim_config(task, change).contact}
+    cfg, res = _sim_config(task, change), _resolution(change)
+    out: dict[str, float | bool | str] = {"contact": cfg.contact}
     c0 = time.process_time()
     for name, yaw in (("into", 0.0), ("away", math.pi)):
-        sim = ClothSim([rectangle(0.9, 0.9, resolution=_resolution(change))],
-                       _sim_config(task, change))  # fmt: skip
-        before, after = scenes.blow_half_folded(sim, 0, yaw=yaw)
-        out["before"], out[name] = before, after
-        out["thickness_m"] = float(sim.thickness[0])  # capped at 0.45 x the spacing
+        sim = ClothSim([rectangle(0.9, 0.9, resolution=res)], cfg)
+        out["before"], out[name] = scenes.blow_half_folded(sim, 0, yaw=yaw)
+    out["thickness_m"] = float(sim.thickness[0])  # capped at 0.45 x the spacing
     out["gain_into"] = out["into"] - out["before"]
     out["change_away"] = out["away"] - out["before"]
     out["opens"] = bool(out["gain_into"] > scenes.FOLD_OPENS)

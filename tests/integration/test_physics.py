@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -200,6 +201,17 @@ def _blow_half_folded(yaw: float, contact: str = "triangle") -> tuple[float, flo
 @pytest.mark.parametrize("contact", CONTACTS)
 def test_blower_unfolds_a_half_folded_cloth(contact: str) -> None:
     before, after = _blow_half_folded(yaw=0.0, contact=contact)
+    assert before < 0.55
+    assert after > before + scenes.FOLD_OPENS
+
+
+def test_blower_unfolds_a_looser_fold_held_by_its_bottom_layer() -> None:
+    """A cloth ten times as easy to bend settles with its top layer's free corners near the
+    held ones; the scene holds the bottom layer only, and the jet turns the top one over."""
+    cfg = SimConfig(contact="triangle")
+    cfg = replace(cfg, bending_rigidity=0.1 * cfg.bending_rigidity)
+    sim = ClothSim([rectangle(0.9, 0.9, resolution=40)], cfg)
+    before, after = scenes.blow_half_folded(sim, 0)
     assert before < 0.55
     assert after > before + scenes.FOLD_OPENS
 
