@@ -19,6 +19,14 @@ with the model as it is). ``--jet`` also runs, for every variant, the physics te
 its model changes and the task's contact model), blown into the fold and aimed away: the
 coverage before and after each, and whether it passes as the physics tests require (into the
 fold gains more than ``FOLD_OPENS``, aimed away changes less than ``AWAY_CHANGES``).
+
+A model that crumples as the paper's and whose jet opens a fold may still unfold worse in the
+cell. ``--episodes N`` also runs N episodes of ``--method`` (a heuristic one, or a learned one
+with ``--checkpoint`` / ``--grasp-checkpoint``, as ``eval`` takes them) with every variant that
+the cell's config can express (bending and resolution: ``EnvConfig.bending``,
+``EnvConfig.resolution``), from the same seeds as the starts, so each episode starts from the
+pile measured above: start, final and delta coverage, and the final's change from "as is",
+paired over the seeds.
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from shared.evaluation.evaluate import mean_ci95
+from shared.envs.config import MAX_STEPS
+from shared.evaluation.evaluate import METHODS, mean_ci95
 from shared.options import opt
 from shared.seeds import VALIDATION
 from shared.validation import check_choice, check_range
@@ -91,12 +100,57 @@ class CrumpleBenchConfig:
     """Which suspects (names of VARIANTS; "as is" is always measured)."""
     jet: bool = opt(False)
     """Also blow each variant's half-folded square (the physics tests' jet scene)."""
+    episodes: int = opt(0)
+    """Also run this many episodes with each variant the cell can take (bending, resolution),
+    from the first of the same seeds (0: none)."""
+    method: str = opt("dextairity-fixed", choices=METHODS)
+    """The episodes' method."""
+    checkpoint: str | None = opt(None, metavar="RUN")
+    """As eval's: the method the run trained acts with its networks."""
+    grasp_checkpoint: str | None = opt(None, metavar="RUN")
+    """As eval's: the method grasps with that run's grasp network."""
+    stop: bool = opt(False)
+    """As eval's: learned policies may end an episode (Table I's rows do)."""
+    max_steps: int = opt(MAX_STEPS)
+    """Interaction steps per episode."""
+    workers: int = opt(2)
+    """Worker processes for the episodes."""
 
     def __post_init__(self) -> None:
         check_choice("task", self.task, tuple(PAPER_START))
         check_range("seeds", self.seeds, lo=2, hi=256)
         for v in self.variants:
             check_choice("variants", v, tuple(VARIANTS))
+        check_range("episodes", self.episodes, lo=0, hi=self.seeds)
+        check_range("workers", self.workers, lo=1, hi=256)
+        check_range("max_steps", self.max_steps, lo=1, hi=MAX_STEPS)
+        if self.episodes:
+            self.eval_config("as is", "/nonexistent")  # the method and networks checked now
+
+    def eval_config(self, variant: str, out: str):
+        """The episodes' EvalConfig with ``variant``'s model (None: the cell cannot take it)."""
+        from shared.evaluation.evaluate import EvalConfig
+
+        env = cell_env(self.task, VARIANTS[variant])
+        if env is None:
+            return None
+        return EvalConfig(
+            methods=(self.method,), env=env, episodes=self.episodes, seed=SEED0,
+            workers=self.workers, out=out, checkpoint=self.checkpoint,
+            grasp_checkpoint=self.grasp_checkpoint, stop=self.stop, max_steps=self.max_steps,
+        )  # fmt: skip
+
+
+def cell_env(task: str, change: dict[str, dict[str, float]]):
+    """The cell's EnvConfig with a variant's model, or None where the variant changes what the
+    cell's config does not take (anything but the bending rigidity and the resolution)."""
+    from shared.envs.config import EnvConfig
+
+    sim = change.get("sim", {})
+    if change.get("crumple") or set(sim) - {"bending_rigidity"}:
+        return None
+    bending = _sim_config(task, change).bending_rigidity if sim else None
+    return EnvConfig(task=task, resolution=_resolution(change), bending=bending)
 
 
 def _sim_config(task: str, change: dict[str, dict[str, float]]):
@@ -167,6 +221,38 @@ def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
     return out
 
 
+def _episodes(cfg: CrumpleBenchConfig, variant: str) -> dict:
+    """``cfg.episodes`` episodes in the cell with ``variant``'s model (eval's machinery)."""
+    import tempfile
+
+    from shared.evaluation.evaluate import run_eval
+
+    with tempfile.TemporaryDirectory(prefix="crumple-episodes-") as tmp:
+        ecfg = cfg.eval_config(variant, tmp)
+        if ecfg is None:
+            return {"skipped": "the cell's config takes only the bending rigidity and the "
+                               "resolution"}  # fmt: skip
+        (row,) = run_eval(ecfg, progress=False)
+    eps = row["per_episode"]
+    return {
+        "method": cfg.method,
+        "policy": row["policy"],
+        "resolution": ecfg.env.resolution,
+        "bending": ecfg.env.bending,
+        "seeds": [e["seed"] for e in eps],
+        "starts": [e["coverage"][0] for e in eps],
+        "finals": [e["final"] for e in eps],
+        "final": row["final_coverage"],
+        "delta": row["delta_coverage"],
+        "coverage_per_step": row["coverage_per_step"],
+        "cpu_s_per_episode": row["cpu_s_per_episode"],
+        "per_episode": [
+            {k: e[k] for k in ("seed", "coverage", "blows", "stopped", "ended", "cpu_s")}
+            for e in eps
+        ],
+    }
+
+
 def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
     seeds = [SEED0 + k for k in range(cfg.seeds)]
     names = ["as is", *[v for v in cfg.variants if v != "as is"]]
@@ -179,11 +265,21 @@ def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
         if cfg.jet:
             progress(f"crumple: {name}: the jet on a half-folded square ...")
             r["jet"] = _jet(cfg.task, VARIANTS[name])
+        if cfg.episodes:
+            progress(f"crumple: {name}: {cfg.episodes} episodes of {cfg.method} ...")
+            r["episodes"] = _episodes(cfg, name)
         out[name] = r
     base = np.asarray(out["as is"]["coverage"])
     for r in out.values():  # paired: the same seeds' draws ("as is" against itself: 0 [0, 0])
         st = mean_ci95((np.asarray(r["coverage"]) - base).tolist())
         r["vs_as_is"], r["vs_as_is_interval"] = st["mean"], st["ci95"]
+    if cfg.episodes:
+        base = np.asarray(out["as is"]["episodes"]["finals"])
+        for r in out.values():
+            e = r["episodes"]
+            if "finals" in e:
+                st = mean_ci95((np.asarray(e["finals"]) - base).tolist())
+                e["final_vs_as_is"], e["final_vs_as_is_interval"] = st["mean"], st["ci95"]
     return {
         "task": cfg.task,
         "seeds": [seeds[0], seeds[-1]],
@@ -214,5 +310,20 @@ def format_report(r: dict) -> str:
                 f"into the fold {100 * j['before']:.1f} -> "
                 f"{100 * j['into']:.1f} % ({'opens' if j['opens'] else 'does NOT open'}), aimed "
                 f"away {100 * j['change_away']:+.1f} ({'still' if j['away_still'] else 'MOVES'})"
+            )
+        e = v.get("episodes")
+        if e and "skipped" in e:
+            lines.append(f"  {'':24s} episodes: skipped ({e['skipped']})")
+        elif e:
+            f, d = e["final"], e["delta"]
+            vs = ("" if name == "as is" else
+                  f", final vs as is {100 * e['final_vs_as_is']:+.1f} "
+                  f"[{100 * e['final_vs_as_is_interval'][0]:+.1f}, "
+                  f"{100 * e['final_vs_as_is_interval'][1]:+.1f}]")  # fmt: skip
+            lines.append(
+                f"  {'':24s} {len(e['finals'])} episodes of {e['method']} ({e['policy']}): "
+                f"start {100 * float(np.mean(e['starts'])):.1f}, final {100 * f['mean']:.1f} "
+                f"[{100 * f['ci95'][0]:.1f}, {100 * f['ci95'][1]:.1f}], delta "
+                f"{100 * d['mean']:.1f}{vs}, {e['cpu_s_per_episode']:.1f} CPU-s an episode"
             )
     return "\n".join(lines)

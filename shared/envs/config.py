@@ -6,7 +6,7 @@ Usage::
     env = UnfoldEnv(cfg)
 
 Every command that simulates takes these as flags (``--task``, ``--resolution``, ``--contact``,
-``--grip``, ``--thrust``); their defaults live here and nowhere else.
+``--grip``, ``--thrust``, ``--bending``); their defaults live here and nowhere else.
 """
 
 from __future__ import annotations
@@ -46,6 +46,10 @@ class EnvConfig:
     particle of each layer, about which the cloth pivots (point, the original FleX gripper)."""
     thrust: float | None = opt(None, metavar="N")
     """The blower's jet thrust in N (none: the simulator's calibrated 2 N)."""
+    bending: float | None = opt(None, metavar="N_M")
+    """The fabric's bending rigidity in N m (none: the simulator's 50 uN m, heavy cotton;
+    docs/simulator.md, "Crumpled starts": 1.5e-6 at --resolution 64 crumples the rectangles
+    as tightly as the paper's)."""
 
     def __post_init__(self) -> None:
         check_choice("task", self.task, TASKS)
@@ -57,6 +61,8 @@ class EnvConfig:
         check_choice("grip", self.grip, GRIP_MODELS)
         if self.thrust is not None:
             check_range("thrust", self.thrust, lo=0.0, hi=1000.0)
+        if self.bending is not None:
+            check_range("bending", self.bending, lo=1e-9, hi=1e-2)
 
     @property
     def is_bag(self) -> bool:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -199,9 +200,10 @@ class UnfoldEnv(Environment):
         self.seed = int(seed)
         self.asset = named_asset(cfg.task, self.seed, cfg.resolution)
         air = AirConfig() if cfg.thrust is None else AirConfig(thrust_n=cfg.thrust)
-        self.sim = ClothSim(
-            [self.asset], SimConfig(contact=cfg.contact, grip=cfg.grip), air, [self.seed]
-        )
+        sim_cfg = SimConfig(contact=cfg.contact, grip=cfg.grip)
+        if cfg.bending is not None:
+            sim_cfg = replace(sim_cfg, bending_rigidity=cfg.bending)
+        self.sim = ClothSim([self.asset], sim_cfg, air, [self.seed])
         self._obs = None
         if crumpled:
             crumple(self.sim, [self.seed])

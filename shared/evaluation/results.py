@@ -12,12 +12,12 @@ A *cell* is one row (a method and the networks it acts with) on one column (a cl
 ``OUT/cells/TASK__METHOD.json``, holds every episode (``per_episode``: seed, coverage after
 every step, after every blow step, the held coverage before each blow, whether the policy
 stopped or the episode ended early, CPU and robot seconds), the full config (task, method,
-policy, contact model, grip, resolution, thrust, stop, steps, split and seeds, the networks'
-folders), the code's ``commit`` and the SHA-256 of every network used (``nets_sha256``). A cell
-whose file already holds the same config and networks is not run again (the command resumes
-cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and the coverage-vs-step plot
-(``OUT/table1.png``, one panel per cloth, as the paper's Fig. 7) are computed from the cell
-files alone, so what they show is what the episodes say.
+policy, contact model, grip, resolution, thrust, bending, stop, steps, split and seeds, the
+networks' folders), the code's ``commit`` and the SHA-256 of every network used
+(``nets_sha256``). A cell whose file already holds the same config and networks is not run
+again (the command resumes cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and
+the coverage-vs-step plot (``OUT/table1.png``, one panel per cloth, as the paper's Fig. 7) are
+computed from the cell files alone, so what they show is what the episodes say.
 
 A bag column (``table3.BAG_COLUMNS``) has Table III's rows (shake, the fixed blow, the learned
 bag network); its cells go to ``docs/results/table3`` (or OUT) with ``table3.md``, ``table3.png``
@@ -195,6 +195,10 @@ def _nets(row: Row) -> dict[str, dict[str, str]]:
     return {name: net_hashes(ROOT / path) for name, path in pairs if path}
 
 
+ADDED_DEFAULTS = {"bending": None}
+"""Cell config fields added after cells were written, with the value those cells ran at."""
+
+
 def cell_config(cfg: ResultsConfig, row: Row, task: str) -> dict[str, object]:
     env = cfg.env(task)
     seeds = cfg.seeds()
@@ -202,7 +206,8 @@ def cell_config(cfg: ResultsConfig, row: Row, task: str) -> dict[str, object]:
         "task": task, "method": row.method, "row": row.name, "key": row.key,
         "policy": row.policy,
         "contact": env.contact, "grip": env.grip, "resolution": env.resolution,
-        "thrust": env.thrust, "stop": row.stop, "max_steps": cfg.max_steps,
+        "thrust": env.thrust, "bending": env.bending, "stop": row.stop,
+        "max_steps": cfg.max_steps,
         "split": cfg.split, "seeds": [seeds.start, seeds.stop], "episodes": len(seeds),
         "checkpoint": row.checkpoint, "grasp_checkpoint": row.grasp_checkpoint,
     }  # fmt: skip
@@ -273,11 +278,12 @@ def _up_to_date(cfg: ResultsConfig, row: Row, task: str) -> bool:
         cell = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return False
+    have = cell.get("config", {})
     if _is_bag(task):
         want, nets = _bag().bag_cell_config(cfg, row, task), _bag().bag_nets(row)
-    else:
-        want, nets = cell_config(cfg, row, task), _nets(row)
-    return cell.get("config") == want and cell.get("nets_sha256") == nets
+    else:  # a cell written before a config field existed ran at that field's default
+        want, nets, have = cell_config(cfg, row, task), _nets(row), {**ADDED_DEFAULTS, **have}
+    return have == want and cell.get("nets_sha256") == nets
 
 
 def run_results(cfg: ResultsConfig, progress: bool = True) -> dict[str, object]:

@@ -204,6 +204,52 @@ def test_bench_episode_json_reports_cpu_and_its_split() -> None:
     assert r["robot_s_per_episode"] > 10  # five grasps, lifts and up to 20 blow steps
 
 
+def test_bench_crumple_episodes_start_from_the_measured_piles() -> None:
+    """--episodes runs the cell with each variant's model from the same seeds: each episode
+    starts from the pile the bench measured, a looser fabric's episodes are the variant's (its
+    bending in the config, other finals), the final's paired change from "as is" is computed,
+    and a variant the cell's config cannot take is skipped, saying so."""
+    res = run("bench", "crumple", "--json", "--task", "large-rect", "--seeds", "2",
+              "--variants", "bending x0.1", "--variants", "no air drag", "--episodes", "2",
+              "--max-steps", "1", "--workers", "1")  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    v = json.loads(res.stdout)["variants"]
+    base, loose = v["as is"], v["bending x0.1"]
+    assert base["episodes"]["bending"] is None and loose["episodes"]["bending"] == 5e-6
+    for r in (base, loose):
+        e = r["episodes"]
+        assert e["seeds"] == [1_700_000, 1_700_001] and e["method"] == "dextairity-fixed"
+        assert e["starts"] == pytest.approx(r["coverage"], abs=1e-9)
+        assert all(len(p["coverage"]) == 2 for p in e["per_episode"])  # start and one step
+        assert e["finals"] == [p["coverage"][-1] for p in e["per_episode"]]
+    assert loose["episodes"]["finals"] != base["episodes"]["finals"]
+    want = float(np.mean(np.subtract(loose["episodes"]["finals"], base["episodes"]["finals"])))
+    assert loose["episodes"]["final_vs_as_is"] == pytest.approx(want)
+    assert "skipped" in v["no air drag"]["episodes"]
+    bad = run("bench", "crumple", "--episodes", "3", "--seeds", "2")
+    assert bad.returncode == 2 and "episodes = 3" in bad.stderr
+
+
+def test_eval_bending_reaches_the_simulator(tmp_path: Path) -> None:
+    """--bending sets the fabric's bending rigidity: the same cloth crumples differently, the
+    config says so; a bad value is refused naming the field."""
+    starts = {}
+    for bending in (None, "5e-6"):
+        out = tmp_path / str(bending)
+        res = run(
+            "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
+            "--workers", "1", "--resolution", "16", "--max-steps", "1",
+            *(["--bending", bending] if bending else []), "--out", str(out), "--quiet",
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        data = json.loads((out / "results.json").read_text())
+        assert data["config"]["env"]["bending"] == (float(bending) if bending else None)
+        starts[bending] = data["results"][0]["per_episode"][0]["coverage"][0]
+    assert starts[None] != starts["5e-6"]
+    bad = run("eval", "--bending", "0", "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "bending = 0" in bad.stderr
+
+
 def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     """Two validation starts as is and with the air's drag off: every start's coverage, a
     change that moves them (the suspect is applied), the paired difference of the same seeds,

@@ -59,6 +59,18 @@ def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
     assert "kept (same config and networks): large-rect/flingbot, large-rect/dextairity-fixed" in (
         again.stdout
     )
+    # A cell written before its config had "bending" ran at the default fabric: kept; a cell
+    # of another fabric is not (it runs again).
+    path = out / "cells" / "large-rect__dextairity-fixed.json"
+    cell = json.loads(path.read_text())
+    assert cell["config"]["bending"] is None
+    del cell["config"]["bending"]
+    path.write_text(json.dumps(cell))
+    assert "large-rect/flingbot, large-rect/dextairity-fixed" in results(*flags).stdout
+    cell["config"]["bending"] = 1e-6
+    path.write_text(json.dumps(cell))
+    assert "kept (same config and networks): large-rect/flingbot\n" in results(*flags).stdout
+    assert json.loads(path.read_text())["config"]["bending"] is None  # run again as configured
 
     # The table is computed from the episodes: edit one, re-render, the table moves.
     path = out / "cells" / "large-rect__flingbot.json"
