@@ -216,6 +216,22 @@ def test_blower_unfolds_a_looser_fold_held_by_its_bottom_layer() -> None:
     assert after > before + scenes.FOLD_OPENS
 
 
+def test_blower_unfolds_the_rectangles_paper_crumpled_model() -> None:
+    """The model whose rectangles crumple as the paper's (bending x0.03 at 64 a side, the
+    particle contact; docs/simulator.md, "Crumpled starts") is still opened by the jet; at 40
+    a side the same fabric is not (why the finer mesh goes with it)."""
+    cfg = SimConfig(contact="particle")
+    cfg = replace(cfg, bending_rigidity=0.03 * cfg.bending_rigidity)
+    gains = {}
+    for res in (64, 40):
+        before, after = scenes.blow_half_folded(
+            ClothSim([rectangle(0.9, 0.9, resolution=res)], cfg), 0
+        )
+        assert before < 0.55
+        gains[res] = after - before
+    assert gains[64] > scenes.FOLD_OPENS > gains[40]
+
+
 @pytest.mark.parametrize("contact", CONTACTS)
 def test_blower_aimed_away_does_nothing(contact: str) -> None:
     before, after = _blow_half_folded(yaw=math.pi, contact=contact)
