@@ -12,6 +12,11 @@ Large, X-Large, Shirt and Dress (``PAPER_START``). Each variant crumples the sam
 (the same draws: lift point, height, yaw) in one batched simulation and measures each start as
 an episode does (``Cameras.table``, 4 mm cells); the report gives every start, the mean with a
 95 % interval (1.96 standard errors), the mean's change from "as is" and the CPU seconds per start.
+The paper's numbers were measured with the original code's metric (particles splatted +-1 cm on
+a grid over the cloth's bounding box, ``coverage.original_cover_area``), which reads a pile higher
+than ours; each start is also given in it (``original_metric``: the pile's area over the flat
+cloth's, at the original's 1 cm or half our spacing where that is coarser, so as to leave no
+gaps), to compare like with like.
 
 A looser model crumples tighter but may no longer be opened by the jet (the air was calibrated
 with the model as it is). ``--jet`` also runs, for every variant, the physics tests' jet scene
@@ -174,7 +179,7 @@ def _resolution(change: dict[str, dict[str, float]]) -> int:
 def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) -> dict:
     from shared.sim.catalog import named_asset
     from shared.sim.cloth import ClothSim
-    from shared.sim.coverage import coverage_from_mask
+    from shared.sim.coverage import ORIGINAL_RADIUS, coverage_from_mask, original_cover_area
     from shared.sim.crumple import crumple
     from shared.sim.render import Cameras
 
@@ -183,6 +188,7 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
     cfg = _sim_config(task, change)
     c0 = time.process_time()
     sim = ClothSim(assets, cfg, seeds=seeds)
+    flat = [sim.positions(c).copy() for c in range(len(assets))]
     reports = crumple(sim, seeds, **change.get("crumple", {}))
     cpu = time.process_time() - c0
     cams = Cameras()
@@ -191,8 +197,13 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
         coverage_from_mask(cams.table(sim.positions(c), sim.triangles(c)), cell, a.flat_area)
         for c, a in enumerate(assets)
     ]
+    original = []  # the original code's metric: its 1 cm, or half our spacing where coarser
+    for c, a in enumerate(assets):
+        r = max(ORIGINAL_RADIUS, 0.5 * a.mesh.spacing)
+        original.append(original_cover_area(sim.positions(c), r) / original_cover_area(flat[c], r))
     return {
         "coverage": cov,
+        "original_metric": original,
         "attempts": [r.attempts for r in reports],
         "cpu_s_per_start": cpu / len(seeds),
         "resolution": res,
@@ -262,6 +273,7 @@ def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
         r = _starts(cfg.task, seeds, VARIANTS[name])
         st = mean_ci95(r["coverage"])
         r["mean"], r["interval"], r["change"] = st["mean"], st["ci95"], VARIANTS[name]
+        r["original_metric_mean"] = float(np.mean(r["original_metric"]))
         if cfg.jet:
             progress(f"crumple: {name}: the jet on a half-folded square ...")
             r["jet"] = _jet(cfg.task, VARIANTS[name])
@@ -300,6 +312,7 @@ def format_report(r: dict) -> str:
             f"  {name:24s} {100 * v['mean']:5.1f} % [{100 * lo:5.1f}, {100 * hi:5.1f}]"
             + ("" if name == "as is" else
                f"   vs as is {100 * v['vs_as_is']:+5.1f} [{100 * dlo:+5.1f}, {100 * dhi:+5.1f}]")
+            + f"   original metric {100 * v['original_metric_mean']:5.1f} %"
             + f"   {v['cpu_s_per_start']:.1f} CPU-s a start"
             + f", layers {1000 * float(np.mean(v['thickness_m'])):.1f} mm"
         )  # fmt: skip

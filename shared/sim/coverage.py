@@ -56,3 +56,33 @@ class CoverageMeter:
     ) -> float:
         """Projected area divided by the cloth's flat area (1.0 = fully unfolded)."""
         return coverage_from_mask(self.mask(x, tri), self.config.cell**2, flat_area)
+
+
+ORIGINAL_RADIUS = 0.01
+"""The original code's cloth particle radius (= its particle spacing), in m."""
+
+
+def original_cover_area(x: npt.NDArray[np.float64], radius: float = ORIGINAL_RADIUS) -> float:
+    """The original code's covered area (m^2), for comparing with the paper's numbers only:
+    every particle splatted as a square of +-``radius`` on a 100 x 100 grid over the particles'
+    own bounding box (``get_current_cover_area``: cells from round((offset - r) / span) to one
+    before round((offset + r) / span), at least one; the original's flattened index wraps a cell
+    100 into the next row, which only a radius under half a cell reaches). The squares are clipped
+    to the box, so a simple shape reads its box; the inner outline (notches, holes, folds' edges)
+    grows by about ``radius``, so it reads a crumpled pile (all outline) higher than it covers;
+    a ``radius`` under half the spacing leaves gaps between the particles."""
+    check_range("radius", radius, lo=0.0, lo_open=True)
+    p = np.asarray(x, np.float64)[:, :2]
+    lo = p.min(axis=0)
+    span = np.maximum(p.max(axis=0) - lo, 1e-9) / 100.0
+    off = p - lo
+    low = np.clip(np.round((off - radius) / span).astype(np.int64), 0, 99)
+    high = np.minimum(np.round((off + radius) / span).astype(np.int64), 100)
+    high = np.maximum(high, low + 1)
+    grid = np.zeros((101, 101), np.int64)  # a 2-D difference array of the squares
+    np.add.at(grid, (low[:, 0], low[:, 1]), 1)
+    np.add.at(grid, (high[:, 0], low[:, 1]), -1)
+    np.add.at(grid, (low[:, 0], high[:, 1]), -1)
+    np.add.at(grid, (high[:, 0], high[:, 1]), 1)
+    covered = np.cumsum(np.cumsum(grid, axis=0), axis=1)[:100, :100] > 0
+    return float(covered.sum() * span[0] * span[1])

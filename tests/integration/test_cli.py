@@ -278,6 +278,10 @@ def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     # The particle model's layers are a spacing apart: 0.9 m / 39 on the jet's square.
     assert base["jet"]["thickness_m"] == pytest.approx(0.9 / 39, rel=1e-3)
     assert len(base["thickness_m"]) == 2
+    # The original code's metric reads the same piles higher (it fills their inner outline).
+    assert len(base["original_metric"]) == 2
+    assert base["original_metric_mean"] == pytest.approx(np.mean(base["original_metric"]))
+    assert base["original_metric_mean"] > base["mean"]
     assert off["jet"]["into"] != base["jet"]["into"]  # the variant's model blew it
     bad = run("bench", "crumple", "--variants", "no gravity")
     assert bad.returncode != 0 and "variants" in bad.stderr and "no gravity" in bad.stderr

@@ -99,3 +99,30 @@ def test_garment_inside_is_darker_from_below() -> None:
     top = cams.top(x, a.mesh.triangles[back_tris], a.color)  # back panel seen from above: inside
     front = cams.top(x, a.mesh.triangles[~back_tris], a.color)
     assert top.rgb[top.mask].mean() < front.rgb[front.mask].mean()
+
+
+def test_original_metric_fills_the_inner_outline_and_leaves_gaps_below_half_a_spacing() -> None:
+    """The original code's covered area (for comparing with the paper's numbers): on its grid
+    over the particles' own box, a flat sheet reads the box and a sheet folded in half half of
+    it; an L-shaped sheet reads its notch shrunk by the squares' half-side on both inner edges
+    (so a crumpled pile, all outline, reads higher than it covers); squares smaller than the
+    spacing leave gaps."""
+    from shared.sim.coverage import original_cover_area
+
+    n, d = 51, 0.01  # a 0.5 m sheet
+    g = np.stack(np.meshgrid(np.arange(n) * d, np.arange(n) * d, indexing="ij"), -1)
+    x = np.concatenate([g.reshape(-1, 2), np.zeros((n * n, 1))], axis=1)
+    flat = original_cover_area(x, d / 2)
+    assert flat == pytest.approx(0.5**2)
+    folded = x[x[:, 1] <= 0.25 + 1e-9]  # the near half; the far half lies on it
+    folded = np.concatenate([folded, folded + [0.0, 0.0, 0.003]])
+    assert original_cover_area(folded, d / 2) == pytest.approx(0.5 * flat, rel=0.01)
+    ell = x[(x[:, 0] <= 0.25 + 1e-9) | (x[:, 1] <= 0.25 + 1e-9)]  # a quarter cut away
+    for r in (0.02, 0.05):
+        want = 0.25 - (0.25 - r) ** 2  # the notch shrunk by r from both inner edges
+        assert original_cover_area(ell, r) == pytest.approx(want, rel=0.02)
+        assert original_cover_area(ell, r) > 1.04 * 0.75 * flat  # more than it covers
+    gappy = original_cover_area(x, d / 4)
+    assert gappy == pytest.approx(n * n * (d / 2) ** 2, rel=0.15) and gappy < 0.5 * flat
+    with pytest.raises(ValueError, match="radius = 0"):
+        original_cover_area(x, 0.0)
