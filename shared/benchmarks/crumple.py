@@ -264,6 +264,12 @@ def _episodes(cfg: CrumpleBenchConfig, variant: str) -> dict:
     }
 
 
+def _paired(values: list[float], base: list[float]) -> tuple[float, list[float]]:
+    """The mean of ``values - base`` over the same seeds, with its 95 % interval."""
+    st = mean_ci95((np.asarray(values) - np.asarray(base)).tolist())
+    return st["mean"], st["ci95"]
+
+
 def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
     seeds = [SEED0 + k for k in range(cfg.seeds)]
     names = ["as is", *[v for v in cfg.variants if v != "as is"]]
@@ -281,17 +287,12 @@ def run_crumple_bench(cfg: CrumpleBenchConfig, progress=print) -> dict:
             progress(f"crumple: {name}: {cfg.episodes} episodes of {cfg.method} ...")
             r["episodes"] = _episodes(cfg, name)
         out[name] = r
-    base = np.asarray(out["as is"]["coverage"])
     for r in out.values():  # paired: the same seeds' draws ("as is" against itself: 0 [0, 0])
-        st = mean_ci95((np.asarray(r["coverage"]) - base).tolist())
-        r["vs_as_is"], r["vs_as_is_interval"] = st["mean"], st["ci95"]
-    if cfg.episodes:
-        base = np.asarray(out["as is"]["episodes"]["finals"])
-        for r in out.values():
-            e = r["episodes"]
-            if "finals" in e:
-                st = mean_ci95((np.asarray(e["finals"]) - base).tolist())
-                e["final_vs_as_is"], e["final_vs_as_is_interval"] = st["mean"], st["ci95"]
+        r["vs_as_is"], r["vs_as_is_interval"] = _paired(r["coverage"], out["as is"]["coverage"])
+        e = r.get("episodes", {})
+        if "finals" in e:
+            base = out["as is"]["episodes"]["finals"]
+            e["final_vs_as_is"], e["final_vs_as_is_interval"] = _paired(e["finals"], base)
     return {
         "task": cfg.task,
         "seeds": [seeds[0], seeds[-1]],

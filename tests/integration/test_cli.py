@@ -139,6 +139,18 @@ def test_eval_refuses_a_method_without_its_network(tmp_path: Path) -> None:
     assert res.returncode == 2 and "episodes" in res.stderr
 
 
+def _one_small_episode(out: Path, *flags: str) -> dict:
+    """`eval` of one 1-step dextairity-fixed episode on a 16 x 16 normal-rect with ``flags``:
+    its results.json."""
+    res = run(
+        "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
+        "--workers", "1", "--resolution", "16", "--max-steps", "1", *flags, "--out", str(out),
+        "--quiet",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    return json.loads((out / "results.json").read_text())
+
+
 def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
     """--contact particle runs the episodes with the particle model: the same held-out cloth
     crumples differently (its layers lie a particle spacing apart), and results.json says so."""
@@ -146,14 +158,7 @@ def test_eval_contact_model_reaches_the_simulator(tmp_path: Path) -> None:
 
     starts = {}
     for contact in ("triangle", "particle"):
-        out = tmp_path / str(contact)
-        res = run(
-            "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
-            "--workers", "1", "--resolution", "16", "--max-steps", "1",
-            *(["--contact", contact] if contact else []), "--out", str(out), "--quiet",
-        )  # fmt: skip
-        assert res.returncode == 0, res.stderr
-        data = json.loads((out / "results.json").read_text())
+        data = _one_small_episode(tmp_path / contact, "--contact", contact)
         # Without --contact a rectangle runs with the particle model, and says so.
         assert data["config"]["env"]["contact"] == contact
         starts[contact] = data["results"][0]["per_episode"][0]["coverage"][0]
@@ -235,14 +240,9 @@ def test_eval_bending_reaches_the_simulator(tmp_path: Path) -> None:
     config says so; a bad value is refused naming the field."""
     starts = {}
     for bending in (None, "5e-6"):
-        out = tmp_path / str(bending)
-        res = run(
-            "eval", "--method", "dextairity-fixed", "--task", "normal-rect", "--episodes", "1",
-            "--workers", "1", "--resolution", "16", "--max-steps", "1",
-            *(["--bending", bending] if bending else []), "--out", str(out), "--quiet",
-        )  # fmt: skip
-        assert res.returncode == 0, res.stderr
-        data = json.loads((out / "results.json").read_text())
+        data = _one_small_episode(
+            tmp_path / str(bending), *(["--bending", bending] if bending else [])
+        )
         assert data["config"]["env"]["bending"] == (float(bending) if bending else None)
         starts[bending] = data["results"][0]["per_episode"][0]["coverage"][0]
     assert starts[None] != starts["5e-6"]
