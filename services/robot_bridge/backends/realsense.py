@@ -91,7 +91,21 @@ class RealSenseCamera(Camera):
             raise NotConnected(f"camera {name}: the RealSense did not start: {e}") from e
         dev = profile.get_device()
         if self.recording:
-            dev.as_playback().set_real_time(False)  # every recorded frame, none dropped
+            # The pipeline starts a playback in real time, where a slow consumer loses frames,
+            # and it may have played some before it can be told otherwise (seen in CI: the
+            # first frame lost on a loaded machine). Pause it, tell the device, and start again
+            # from the beginning on the same device (the config keeps it). Restarting without
+            # the pause sometimes plays nothing at all (librealsense 2.59).
+            playback = dev.as_playback()
+            playback.pause()
+            playback.set_real_time(False)
+            self._pipe.stop()
+            profile = self._pipe.start(cfg)
+            dev = profile.get_device()
+            playback = dev.as_playback()
+            if playback.current_status() == rs.playback_status.paused:
+                playback.resume()
+            assert not playback.is_real_time()
         self._scale = float(dev.first_depth_sensor().get_depth_scale())
         """Metres per depth unit (the sensor's depth_units)."""
         colour = profile.get_stream(rs.stream.color).as_video_stream_profile()
