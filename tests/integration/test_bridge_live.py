@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from services.robot_bridge.cell_file import load_cell_file
-from shared.envs.bag import SHAKE_HZ, SHAKE_S
+from shared.envs.bag import SHAKE_AMPLITUDE, SHAKE_HZ, SHAKE_S
 
 pytestmark = [
     pytest.mark.integration,
@@ -222,8 +222,11 @@ def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_rocks_it
     cell = load_cell_file(sim.cell_path)
     dev = connect_cell(cell)
 
+    hung: list[float] = []
+
     def operator(seed: int) -> dict[str, str]:
         scene.hang_bag("bag-train", seed, ORIGIN)
+        hung.append(time.monotonic())
         return {"who": "sim"}
 
     told: list[str] = []
@@ -256,13 +259,15 @@ def test_air_opens_a_simulated_bag_under_the_simulated_arms_and_a_shake_rocks_it
         t1 = time.monotonic()
         shake = run_bag_episode(env, "shake", 1_000_012)
         assert shake.ended == ""
-        # The grippers rocked the bag (the simulator's side area moved as they did) and the
+        # The grippers rocked the bag (the simulator's bag swung from side to side) and the
         # largest area the bridge saw is the simulator's largest at its frames (a thin, closed
         # bag reads up to ~25 % larger through the camera's perspective). Whether a shake
         # opens a bag is the simulator's (its Table III: 0-4 % of the time), not this test's.
         sim_shake = [a for t, a in scene.truth["side"] if t > t1]
         assert len(sim_shake) >= SWINGS + 1
-        assert max(sim_shake) - min(sim_shake) > 0.002
+        y = np.array([c[1] for t, c in scene.centroids if t > max(t1, hung[-1])])
+        assert y.max() - y.min() > SHAKE_AMPLITUDE, (y.min(), y.max())  # hanging still: ~1 cm
+        print(f"shake: the bag's centre swung {y.min():+.3f}..{y.max():+.3f} m in y")
         print(
             f"shake: the bridge's largest {shake.areas[0]:.4f}, the simulator's "
             f"{max(sim_shake[-(SWINGS + 1) :]):.4f} (from {min(sim_shake):.4f})"

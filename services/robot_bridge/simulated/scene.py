@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,6 +115,9 @@ class LiveScene:
         self.truth: dict[str, list[tuple[float, float]]] = {n: [] for n in cameras}
         """Per camera, at every frame served: (wall-clock time, what the simulator itself
         measures of its fabric then: a bag's side area in m^2, a cloth's coverage)."""
+        self.centroids: deque[tuple[float, np.ndarray]] = deque(maxlen=100_000)
+        """At every physics step with fabric in the cell (the last 100,000): (wall-clock time,
+        the fabric's mean particle position in the cell's frame, m)."""
 
     # ------------------------------------------------------------ the cell file
     def cell_file_cameras(self) -> str:
@@ -204,6 +208,7 @@ class LiveScene:
                             targets[g] = tips[arm][0]
                     w.blower(pump, *tips["blower"])
                     w.advance(dt, targets)
+                    self.centroids.append((time.monotonic(), w.meshes()[0][0].mean(axis=0)))
                     self.pump_on_s += dt if pump else 0.0
                 held = closed
                 self.sim_time += dt
