@@ -28,10 +28,10 @@ fold gains more than ``FOLD_OPENS``, aimed away changes less than ``AWAY_CHANGES
 A model that crumples as the paper's and whose jet opens a fold may still unfold worse in the
 cell. ``--episodes N`` also runs N episodes of ``--method`` (a heuristic one, or a learned one
 with ``--checkpoint`` / ``--grasp-checkpoint``, as ``eval`` takes them) with every variant that
-the cell's config can express (bending and resolution: ``EnvConfig.bending``,
-``EnvConfig.resolution``), from the same seeds as the starts, so each episode starts from the
-pile measured above: start, final and delta coverage, and the final's change from "as is",
-paired over the seeds.
+the cell's config can express (bending, resolution and spacing: ``EnvConfig.bending``,
+``EnvConfig.resolution``, ``EnvConfig.spacing``), from the same seeds as the starts, so each
+episode starts from the pile measured above: start, final and delta coverage, and the final's
+change from "as is", paired over the seeds.
 """
 
 from __future__ import annotations
@@ -90,9 +90,14 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
         "sim": {"bending_rigidity": 0.03, "thickness": 0.004},
         "asset": {"resolution": 64},
     },
+    "spacing 1 cm": {"asset": {"spacing": 0.01}},
+    "spacing 1 cm, bending x0.3": {"sim": {"bending_rigidity": 0.3}, "asset": {"spacing": 0.01}},
+    "spacing 1 cm, bending x0.1": {"sim": {"bending_rigidity": 0.1}, "asset": {"spacing": 0.01}},
+    "spacing 1.4 cm": {"asset": {"spacing": 0.014}},
 }
 """Each suspect: SimConfig fields (bending_rigidity as a factor of the task's own),
-``crumple`` arguments, or the asset's resolution."""
+``crumple`` arguments, or the asset's resolution or particle spacing (m, the same for every
+size as in the original code: ``named_asset``'s ``spacing``)."""
 
 
 @dataclass(frozen=True)
@@ -148,14 +153,15 @@ class CrumpleBenchConfig:
 
 def cell_env(task: str, change: dict[str, dict[str, float]]):
     """The cell's EnvConfig with a variant's model, or None where the variant changes what the
-    cell's config does not take (anything but the bending rigidity and the resolution)."""
+    cell's config does not take (anything but the bending rigidity, resolution and spacing)."""
     from shared.envs.config import EnvConfig
 
     sim = change.get("sim", {})
     if change.get("crumple") or set(sim) - {"bending_rigidity"}:
         return None
     bending = _sim_config(task, change).bending_rigidity if sim else None
-    return EnvConfig(task=task, resolution=_resolution(change), bending=bending)
+    return EnvConfig(task=task, resolution=_resolution(change), bending=bending,
+                     spacing=_spacing(change))  # fmt: skip
 
 
 def _sim_config(task: str, change: dict[str, dict[str, float]]):
@@ -176,6 +182,10 @@ def _resolution(change: dict[str, dict[str, float]]) -> int:
     return int(change.get("asset", {}).get("resolution", DEFAULT_RESOLUTION))
 
 
+def _spacing(change: dict[str, dict[str, float]]) -> float | None:
+    return change.get("asset", {}).get("spacing")
+
+
 def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) -> dict:
     from shared.sim.catalog import named_asset
     from shared.sim.cloth import ClothSim
@@ -183,8 +193,8 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
     from shared.sim.crumple import crumple
     from shared.sim.render import Cameras
 
-    res = _resolution(change)
-    assets = [named_asset(task, s, res) for s in seeds]
+    res, spacing = _resolution(change), _spacing(change)
+    assets = [named_asset(task, s, res, spacing) for s in seeds]
     cfg = _sim_config(task, change)
     c0 = time.process_time()
     sim = ClothSim(assets, cfg, seeds=seeds)
@@ -206,7 +216,9 @@ def _starts(task: str, seeds: list[int], change: dict[str, dict[str, float]]) ->
         "original_metric": original,
         "attempts": [r.attempts for r in reports],
         "cpu_s_per_start": cpu / len(seeds),
-        "resolution": res,
+        "resolution": res if spacing is None else None,  # with a spacing: per cloth
+        "spacing_m": [float(a.mesh.spacing) for a in assets],
+        "particles": [int(a.mesh.rest.shape[0]) for a in assets],
         "thickness_m": [float(t) for t in sim.thickness],  # capped at 0.45 x each spacing
     }
 
@@ -215,10 +227,13 @@ def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
     """The jet scene with a variant's model: blown into the fold and aimed away."""
     from shared.sim import scenes
     from shared.sim.assets import rectangle
+    from shared.sim.catalog import spacing_resolution
     from shared.sim.cloth import ClothSim
 
-    cfg, res = _sim_config(task, change), _resolution(change)
-    out: dict[str, float | bool | str] = {"contact": cfg.contact}
+    cfg, res, spacing = _sim_config(task, change), _resolution(change), _spacing(change)
+    if spacing is not None:
+        res = spacing_resolution(0.9, spacing)
+    out: dict[str, float | bool | str] = {"contact": cfg.contact, "resolution": res}
     c0 = time.process_time()
     for name, yaw in (("into", 0.0), ("away", math.pi)):
         sim = ClothSim([rectangle(0.9, 0.9, resolution=res)], cfg)
@@ -241,14 +256,15 @@ def _episodes(cfg: CrumpleBenchConfig, variant: str) -> dict:
     with tempfile.TemporaryDirectory(prefix="crumple-episodes-") as tmp:
         ecfg = cfg.eval_config(variant, tmp)
         if ecfg is None:
-            return {"skipped": "the cell's config takes only the bending rigidity and the "
-                               "resolution"}  # fmt: skip
+            return {"skipped": "the cell's config takes only the bending rigidity, the "
+                               "resolution and the spacing"}  # fmt: skip
         (row,) = run_eval(ecfg, progress=False)
     eps = row["per_episode"]
     return {
         "method": cfg.method,
         "policy": row["policy"],
         "resolution": ecfg.env.resolution,
+        "spacing": ecfg.env.spacing,
         "bending": ecfg.env.bending,
         "seeds": [e["seed"] for e in eps],
         "starts": [e["coverage"][0] for e in eps],

@@ -6,7 +6,7 @@ Usage::
     env = UnfoldEnv(cfg)
 
 Every command that simulates takes these as flags (``--task``, ``--resolution``, ``--contact``,
-``--grip``, ``--thrust``, ``--bending``); their defaults live here and nowhere else.
+``--grip``, ``--thrust``, ``--bending``, ``--spacing``); their defaults live here and nowhere else.
 """
 
 from __future__ import annotations
@@ -15,13 +15,14 @@ from dataclasses import dataclass
 
 from shared.options import opt
 from shared.sim.bag import BAGS
-from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, task_contact
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, GARMENT_KINDS, SPACING_RANGE, task_contact
 from shared.sim.config import CONTACT_MODELS, DEFAULT_RESOLUTION, GRIP_MODELS
 from shared.validation import check_choice, check_range
 
 BAG_TASKS = tuple(BAGS)
 """The bag cell's tasks (shared.envs.bag): the paper's training bag and its three test bags."""
 TASKS = (*ASSET_KINDS, *BAG_TASKS)
+RECT_KINDS = tuple(k for k in ASSET_KINDS if k not in GARMENT_KINDS)
 
 MAX_STEPS = 5
 """Interaction steps per episode (the paper: 5)."""
@@ -51,9 +52,21 @@ class EnvConfig:
     docs/simulator.md, "Crumpled starts": 1.5e-6 at --resolution 64 crumples the rectangles
     as tightly as the paper's)."""
 
+    spacing: float | None = opt(None, metavar="M")
+    """The rectangles' particle spacing in m, the same for every size (none: --resolution
+    particles along the longest edge, whatever the size); the original code's is 0.01 (a
+    Large Rect 40-75 particles a side, an X-Large 80-95: docs/simulator.md, "Crumpled starts").
+    Not for the garments or the bags."""
+
     def __post_init__(self) -> None:
         check_choice("task", self.task, TASKS)
         check_range("resolution", self.resolution, lo=16, hi=200)
+        if self.spacing is not None:
+            if self.task not in RECT_KINDS:
+                raise ValueError(f"spacing = {self.spacing!r} with task = {self.task!r}: only "
+                                 f"the rectangles take a particle spacing "
+                                 f"({', '.join(RECT_KINDS)})")  # fmt: skip
+            check_range("spacing", self.spacing, lo=SPACING_RANGE[0], hi=SPACING_RANGE[1])
         if self.is_bag:  # the bag's own mesh and contact (shared.sim.bag)
             object.__setattr__(self, "contact", "triangle")
         else:

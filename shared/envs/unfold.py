@@ -198,7 +198,7 @@ class UnfoldEnv(Environment):
             raise RuntimeError("reset: the environment is closed")
         cfg = self.config
         self.seed = int(seed)
-        self.asset = named_asset(cfg.task, self.seed, cfg.resolution)
+        self.asset = named_asset(cfg.task, self.seed, cfg.resolution, cfg.spacing)
         air = AirConfig() if cfg.thrust is None else AirConfig(thrust_n=cfg.thrust)
         sim_cfg = SimConfig(contact=cfg.contact, grip=cfg.grip)
         if cfg.bending is not None:

@@ -12,7 +12,7 @@ A *cell* is one row (a method and the networks it acts with) on one column (a cl
 ``OUT/cells/TASK__METHOD.json``, holds every episode (``per_episode``: seed, coverage after
 every step, after every blow step, the held coverage before each blow, whether the policy
 stopped or the episode ended early, CPU and robot seconds), the full config (task, method,
-policy, contact model, grip, resolution, thrust, bending, stop, steps, split and seeds, the
+policy, contact model, grip, resolution, thrust, bending, spacing, stop, steps, split and seeds, the
 networks' folders), the code's ``commit`` and the SHA-256 of every network used
 (``nets_sha256``). A cell whose file already holds the same config and networks is not run
 again (the command resumes cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and
@@ -195,7 +195,7 @@ def _nets(row: Row) -> dict[str, dict[str, str]]:
     return {name: net_hashes(ROOT / path) for name, path in pairs if path}
 
 
-ADDED_DEFAULTS = {"bending": None}
+ADDED_DEFAULTS = {"bending": None, "spacing": None}
 """Cell config fields added after cells were written, with the value those cells ran at."""
 
 
@@ -206,7 +206,8 @@ def cell_config(cfg: ResultsConfig, row: Row, task: str) -> dict[str, object]:
         "task": task, "method": row.method, "row": row.name, "key": row.key,
         "policy": row.policy,
         "contact": env.contact, "grip": env.grip, "resolution": env.resolution,
-        "thrust": env.thrust, "bending": env.bending, "stop": row.stop,
+        "thrust": env.thrust, "bending": env.bending, "spacing": env.spacing,
+        "stop": row.stop,
         "max_steps": cfg.max_steps,
         "split": cfg.split, "seeds": [seeds.start, seeds.stop], "episodes": len(seeds),
         "checkpoint": row.checkpoint, "grasp_checkpoint": row.grasp_checkpoint,

@@ -3,6 +3,7 @@
 Usage::
 
     asset = named_asset("xlarge-rect", seed=4)       # edges U(0.8, 0.95) m, random fabric
+    asset = named_asset("large-rect", seed=4, spacing=ORIGINAL_SPACING)   # 1 cm apart
 
 The rectangle families follow the paper's section IV: Normal Rect (train) edges 0.4-0.7 m;
 Large Rect 0.4-0.75 m with at least one edge beyond a UR5's comfortable reach (0.7 m);
@@ -55,16 +56,43 @@ def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:
     raise ValueError(f"rectangle kind = {kind!r}: expected one of {list(ASSET_KINDS[:3])}")
 
 
-def named_asset(kind: str, seed: int, resolution: int = DEFAULT_RESOLUTION) -> ClothAsset:
-    """A cloth of one of ASSET_KINDS; every property drawn from ``seed``."""
+ORIGINAL_SPACING = 0.01
+"""The original code's particle spacing in m (its FleX scene's radius, fixed for every cloth:
+a Large Rect has 40-75 particles a side, an X-Large 80-95)."""
+SPACING_RANGE = (0.004, 0.06)
+"""Particle spacings (m) a rectangle may be built at (``named_asset``'s ``spacing``)."""
+
+
+def spacing_resolution(long_edge: float, spacing: float) -> int:
+    """The resolution (particles along the longest edge) that gives ``long_edge`` m a particle
+    spacing closest to ``spacing`` m."""
+    return int(round(long_edge / spacing)) + 1
+
+
+def named_asset(
+    kind: str, seed: int, resolution: int = DEFAULT_RESOLUTION, spacing: float | None = None
+) -> ClothAsset:
+    """A cloth of one of ASSET_KINDS; every property drawn from ``seed``. A rectangle has
+    ``resolution`` particles along its longest edge, or with ``spacing`` (m) as many as give
+    it that particle spacing (the original code's model: one spacing for every size, so a
+    smaller cloth is coarser for its size); the garments take ``resolution`` only."""
     if kind not in ASSET_KINDS:
         raise ValueError(f"asset = {kind!r}: expected one of {list(ASSET_KINDS)}")
+    if spacing is not None:
+        if kind in GARMENT_KINDS:
+            raise ValueError(f"spacing = {spacing!r} with the {kind}: only the rectangles take a "
+                             "particle spacing (a garment: its resolution)")  # fmt: skip
+        lo, hi = SPACING_RANGE
+        if not lo <= spacing <= hi:
+            raise ValueError(f"spacing = {spacing!r} m: expected {lo} to {hi} m")
     if kind == "shirt":
         return tshirt(seed=seed, resolution=resolution)
     if kind == "dress":
         return make_dress(seed=seed, resolution=resolution)
     rng = np.random.default_rng(seed)
     w, h = rect_edges(kind, rng)
+    if spacing is not None:
+        resolution = spacing_resolution(max(w, h), spacing)
     return rectangle(
         w,
         h,

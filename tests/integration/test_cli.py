@@ -250,6 +250,24 @@ def test_eval_bending_reaches_the_simulator(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "bending = 0" in bad.stderr
 
 
+def test_eval_spacing_reaches_the_simulator(tmp_path: Path) -> None:
+    """--spacing builds the rectangle at that particle spacing whatever its size: the same
+    cloth crumples differently than at --resolution 16, the config says so; a garment, a bag
+    or a spacing out of range is refused naming the field."""
+    starts = {}
+    for spacing in (None, "0.025"):
+        data = _one_small_episode(
+            tmp_path / str(spacing), *(["--spacing", spacing] if spacing else [])
+        )
+        assert data["config"]["env"]["spacing"] == (float(spacing) if spacing else None)
+        starts[spacing] = data["results"][0]["per_episode"][0]["coverage"][0]
+    assert starts[None] != starts["0.025"]
+    for flags, say in ((("--task", "shirt", "--spacing", "0.01"), "spacing = 0.01 with task = "
+                        "'shirt'"), (("--spacing", "0.5"), "spacing = 0.5")):  # fmt: skip
+        bad = run("eval", *flags, "--out", str(tmp_path / "bad"))
+        assert bad.returncode == 2 and say in bad.stderr, bad.stderr
+
+
 def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     """Two validation starts as is and with the air's drag off: every start's coverage, a
     change that moves them (the suspect is applied), the paired difference of the same seeds,

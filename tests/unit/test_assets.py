@@ -16,7 +16,14 @@ from shared.sim.assets import (
     rectangle,
     tshirt,
 )
-from shared.sim.catalog import ASSET_KINDS, GARMENT_KINDS, task_contact
+from shared.sim.catalog import (
+    ASSET_KINDS,
+    GARMENT_KINDS,
+    ORIGINAL_SPACING,
+    named_asset,
+    rect_edges,
+    task_contact,
+)
 from shared.sim.cloth import ClothAsset
 from shared.sim.mesh import BACK, FRONT, SEAM, ClothMesh
 
@@ -265,3 +272,29 @@ def test_task_contact_defaults_per_task_and_names_bad_values() -> None:
         task_contact("large-rect", "spheres")
     with pytest.raises(ValueError, match="task = 'towel'"):
         task_contact("towel")
+
+
+def test_a_rectangle_built_at_a_spacing_has_it_whatever_its_size() -> None:
+    """With a particle spacing (the original code's 1 cm) every rectangle, large or x-large,
+    is that far apart, so the larger cloth has more particles; the same seed draws the same
+    edges and fabric as at a resolution; the garments, a spacing outside its range and a bad
+    kind are refused, naming the value."""
+    counts = {}
+    for kind in ("large-rect", "xlarge-rect"):
+        for seed in range(4):
+            a = named_asset(kind, seed, spacing=ORIGINAL_SPACING)
+            w, h = rect_edges(kind, np.random.default_rng(seed))
+            assert a.mesh.spacing == pytest.approx(ORIGINAL_SPACING, rel=0.03)
+            assert a.mesh.flat_area == pytest.approx(w * h, rel=1e-9)
+            b = named_asset(kind, seed)  # by resolution: the same cloth, coarser
+            assert b.mesh.flat_area == pytest.approx(a.mesh.flat_area, rel=1e-9)
+            assert b.mesh.spacing > 1.5 * a.mesh.spacing
+            counts[kind, seed] = a.mesh.rest.shape[0]
+    assert min(counts[("xlarge-rect", s)] for s in range(4)) > max(
+        counts[("large-rect", s)] for s in range(4)
+    )
+    assert 6000 < min(counts[("xlarge-rect", s)] for s in range(4))  # 80-95 a side
+    with pytest.raises(ValueError, match=r"spacing = 0.01 with the shirt"):
+        named_asset("shirt", 0, spacing=0.01)
+    with pytest.raises(ValueError, match=r"spacing = 0.2 m: expected 0.004 to 0.06"):
+        named_asset("large-rect", 0, spacing=0.2)
