@@ -44,6 +44,20 @@ class ProfileBenchConfig:
     """The heuristic method the episode runs."""
     max_steps: int | None = opt(None)
     """Interaction steps of the episode (default: the task's)."""
+    spacing: float | None = opt(None, metavar="M")
+    """As every simulating command's --spacing: the rectangle's particle spacing in m."""
+    bending: float | None = opt(None, metavar="N_M")
+    """As every simulating command's --bending: the fabric's bending rigidity in N m."""
+
+    def env(self):
+        """The episode's EnvConfig (its checks name a bad value)."""
+        from shared.envs.config import EnvConfig
+
+        return EnvConfig(task=self.task, contact=self.contact, spacing=self.spacing,
+                         bending=self.bending)  # fmt: skip
+
+    def __post_init__(self) -> None:
+        self.env()
 
 
 def profiled_source(source: str) -> str:
@@ -86,7 +100,6 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
     import numba
     import numpy as np
 
-    from shared.envs.config import EnvConfig
     from shared.envs.episode import MAX_STEPS, run_episode
     from shared.envs.unfold import UnfoldEnv
     from shared.policies.heuristic import HeuristicPolicy
@@ -112,7 +125,7 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
     policy = HeuristicPolicy(cfg.method)
     cloth.K = kp
     try:
-        with UnfoldEnv(EnvConfig(task=cfg.task, contact=cfg.contact)) as env:
+        with UnfoldEnv(cfg.env()) as env:
             # Warm up (compiles the profiled kernels on a first run), then the timed episode.
             run_episode(env, cfg.method, policy, VALIDATION.start, max_steps=1)
             cloth.ClothSim._run = timed_run
@@ -132,6 +145,8 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
         "task": cfg.task,
         "method": cfg.method,
         "contact": contact,
+        "spacing": cfg.spacing,
+        "bending": cfg.bending,
         "seed": VALIDATION.start + 1,
         "interaction_steps": len(ep.coverage) - 1,
         "cpu_s_per_episode": cpu,
@@ -153,8 +168,10 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
 
 def format_report(r: dict[str, object]) -> str:
     lines = [
-        f"one {r['interaction_steps']}-step {r['method']} episode on {r['task']}, {r['contact']} "
-        f"contact, one core: {r['cpu_s_per_episode']:.1f} CPU-s, physics "
+        f"one {r['interaction_steps']}-step {r['method']} episode on {r['task']}"
+        + (f" at {100 * r['spacing']:g} cm spacing" if r.get("spacing") else "")
+        + (f", bending {r['bending']:g} N m" if r.get("bending") else "")
+        + f", {r['contact']} contact, one core: {r['cpu_s_per_episode']:.1f} CPU-s, physics "
         f"{r['physics_cpu_s']:.1f} over {r['frames']} frames; the sections account for "
         f"{100 * r['coverage_of_physics']:.0f}% of the physics"
     ]
