@@ -42,3 +42,14 @@ def test_the_sections_account_for_the_physics():
     # The sections are the frame's work: most of the physics, never more than all of it.
     assert 0.6 < r["coverage_of_physics"] < 1.1
     assert np.isclose(r["sections_cpu_s"], sum(s["cpu_s"] for s in sections.values()))
+
+
+def test_the_profiled_episode_takes_the_cells_model() -> None:
+    """--spacing and --bending reach the profiled episode's cell; a bad one is refused at
+    once, naming the field."""
+    env = ProfileBenchConfig(task="large-rect", spacing=0.02, bending=5e-6).env()
+    assert (env.task, env.spacing, env.bending) == ("large-rect", 0.02, 5e-6)
+    with pytest.raises(ValueError, match=r"spacing = 0\.01 with task = 'shirt'"):
+        ProfileBenchConfig(task="shirt", spacing=0.01)
+    with pytest.raises(ValueError, match="bending = 0"):
+        ProfileBenchConfig(bending=0.0)
