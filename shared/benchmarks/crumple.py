@@ -230,13 +230,14 @@ def _jet(task: str, change: dict[str, dict[str, float]]) -> dict:
     from shared.sim.catalog import spacing_resolution
     from shared.sim.cloth import ClothSim
 
+    side = 0.9  # the jet scene's square, m
     cfg, res, spacing = _sim_config(task, change), _resolution(change), _spacing(change)
     if spacing is not None:
-        res = spacing_resolution(0.9, spacing)
+        res = spacing_resolution(side, spacing)
     out: dict[str, float | bool | str] = {"contact": cfg.contact, "resolution": res}
     c0 = time.process_time()
     for name, yaw in (("into", 0.0), ("away", math.pi)):
-        sim = ClothSim([rectangle(0.9, 0.9, resolution=res)], cfg)
+        sim = ClothSim([rectangle(side, side, resolution=res)], cfg)
         out["before"], out[name] = scenes.blow_half_folded(sim, 0, yaw=yaw)
     out["thickness_m"] = float(sim.thickness[0])  # capped at 0.45 x the spacing
     out["gain_into"] = out["into"] - out["before"]

@@ -15,14 +15,13 @@ from dataclasses import dataclass
 
 from shared.options import opt
 from shared.sim.bag import BAGS
-from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, GARMENT_KINDS, SPACING_RANGE, task_contact
+from shared.sim.catalog import ASSET_KINDS, CONTACT_AUTO, RECT_KINDS, SPACING_RANGE, task_contact
 from shared.sim.config import CONTACT_MODELS, DEFAULT_RESOLUTION, GRIP_MODELS
 from shared.validation import check_choice, check_range
 
 BAG_TASKS = tuple(BAGS)
 """The bag cell's tasks (shared.envs.bag): the paper's training bag and its three test bags."""
 TASKS = (*ASSET_KINDS, *BAG_TASKS)
-RECT_KINDS = tuple(k for k in ASSET_KINDS if k not in GARMENT_KINDS)
 
 MAX_STEPS = 5
 """Interaction steps per episode (the paper: 5)."""

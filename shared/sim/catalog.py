@@ -21,6 +21,7 @@ from shared.sim.config import CONTACT_MODELS, DEFAULT_RESOLUTION
 
 ASSET_KINDS = ("normal-rect", "large-rect", "xlarge-rect", "shirt", "dress")
 GARMENT_KINDS = ("shirt", "dress")
+RECT_KINDS = tuple(k for k in ASSET_KINDS if k not in GARMENT_KINDS)
 CONTACT_AUTO = "auto"
 """The task-level default contact model: see ``task_contact``."""
 REACH = 0.7
@@ -53,7 +54,7 @@ def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:
         return (long_edge, other) if rng.random() < 0.5 else (other, long_edge)
     if kind == "xlarge-rect":
         return float(rng.uniform(0.8, 0.95)), float(rng.uniform(0.8, 0.95))
-    raise ValueError(f"rectangle kind = {kind!r}: expected one of {list(ASSET_KINDS[:3])}")
+    raise ValueError(f"rectangle kind = {kind!r}: expected one of {list(RECT_KINDS)}")
 
 
 ORIGINAL_SPACING = 0.01

@@ -235,17 +235,21 @@ def test_bench_crumple_episodes_start_from_the_measured_piles() -> None:
     assert bad.returncode == 2 and "episodes = 3" in bad.stderr
 
 
+def _a_number_flag_moves_the_start(tmp_path: Path, field: str, value: str) -> None:
+    """One small episode without ``--FIELD`` and one with ``--FIELD value``: results.json
+    records none and the value, and the same cloth starts differently."""
+    starts = {}
+    for v in (None, value):
+        data = _one_small_episode(tmp_path / str(v), *([f"--{field}", v] if v else []))
+        assert data["config"]["env"][field] == (float(v) if v else None)
+        starts[v] = data["results"][0]["per_episode"][0]["coverage"][0]
+    assert starts[None] != starts[value]
+
+
 def test_eval_bending_reaches_the_simulator(tmp_path: Path) -> None:
     """--bending sets the fabric's bending rigidity: the same cloth crumples differently, the
     config says so; a bad value is refused naming the field."""
-    starts = {}
-    for bending in (None, "5e-6"):
-        data = _one_small_episode(
-            tmp_path / str(bending), *(["--bending", bending] if bending else [])
-        )
-        assert data["config"]["env"]["bending"] == (float(bending) if bending else None)
-        starts[bending] = data["results"][0]["per_episode"][0]["coverage"][0]
-    assert starts[None] != starts["5e-6"]
+    _a_number_flag_moves_the_start(tmp_path, "bending", "5e-6")
     bad = run("eval", "--bending", "0", "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "bending = 0" in bad.stderr
 
@@ -254,14 +258,7 @@ def test_eval_spacing_reaches_the_simulator(tmp_path: Path) -> None:
     """--spacing builds the rectangle at that particle spacing whatever its size: the same
     cloth crumples differently than at --resolution 16, the config says so; a garment, a bag
     or a spacing out of range is refused naming the field."""
-    starts = {}
-    for spacing in (None, "0.025"):
-        data = _one_small_episode(
-            tmp_path / str(spacing), *(["--spacing", spacing] if spacing else [])
-        )
-        assert data["config"]["env"]["spacing"] == (float(spacing) if spacing else None)
-        starts[spacing] = data["results"][0]["per_episode"][0]["coverage"][0]
-    assert starts[None] != starts["0.025"]
+    _a_number_flag_moves_the_start(tmp_path, "spacing", "0.025")
     for flags, say in ((("--task", "shirt", "--spacing", "0.01"), "spacing = 0.01 with task = "
                         "'shirt'"), (("--spacing", "0.5"), "spacing = 0.5")):  # fmt: skip
         bad = run("eval", *flags, "--out", str(tmp_path / "bad"))
