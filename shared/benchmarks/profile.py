@@ -111,15 +111,17 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
     names = kp.PROFILE_SECTIONS
     first = kp.ST_PROFILE
     totals = np.zeros(len(names), np.int64)
-    physics = [0.0, 0]  # CPU-s in the simulator's calls, frames
+    physics = [0.0, 0, 0]  # CPU-s in the simulator's calls, frames, candidate-list rebuilds
     original_k, original_run = cloth.K, cloth.ClothSim._run
 
     def timed_run(sim, frames, moving, stop_speed):
         sim.stats[:, first : first + len(names)] = 0
+        rebuilds = int(sim.stats[0, kp.ST_REBUILDS])
         c0 = time.process_time()
         original_run(sim, frames, moving, stop_speed)
         physics[0] += time.process_time() - c0
         physics[1] += int(sim.stats[0, kp.ST_FRAMES])
+        physics[2] += int(sim.stats[0, kp.ST_REBUILDS]) - rebuilds
         totals[:] += sim.stats[0, first : first + len(names)]
 
     policy = HeuristicPolicy(cfg.method)
@@ -152,6 +154,8 @@ def run_profile_bench(cfg: ProfileBenchConfig | None = None) -> dict[str, object
         "cpu_s_per_episode": cpu,
         "physics_cpu_s": physics[0],
         "frames": physics[1],
+        "rebuilds": physics[2],
+        "rebuilds_per_frame": physics[2] / frames,
         "sections_cpu_s": total,
         "coverage_of_physics": total / physics[0] if physics[0] else 0.0,
         "ticks_per_s": ticks_per_s,
@@ -173,7 +177,8 @@ def format_report(r: dict[str, object]) -> str:
         + (f", bending {r['bending']:g} N m" if r.get("bending") else "")
         + f", {r['contact']} contact, one core: {r['cpu_s_per_episode']:.1f} CPU-s, physics "
         f"{r['physics_cpu_s']:.1f} over {r['frames']} frames; the sections account for "
-        f"{100 * r['coverage_of_physics']:.0f}% of the physics"
+        f"{100 * r['coverage_of_physics']:.0f}% of the physics; {r['rebuilds']} candidate-list "
+        f"rebuilds ({r['rebuilds_per_frame']:.2f} a frame)"
     ]
     for name, s in sorted(r["sections"].items(), key=lambda kv: -kv[1]["cpu_s"]):
         lines.append(

@@ -199,6 +199,7 @@ class ClothSim:
         self._pair_side = np.zeros((nc, cap))
         self._n_pairs = np.zeros(nc, np.int64)
         self._rebuild = np.ones(nc, np.bool_)
+        self._allow = np.zeros(n)
         self.active = np.ones(nc, np.bool_)
         self.stats = np.zeros((nc, K.NUM_ST), np.int64)
         self._overflow_seen = np.zeros(nc, np.int64)
@@ -252,7 +253,7 @@ class ClothSim:
             self._excl_off, self._excl, self._pexcl_off, self._pexcl, self.pin_g,
             self._pin_off, self._grip_from, self._grip_to, self._grip_start, self._grip_goal,
             self.thickness, self.spacing, self._pair_p, self._pair_t, self._pair_side,
-            self._n_pairs, self._rebuild, self._fp, self._ip, self._air_x, self._air_v,
+            self._n_pairs, self._rebuild, self._allow, self._fp, self._ip, self._air_x, self._air_v,
             self._air_life, self._air_head, self.blower_on, self._nozzle, self._nozzle_target,
             self._seed, self.frame, self.stats, self._status, self._overflow_seen,
         )  # fmt: skip

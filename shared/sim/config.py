@@ -101,8 +101,9 @@ class SimConfig:
     collision_margin: float | None = None
     """Verlet margin of the self-collision candidate list, in collision distances: pairs
     within (1 + margin) distances are tracked, and the list is rebuilt once particles have
-    moved half a margin away from the centre of the box of all their motions. None: the
-    contact model's own (``margin``)."""
+    moved half a margin away from the centre of the box of all their motions (in the particle
+    model the fastest few, ``kernels.FAST_SHARE``, get up to three half-margins, and their
+    pairs are tracked that much farther). None: the contact model's own (``margin``)."""
     table_offset: float = 0.003
     """Height of cloth particles resting on the table, in m (half a thick fabric)."""
     self_collision: bool = True

@@ -10,8 +10,9 @@ Per frame: blower motion and the air stream (one swept pass per frame against th
 triangles, giving per-vertex forces held for the frame), then ``substeps`` XPBD substeps:
 gripper interpolation, explicit forces (gravity, air, user forces, drag through still air),
 one Gauss-Seidel pass over the distance constraints, self-collision against a Verlet candidate
-list (rebuilt when particles have moved half the margin): particle-triangle pairs with their
-sides (``IP_SELF_COLLISION`` 1) or particle-particle pairs (2, FleX's model), table contact with
+list (rebuilt when a particle has moved its allowance, half the margin, or in the particle
+model more for the fastest few, see ``_allowances``): particle-triangle pairs with their sides
+(``IP_SELF_COLLISION`` 1) or particle-particle pairs (2, FleX's model), table contact with
 Coulomb friction, velocity update.
 """
 
@@ -69,7 +70,7 @@ State = namedtuple(
     "State",
     "active x v xp x_build w f_ext f_air f_drag tri_plane ci cj crest calpha k_range tri t_range "
     "p_range excl_off excl pexcl_off pexcl pin_g pin_off grip_from grip_to grip_start grip_goal "
-    "thickness spacing pair_p pair_t pair_side n_pairs rebuild fp ip air_x air_v air_life "
+    "thickness spacing pair_p pair_t pair_side n_pairs rebuild allow fp ip air_x air_v air_life "
     "air_head blower_on nozzle nozzle_target seed frame stats status overflow_seen",
 )
 """Every array of a batch's state, passed to step_batch as one value (ClothSim owns them)."""
@@ -571,17 +572,71 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
         xp[d, 2] += wd * bw * f * m2
 
 
-@nb.njit(cache=True, fastmath=FAST)
-def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats):
-    """Candidate particle pairs (i, j) closer than ``radius``, not within two sheet edges.
+FAST_SHARE = 0.08
+"""The share of a cloth's particles, the fastest relative to its mean velocity, whose
+allowances may exceed half the margin (``_allowances``). Measured on a held xlarge-rect at 1
+cm in the jet (the blow steps' 3,000 frames of a 5-step episode): rebuilds 3.75 a frame with
+none, 2.58 with 2 %, 2.18 with 8 %, 2.34 with 15 %."""
+ALLOW_CAP = 3.0
+"""The largest allowance, in half-margins."""
 
-    Particles are counting-sorted into a dense grid of cells of ``radius`` (z fastest) and
-    their positions copied in that order; each particle reads the 3 x 3 columns of cells
-    around its own, three cells tall, and keeps the later particles within ``radius``.
+
+@nb.njit(cache=True)
+def _allowances(v, p0, p1, a0, allow):
+    """Each particle's allowance: how far (m) it may move from the centre of all motions
+    before the candidate list must be rebuilt; returns the largest.
+
+    With one allowance for all (``a0``, half the margin) the fastest few particles (a flapping
+    corner) set how often the list is rebuilt. Here the ``FAST_SHARE`` fastest relative to the
+    mean velocity get allowances in proportion to their speed, so that they use
+    theirs up about when the slowest of them (the share's threshold speed) uses ``a0``, up to
+    ``ALLOW_CAP`` x ``a0``; the rest keep ``a0``."""
+    np_ = p1 - p0
+    m0 = m1 = m2 = 0.0
+    for i in range(p0, p1):
+        m0 += v[i, 0]
+        m1 += v[i, 1]
+        m2 += v[i, 2]
+    m0, m1, m2 = m0 / np_, m1 / np_, m2 / np_
+    u2 = np.empty(np_)
+    for i in range(p0, p1):
+        d0, d1, d2 = v[i, 0] - m0, v[i, 1] - m1, v[i, 2] - m2
+        u2[i - p0] = d0 * d0 + d1 * d1 + d2 * d2
+    k = np_ - 1 - int(FAST_SHARE * np_)
+    amax = a0
+    if k < 0 or k >= np_ - 1:
+        allow[p0:p1] = a0
+        return amax
+    thr2 = np.partition(u2, k)[k]
+    cap = ALLOW_CAP * a0
+    for i in range(p0, p1):
+        a = a0
+        w2 = u2[i - p0]
+        if w2 > thr2:
+            a = cap if thr2 <= 0.0 else min(a0 * math.sqrt(w2 / thr2), cap)
+        allow[i] = a
+        amax = max(amax, a)
+    return amax
+
+
+@nb.njit(cache=True, fastmath=FAST)
+def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p, pair_t):
+    """Candidate particle pairs (i, j) closer than ``thick`` + their allowances (``allow``), not
+    within two sheet edges.
+
+    Particles are counting-sorted into a dense grid of cells of ``thick`` + 2 ``a0`` (z
+    fastest) and their positions copied in that order. Each particle at the least allowance
+    (``a0``: the slow ones) reads the 3 x 3 columns of cells around its own, three cells tall,
+    and keeps the later slow particles within that distance; each faster particle reads the
+    cells within ``thick`` + its allowance + ``amax`` (the largest) all round and keeps the
+    particles within ``thick`` + both allowances that are slow or later fast ones.
+
+    Returns the pairs' count and how many more did not fit.
     """
     p0, p1 = p_range[c, 0], p_range[c, 1]
     np_ = p1 - p0
-    _, _, _, _, g0, g1, g2, pcell, pstart, psorted, _, sx = _particle_grid(x, p0, p1, radius)
+    radius = thick + 2.0 * a0
+    _, _, _, inv, g0, g1, g2, pcell, pstart, psorted, _, sx = _particle_grid(x, p0, p1, radius)
     cap = pair_p.shape[1]
     n = 0
     overflow = 0
@@ -593,8 +648,12 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
     sx1 = np.ascontiguousarray(sx[:, 1])
     sx2 = np.ascontiguousarray(sx[:, 2])
     near = np.empty(np_, np.int64)
+    n_fast = 0
     for q in range(np_):
         i = psorted[q]
+        if allow[i] > a0:
+            n_fast += 1
+            continue  # its pairs come from the fast particles' pass below
         k = pcell[i - p0]
         k2 = k % g2
         k1 = (k // g2) % g1
@@ -605,13 +664,13 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
         # Each pair once: the later particle in sorted order. Sorted slots run through the
         # columns in order, so only the columns from this one on (and, in this one, the slots
         # after q) can hold later particles.
-        for a0 in range(k0, min(k0 + 2, g0)):
-            for a1 in range(max(k1 - 1, 0), min(k1 + 2, g1)):
-                if a0 == k0 and a1 < k1:
+        for b0 in range(k0, min(k0 + 2, g0)):
+            for b1 in range(max(k1 - 1, 0), min(k1 + 2, g1)):
+                if b0 == k0 and b1 < k1:
                     continue
-                kb = (a0 * g1 + a1) * g2
+                kb = (b0 * g1 + b1) * g2
                 lo = pstart[kb + max(k2 - 1, 0)]
-                if a0 == k0 and a1 == k1:
+                if b0 == k0 and b1 == k1:
                     lo = q + 1
                 nn = 0
                 for m in range(lo, pstart[kb + min(k2 + 1, g2 - 1) + 1]):
@@ -620,15 +679,49 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs
                     nn += d0 * d0 + d1 * d1 + d2 * d2 < r2
                 for h in range(nn):
                     j = psorted[near[h]]
-                    if mark[j - p0] == i:
-                        continue  # within two sheet edges of i
+                    if mark[j - p0] == i or allow[j] > a0:
+                        continue  # within two sheet edges of i, or fast (found by j)
                     if n >= cap:
                         overflow += 1
                         continue
                     pair_p[c, n] = i
                     pair_t[c, n] = j
                     n += 1
-    _count_rebuild(c, n, overflow, n_pairs, stats)
+    if n_fast:
+        for q in range(np_):
+            i = psorted[q]
+            ai = allow[i]
+            if ai <= a0:
+                continue
+            k = pcell[i - p0]
+            k2 = k % g2
+            k1 = (k // g2) % g1
+            k0 = k // (g1 * g2)
+            x0, x1, x2 = sx0[q], sx1[q], sx2[q]
+            for e in range(pexcl_off[i], pexcl_off[i + 1]):
+                mark[pexcl[e] - p0] = i
+            reach = thick + ai + amax
+            nc = int(reach * inv) + 1
+            z_lo, z_hi = max(k2 - nc, 0), min(k2 + nc, g2 - 1)
+            for b0 in range(max(k0 - nc, 0), min(k0 + nc + 1, g0)):
+                for b1 in range(max(k1 - nc, 0), min(k1 + nc + 1, g1)):
+                    kb = (b0 * g1 + b1) * g2
+                    for m in range(pstart[kb + z_lo], pstart[kb + z_hi + 1]):
+                        j = psorted[m]
+                        aj = allow[j]
+                        if j == i or (aj > a0 and m < q) or mark[j - p0] == i:
+                            continue  # itself, a fast particle that found this pair, a neighbour
+                        d0, d1, d2 = sx0[m] - x0, sx1[m] - x1, sx2[m] - x2
+                        rr = thick + ai + aj
+                        if d0 * d0 + d1 * d1 + d2 * d2 >= rr * rr:
+                            continue
+                        if n >= cap:
+                            overflow += 1
+                            continue
+                        pair_p[c, n] = i
+                        pair_t[c, n] = j
+                        n += 1
+    return n, overflow
 
 
 @nb.njit(cache=True, fastmath=FAST)
@@ -985,12 +1078,13 @@ def _step_cloth(c, s):
     excl_off, excl, pexcl_off, pexcl = s.excl_off, s.excl, s.pexcl_off, s.pexcl
     pin_g, pin_off, grip_from, grip_to = s.pin_g, s.pin_off, s.grip_from, s.grip_to
     thickness, spacing = s.thickness, s.spacing
-    pair_p, pair_t, pair_side, n_pairs, rebuild = (
+    pair_p, pair_t, pair_side, n_pairs, rebuild, allow = (
         s.pair_p,
         s.pair_t,
         s.pair_side,
         s.n_pairs,
         s.rebuild,
+        s.allow,
     )
     fp, ip = s.fp, s.ip
     air_x, air_v, air_life, air_head = s.air_x, s.air_v, s.air_life, s.air_head
@@ -1089,8 +1183,13 @@ def _step_cloth(c, s):
     # test below): computed by the velocity pass of the previous substep (or here, first).
     lo0 = lo1 = lo2 = 1e30
     hi0 = hi1 = hi2 = -1e30
+    # Only the particles at the least allowance count (the fast few, with wider allowances,
+    # would pull the centre their way and use up the slow ones').
+    a_slow = 0.5 * margin
     if ip[IP_SELF_COLLISION] and not rebuild[c]:
         for i in range(p0, p1):
+            if allow[i] > a_slow:
+                continue
             dx0 = x[i, 0] - x_build[i, 0]
             dx1 = x[i, 1] - x_build[i, 1]
             dx2 = x[i, 2] - x_build[i, 2]
@@ -1105,27 +1204,39 @@ def _step_cloth(c, s):
         if ip[IP_SELF_COLLISION]:
             if not rebuild[c]:
                 # The candidate list depends only on relative positions: rebuild once some
-                # particle's motion since the build is half the margin away from the centre of
-                # the box of all those motions (then no two particles have moved a full margin
-                # relative to each other). The box's centre, not the mean motion: when one edge
-                # flutters and the rest is still, it halves the largest deviation.
+                # particle's motion since the build is its allowance away from the centre of
+                # the box of the slow particles' motions. Every pair closer than the contact
+                # distance plus both allowances is in the list, so no pair left out can have
+                # closed to contact while each particle is within its allowance of one common
+                # centre. The box's centre, not the mean motion: when one edge flutters and the
+                # rest is still, it halves the largest deviation.
                 m0, m1, m2 = 0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1), 0.5 * (lo2 + hi2)
-                lim = (0.5 * margin) ** 2
                 for i in range(p0, p1):
                     dx0 = x[i, 0] - x_build[i, 0] - m0
                     dx1 = x[i, 1] - x_build[i, 1] - m1
                     dx2 = x[i, 2] - x_build[i, 2] - m2
-                    if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > lim:
+                    if dx0 * dx0 + dx1 * dx1 + dx2 * dx2 > allow[i] * allow[i]:
                         rebuild[c] = True
                         break
             if PROFILE:
                 tick = _lap(stats, c, 2, tick)
             if rebuild[c]:
                 if ip[IP_SELF_COLLISION] == 2:
-                    _rebuild_pp(
-                        c, x, p_range, pexcl_off, pexcl, radius, pair_p, pair_t, n_pairs, stats
+                    a0 = 0.5 * margin
+                    amax = _allowances(v, p0, p1, a0, allow)
+                    n, over = _rebuild_pp(
+                        c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p, pair_t
                     )
+                    if over and amax > a0:
+                        # The fast particles' wider reach overflowed the list: all at a0.
+                        allow[p0:p1] = a0
+                        n, over = _rebuild_pp(
+                            c, x, p_range, pexcl_off, pexcl, thick, a0, allow, a0, pair_p, pair_t
+                        )
+                    _count_rebuild(c, n, over, n_pairs, stats)
                 else:
+                    for i in range(p0, p1):
+                        allow[i] = 0.5 * margin
                     _rebuild_pairs(
                         c,
                         x,
@@ -1231,6 +1342,8 @@ def _step_cloth(c, s):
             v[i, 1] = (q1 - x[i, 1]) * inv_h
             v[i, 2] = (q2 - x[i, 2]) * inv_h
             x[i, 0], x[i, 1], x[i, 2] = q0, q1, q2
+            if allow[i] > a_slow:
+                continue
             dx0 = q0 - x_build[i, 0]
             dx1 = q1 - x_build[i, 1]
             dx2 = q2 - x_build[i, 2]

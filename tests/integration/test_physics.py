@@ -418,9 +418,11 @@ def test_self_collision_candidates_are_exactly_the_pairs_within_reach() -> None:
             assert sim._pair_side[0, k] == (1.0 if s >= 0 else -1.0)
 
 
-def test_particle_contact_candidates_are_exactly_the_pairs_within_reach() -> None:
-    """The particle model's broad phase finds every particle pair within (1 + margin) contact
-    distances on a crumpled fold but those within two sheet edges, once each, and no other."""
+@pytest.mark.parametrize("fast", [False, True])
+def test_particle_contact_candidates_are_exactly_the_pairs_within_reach(fast: bool) -> None:
+    """The particle model's broad phase finds every particle pair within the contact distance
+    plus both particles' allowances (half a margin each, more for a few fast ones) on a
+    crumpled fold but those within two sheet edges, once each, and no other."""
     from shared.sim import kernels as K
 
     sim = ClothSim([rectangle(0.5, 0.5, resolution=20)], SimConfig(contact="particle"), seeds=[3])
@@ -428,12 +430,17 @@ def test_particle_contact_candidates_are_exactly_the_pairs_within_reach() -> Non
     rng = np.random.default_rng(0)
     sim.set_positions(0, sim.positions(0) + rng.normal(0.0, 0.004, sim.positions(0).shape))
     sim.step(40)
-    radius = float(sim.thickness[0]) * (1.0 + sim.config.margin)
-    K._rebuild_pp(
-        0, sim.x, sim.p_range, sim._pexcl_off, sim._pexcl, radius,
-        sim._pair_p, sim._pair_t, sim._n_pairs, sim.stats,
+    thick = float(sim.thickness[0])
+    a0 = 0.5 * thick * sim.config.margin
+    allow = np.full(len(sim.x), a0)
+    if fast:  # a few particles with up to three times the allowance, as _allowances gives
+        some = rng.choice(len(allow), 12, replace=False)
+        allow[some] = a0 * rng.uniform(1.2, K.ALLOW_CAP, len(some))
+    n, over = K._rebuild_pp(
+        0, sim.x, sim.p_range, sim._pexcl_off, sim._pexcl, thick, a0, allow, allow.max(),
+        sim._pair_p, sim._pair_t,
     )  # fmt: skip
-    n = int(sim._n_pairs[0])
+    assert over == 0
     found = [tuple(sorted(p)) for p in zip(sim._pair_p[0, :n], sim._pair_t[0, :n], strict=True)]
     assert len(found) == len(set(found))  # no pair twice
     x = sim.positions(0)
@@ -443,10 +450,13 @@ def test_particle_contact_candidates_are_exactly_the_pairs_within_reach() -> Non
         adj[i].add(int(j))
         adj[j].add(int(i))
     d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    reach = thick + allow[:, None] + allow[None]
     want = set()
-    for i, j in zip(*np.nonzero(np.triu(d < radius, 1)), strict=True):
+    for i, j in zip(*np.nonzero(np.triu(d < reach, 1)), strict=True):
         two_hops = adj[i] | {k for r in adj[i] for k in adj[r]}
         if int(j) not in two_hops:
             want.add((int(i), int(j)))
     assert len(want) > 200
+    if fast:  # the fast particles' wider reach adds pairs the uniform one would not hold
+        assert len(want - {p for p in want if d[p] < thick + 2 * a0}) > 10
     assert set(map(lambda p: (int(p[0]), int(p[1])), found)) == want

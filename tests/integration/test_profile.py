@@ -10,6 +10,7 @@ from shared.benchmarks.profile import ProfileBenchConfig, profiled_source, run_p
 from shared.sim import kernels as K
 from shared.sim.assets import rectangle
 from shared.sim.cloth import ClothSim
+from shared.sim.config import SimConfig
 
 
 def test_the_profiled_copy_needs_the_flag_line_exactly_once():
@@ -39,6 +40,9 @@ def test_the_sections_account_for_the_physics():
         assert sections[name]["cpu_s"] > 0.0, name
     assert sum(s["share"] for s in sections.values()) == pytest.approx(1.0)
     assert r["frames"] > 100
+    # Self-collision is on: the candidate list was rebuilt, at most once per substep.
+    assert 0 < r["rebuilds"] <= SimConfig().substeps * r["frames"]
+    assert r["rebuilds_per_frame"] == pytest.approx(r["rebuilds"] / r["frames"])
     # The sections are the frame's work: most of the physics, never more than all of it.
     assert 0.6 < r["coverage_of_physics"] < 1.1
     assert np.isclose(r["sections_cpu_s"], sum(s["cpu_s"] for s in sections.values()))
