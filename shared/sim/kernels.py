@@ -574,9 +574,9 @@ def _solve_self_collision(c, x, xp, w, tri, thickness, mu, pair_p, pair_t, pair_
 
 FAST_SHARE = 0.08
 """The share of a cloth's particles, the fastest relative to its mean velocity, whose
-allowances may exceed half the margin (``_allowances``). Measured on a held xlarge-rect at 1
-cm in the jet (the blow steps' 3,000 frames of a 5-step episode): rebuilds 3.75 a frame with
-none, 2.58 with 2 %, 2.18 with 8 %, 2.34 with 15 %."""
+allowances may exceed half the margin (``_allowances``). Ad hoc, on a held xlarge-rect at 1
+cm in the jet (the blow steps' 3,000 frames of one 5-step episode): 3.75 rebuilds a frame with
+none, 2.58 with 2 %, 2.18 with 8 %, 2.34 with 15 % (docs/simulator.md, "Third round")."""
 ALLOW_CAP = 3.0
 """The largest allowance, in half-margins."""
 
