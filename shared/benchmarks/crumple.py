@@ -94,6 +94,13 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
     "spacing 1 cm, bending x0.3": {"sim": {"bending_rigidity": 0.3}, "asset": {"spacing": 0.01}},
     "spacing 1 cm, bending x0.1": {"sim": {"bending_rigidity": 0.1}, "asset": {"spacing": 0.01}},
     "spacing 1.4 cm": {"asset": {"spacing": 0.014}},
+    # The original loads its garment meshes with the arguments shifted by one
+    # (``pyflex.add_cloth_mesh(..., stiffness, cloth_mass)`` where the binding takes ``uvs,
+    # stiffness, mass``): the scalar mass becomes a one-element stiffness array whose bend and
+    # shear entries are read past its end, uninitialised memory (the top half of a heap pointer:
+    # ~1e-41, no bending; shear anything). These variants are garments as limp as that.
+    "bending ~0": {"sim": {"bending_rigidity": 2e-4}},
+    "bending ~0, shear ~0": {"sim": {"bending_rigidity": 2e-4, "shear_stiffness": 0.001}},
 }
 """Each suspect: SimConfig fields (bending_rigidity as a factor of the task's own),
 ``crumple`` arguments, or the asset's resolution or particle spacing (m, the same for every
