@@ -101,6 +101,10 @@ VARIANTS: dict[str, dict[str, dict[str, float]]] = {
     # ~1e-41, no bending; shear anything). These variants are garments as limp as that.
     "bending ~0": {"sim": {"bending_rigidity": 2e-4}},
     "bending ~0, shear ~0": {"sim": {"bending_rigidity": 2e-4, "shear_stiffness": 0.001}},
+    "bending ~0, shear ~0, resolution 80": {
+        "sim": {"bending_rigidity": 2e-4, "shear_stiffness": 0.001},
+        "asset": {"resolution": 80},
+    },
 }
 """Each suspect: SimConfig fields (bending_rigidity as a factor of the task's own),
 ``crumple`` arguments, or the asset's resolution or particle spacing (m, the same for every
