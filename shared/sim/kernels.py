@@ -583,13 +583,13 @@ ALLOW_CAP = 3.0
 
 @nb.njit(cache=True)
 def _allowances(v, p0, p1, a0, allow):
-    """Each particle's allowance: how far (m) it may move from the centre of all motions
-    before the candidate list must be rebuilt; returns the largest.
+    """Each particle's allowance: how far (m) it may move from the centre of the slow
+    particles' motions before the candidate list must be rebuilt; returns the largest.
 
     With one allowance for all (``a0``, half the margin) the fastest few particles (a flapping
     corner) set how often the list is rebuilt. Here the ``FAST_SHARE`` fastest relative to the
-    mean velocity get allowances in proportion to their speed, so that they use
-    theirs up about when the slowest of them (the share's threshold speed) uses ``a0``, up to
+    mean velocity get allowances in proportion to their speed, so that they use theirs up
+    about when the slowest of them (the share's threshold speed) uses ``a0``, up to
     ``ALLOW_CAP`` x ``a0``; the rest keep ``a0``."""
     np_ = p1 - p0
     m0 = m1 = m2 = 0.0
