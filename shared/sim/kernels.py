@@ -619,6 +619,17 @@ def _allowances(v, p0, p1, a0, allow):
     return amax
 
 
+@nb.njit(cache=True, inline="always")
+def _cell_and_marks(q, p0, pcell, psorted, g1, g2, pexcl_off, pexcl, mark):
+    """The particle at sorted slot q: its index and its cell's (x, y, z) grid coordinates, with
+    its sheet neighbours (within two edges) marked as its own in ``mark``."""
+    i = psorted[q]
+    k = pcell[i - p0]
+    for e in range(pexcl_off[i], pexcl_off[i + 1]):
+        mark[pexcl[e] - p0] = i
+    return i, k // (g1 * g2), (k // g2) % g1, k % g2
+
+
 @nb.njit(cache=True, fastmath=FAST)
 def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p, pair_t):
     """Candidate particle pairs (i, j) closer than ``thick`` + their allowances (``allow``), not
@@ -650,17 +661,11 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p,
     near = np.empty(np_, np.int64)
     n_fast = 0
     for q in range(np_):
-        i = psorted[q]
-        if allow[i] > a0:
+        if allow[psorted[q]] > a0:
             n_fast += 1
             continue  # its pairs come from the fast particles' pass below
-        k = pcell[i - p0]
-        k2 = k % g2
-        k1 = (k // g2) % g1
-        k0 = k // (g1 * g2)
+        i, k0, k1, k2 = _cell_and_marks(q, p0, pcell, psorted, g1, g2, pexcl_off, pexcl, mark)
         x0, x1, x2 = sx0[q], sx1[q], sx2[q]
-        for e in range(pexcl_off[i], pexcl_off[i + 1]):
-            mark[pexcl[e] - p0] = i
         # Each pair once: the later particle in sorted order. Sorted slots run through the
         # columns in order, so only the columns from this one on (and, in this one, the slots
         # after q) can hold later particles.
@@ -689,17 +694,11 @@ def _rebuild_pp(c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p,
                     n += 1
     if n_fast:
         for q in range(np_):
-            i = psorted[q]
-            ai = allow[i]
+            ai = allow[psorted[q]]
             if ai <= a0:
                 continue
-            k = pcell[i - p0]
-            k2 = k % g2
-            k1 = (k // g2) % g1
-            k0 = k // (g1 * g2)
+            i, k0, k1, k2 = _cell_and_marks(q, p0, pcell, psorted, g1, g2, pexcl_off, pexcl, mark)
             x0, x1, x2 = sx0[q], sx1[q], sx2[q]
-            for e in range(pexcl_off[i], pexcl_off[i + 1]):
-                mark[pexcl[e] - p0] = i
             reach = thick + ai + amax
             nc = int(reach * inv) + 1
             z_lo, z_hi = max(k2 - nc, 0), min(k2 + nc, g2 - 1)
@@ -1183,8 +1182,8 @@ def _step_cloth(c, s):
     # test below): computed by the velocity pass of the previous substep (or here, first).
     lo0 = lo1 = lo2 = 1e30
     hi0 = hi1 = hi2 = -1e30
-    # Only the particles at the least allowance count (the fast few, with wider allowances,
-    # would pull the centre their way and use up the slow ones').
+    # Only the particles at the least allowance (half the margin) count (the fast few, with
+    # wider allowances, would pull the centre their way and use up the slow ones').
     a_slow = 0.5 * margin
     if ip[IP_SELF_COLLISION] and not rebuild[c]:
         for i in range(p0, p1):
@@ -1222,21 +1221,20 @@ def _step_cloth(c, s):
                 tick = _lap(stats, c, 2, tick)
             if rebuild[c]:
                 if ip[IP_SELF_COLLISION] == 2:
-                    a0 = 0.5 * margin
-                    amax = _allowances(v, p0, p1, a0, allow)
+                    amax = _allowances(v, p0, p1, a_slow, allow)
                     n, over = _rebuild_pp(
-                        c, x, p_range, pexcl_off, pexcl, thick, a0, allow, amax, pair_p, pair_t
+                        c, x, p_range, pexcl_off, pexcl, thick, a_slow, allow, amax, pair_p, pair_t
                     )
-                    if over and amax > a0:
-                        # The fast particles' wider reach overflowed the list: all at a0.
-                        allow[p0:p1] = a0
+                    if over and amax > a_slow:
+                        # The fast particles' wider reach overflowed the list: all at a_slow.
+                        allow[p0:p1] = a_slow
                         n, over = _rebuild_pp(
-                            c, x, p_range, pexcl_off, pexcl, thick, a0, allow, a0, pair_p, pair_t
-                        )
+                            c, x, p_range, pexcl_off, pexcl, thick, a_slow, allow, a_slow, pair_p,
+                            pair_t,
+                        )  # fmt: skip
                     _count_rebuild(c, n, over, n_pairs, stats)
                 else:
-                    for i in range(p0, p1):
-                        allow[i] = 0.5 * margin
+                    allow[p0:p1] = a_slow
                     _rebuild_pairs(
                         c,
                         x,
