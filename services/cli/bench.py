@@ -1,6 +1,7 @@
-"""``dextairity bench sim|episode|profile|ab|training|fuzz|learner|transport|view|bag|soak|
-crumple``: speed figures, printed side by side (``--json``: the report as JSON); ``soak``: a long
-run's memory, open files and outboxes; ``crumple``: how crumpled the starts are."""
+"""``dextairity bench sim|episode|profile|settle|ab|training|fuzz|learner|transport|view|bag|
+soak|crumple``: speed figures, printed side by side (``--json``: the report as JSON); ``settle``:
+how the cell's settles end; ``soak``: a long run's memory, open files and outboxes; ``crumple``:
+how crumpled the starts are."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from shared.benchmarks.crumple import CrumpleBenchConfig
 from shared.benchmarks.episode import EpisodeBenchConfig
 from shared.benchmarks.fuzz import FuzzBenchConfig
 from shared.benchmarks.profile import ProfileBenchConfig
+from shared.benchmarks.settle import SettleBenchConfig
 from shared.benchmarks.sim import BenchConfig
 from shared.benchmarks.soak import SoakBenchConfig
 from shared.benchmarks.training import TrainingBenchConfig
@@ -161,6 +163,13 @@ def profile_main(cfg: ProfileBenchConfig, args) -> int:
     return _print(run_profile_bench(cfg), args, format_report)
 
 
+def settle_main(cfg: SettleBenchConfig, args) -> int:
+    from shared.benchmarks.settle import format_report, run_settle_bench
+
+    quiet = (lambda s: None) if args.json else print
+    return _print(run_settle_bench(cfg, progress=quiet), args, format_report)
+
+
 def fuzz_main(cfg: FuzzBenchConfig, args) -> int:
     from shared.benchmarks.fuzz import format_report, run_fuzz_bench
 
@@ -218,6 +227,14 @@ COMMANDS = {
         "(air, drag, rebuild test, broad phase, predict, constraints, contacts, table)",
         ProfileBenchConfig,
         profile_main,
+        extra=_json_flag,
+    ),
+    "settle": Command(
+        "bench settle",
+        "how the cell's settles end: frames each ran (and how many hit the cap), the "
+        "particles' speeds when it ended, the rebuilds during it",
+        SettleBenchConfig,
+        settle_main,
         extra=_json_flag,
     ),
     "fuzz": Command(

@@ -96,6 +96,9 @@ PICK_SPEED = 0.3
 """Quasi-static pick-and-place tool speed, m/s."""
 SETTLED = 0.01
 """A released cloth is at rest when its fastest particle is slower than this, m/s."""
+SETTLE_FRAMES = 300
+"""The most frames a released cloth is given to come to rest (``dextairity bench settle``
+counts how many settles run that long)."""
 MESH_CHECK = CoverageConfig(cell=0.002)
 """The grid of ``mesh_coverage``, the check of the image-based coverage."""
 
@@ -448,7 +451,7 @@ class UnfoldEnv(Environment):
         self._settle()
         return {"points": (p_from, p_to)}
 
-    def _settle(self, max_frames: int = 300) -> None:
+    def _settle(self, max_frames: int = SETTLE_FRAMES) -> None:
         """Let the released cloth come to rest: until its fastest particle is slower than
         SETTLED m/s, at most ``max_frames``."""
         if self.on_frame is None:

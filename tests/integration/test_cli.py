@@ -300,3 +300,38 @@ def test_bench_crumple_measures_each_suspect_on_the_same_draws() -> None:
     assert off["jet"]["into"] != base["jet"]["into"]  # the variant's model blew it
     bad = run("bench", "crumple", "--variants", "no gravity")
     assert bad.returncode != 0 and "variants" in bad.stderr and "no gravity" in bad.stderr
+
+
+def test_bench_settle_reports_how_each_settle_ended(tmp_path: Path) -> None:
+    """`bench settle` records every settle of its episodes: the frames it ran (a rectangle
+    comes to rest before the cap, its fastest particle below the threshold, none above it),
+    the speeds when it ended and the rebuilds; the summary is computed from those rows, and
+    --out keeps the report with the machine, the commit and the command. A bad count is refused,
+    naming the field."""
+    out = tmp_path / "settle.json"
+    res = run("bench", "settle", "--json", "--task", "normal-rect", "--seeds", "2", "--steps", "1",
+              "--out", str(out))  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    r = json.loads(res.stdout)
+    assert r["contact"] == "particle" and r["seeds"] == [1_800_000, 1_800_001]
+    settles = r["settles"]
+    assert [s["seed"] for s in settles] == [1_800_000, 1_800_001]  # one step: one settle each
+    for s in settles:
+        assert 0 < s["frames"] < r["max_frames"] and not s["capped"]
+        assert s["fastest"] < r["settled_speed"] and s["above"] == 0
+        assert s["p90"] <= s["p99"] <= s["fastest"]
+        assert s["rebuilds"] >= 0
+    summary = r["summary"]
+    assert summary["frames_mean"] == pytest.approx(np.mean([s["frames"] for s in settles]))
+    assert summary["capped_share"] == 0.0
+    total = sum(e["frames"] for e in r["episodes"])
+    assert total > sum(s["frames"] for s in settles)  # the crumple and the step ran too
+    assert summary["settle_share_of_frames"] == pytest.approx(
+        sum(s["frames"] for s in settles) / total
+    )
+    assert all(len(e["coverage"]) == 2 for e in r["episodes"])
+    saved = json.loads(out.read_text())
+    assert saved["report"] == r and saved["command"][:3] == ["dextairity", "bench", "settle"]
+    assert {"machine", "commit"} <= set(saved)
+    bad = run("bench", "settle", "--seeds", "0")
+    assert bad.returncode == 2 and "SettleBenchConfig.seeds" in bad.stderr
