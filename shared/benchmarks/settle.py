@@ -14,7 +14,8 @@ report gives the frames it ran, whether it hit the cap, the particles' speeds wh
 (the fastest, the 99th and 90th percentiles, and how many were faster than ``SETTLED``) and the
 candidate-list rebuilds during it; the summary gives, over all settles, the mean frames, the
 share that hit the cap, the medians of the speeds, the rebuilds per settle frame and the share
-of the episodes' frames spent settling.
+of the episodes' frames spent settling. ``--plot FILE.png`` draws where the moving particles
+are (the first episode's cloth at the end of each settle, from above).
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ class SettleBenchConfig:
     """Episodes (validation seeds from SEED0)."""
     steps: int = opt(3)
     """Interaction steps per episode (each ends with a settle)."""
+    plot: str | None = opt(None, metavar="FILE.png")
+    """Also draw the first episode's cloth at the end of each settle, from above, its moving
+    particles coloured by speed and its seam particles marked."""
 
     def env(self):
         """The episodes' EnvConfig (its checks name a bad value)."""
@@ -77,6 +81,7 @@ def run_settle_bench(cfg: SettleBenchConfig | None = None, progress=print) -> di
     settles: list[dict[str, object]] = []
     frames = [0]  # every frame the episodes ran
     current = {"seed": 0, "step": 0}
+    shots: list[tuple] = []  # the first episode's cloth at the end of each settle
     original_settle, original_run = cloth.ClothSim.settle, cloth.ClothSim._run
 
     def counted_run(sim, n, moving, stop_speed):
@@ -101,6 +106,10 @@ def run_settle_bench(cfg: SettleBenchConfig | None = None, progress=print) -> di
                 "rebuilds": int(sim.stats[0, K.ST_REBUILDS]) - rebuilds,
             }
         )
+        if current["seed"] == SEED0:
+            p0, p1 = sim.p_range[0]
+            t0, t1 = sim.t_range[0]
+            shots.append((n, sim.x[p0:p1].copy(), v, sim.tri[t0:t1] - p0, sim.assets[0].mesh.layer))
         current["step"] += 1
         return n
 
@@ -129,6 +138,8 @@ def run_settle_bench(cfg: SettleBenchConfig | None = None, progress=print) -> di
                 )
     finally:
         cloth.ClothSim.settle, cloth.ClothSim._run = original_settle, original_run
+    if cfg.plot:
+        _plot(cfg, shots, unfold.SETTLED)
     fr = np.array([s["frames"] for s in settles], float)
     total = sum(e["frames"] for e in episodes)
     summary = {
@@ -151,10 +162,47 @@ def run_settle_bench(cfg: SettleBenchConfig | None = None, progress=print) -> di
         "seeds": [SEED0, SEED0 + cfg.seeds - 1],
         "settled_speed": unfold.SETTLED,
         "max_frames": cap,
+        "plot": cfg.plot,
         "summary": summary,
         "settles": settles,
         "episodes": episodes,
     }
+
+
+def _plot(cfg: SettleBenchConfig, shots: list[tuple], settled: float) -> None:
+    """The first episode's cloth at the end of each settle, from above (``cfg.plot``)."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from shared.sim.mesh import SEAM
+
+    fig, axes = plt.subplots(1, len(shots), figsize=(5.0 * len(shots), 5.6), squeeze=False)
+    sc = None
+    for ax, (n, x, v, tri, layer) in zip(axes[0], shots, strict=True):
+        ax.triplot(x[:, 0], x[:, 1], tri, color="0.85", lw=0.3)
+        seam = layer == SEAM
+        ax.scatter(x[seam, 0], x[seam, 1], s=3, c="tab:green", label="seam particles")
+        moving = v >= settled
+        sc = ax.scatter(x[moving, 0], x[moving, 1], s=14, c=np.log10(v[moving]),
+                        cmap="magma_r", vmin=np.log10(settled), vmax=0.5,
+                        label=f"moving >= {settled:g} m/s")  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_title(f"{n} frames: {int(moving.sum())} moving, fastest {v.max():.2f} m/s",
+                     fontsize=9)  # fmt: skip
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    axes[0][0].legend(loc="lower left", fontsize=8)
+    if sc is not None:
+        fig.colorbar(sc, ax=axes[0], label="log10 speed (m/s)", shrink=0.7)
+    fig.suptitle(f"{cfg.task}, seed {SEED0}, {cfg.method}: the cloth at the end of each "
+                 "step's settle, from above")  # fmt: skip
+    Path(cfg.plot).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(cfg.plot, dpi=110)
+    plt.close(fig)
 
 
 def format_report(r: dict[str, object]) -> str:

@@ -306,11 +306,11 @@ def test_bench_settle_reports_how_each_settle_ended(tmp_path: Path) -> None:
     """`bench settle` records every settle of its episodes: the frames it ran (a rectangle
     comes to rest before the cap, its fastest particle below the threshold, none above it),
     the speeds when it ended and the rebuilds; the summary is computed from those rows, and
-    --out keeps the report with the machine, the commit and the command. A bad count is refused,
-    naming the field."""
-    out = tmp_path / "settle.json"
+    --out keeps the report with the machine, the commit and the command, --plot draws the cloth.
+    A bad count is refused, naming the field."""
+    out, png = tmp_path / "settle.json", tmp_path / "plots" / "settle.png"
     res = run("bench", "settle", "--json", "--task", "normal-rect", "--seeds", "2", "--steps", "1",
-              "--out", str(out))  # fmt: skip
+              "--out", str(out), "--plot", str(png))  # fmt: skip
     assert res.returncode == 0, res.stderr[-2000:]
     r = json.loads(res.stdout)
     assert r["contact"] == "particle" and r["seeds"] == [1_800_000, 1_800_001]
@@ -333,5 +333,8 @@ def test_bench_settle_reports_how_each_settle_ended(tmp_path: Path) -> None:
     saved = json.loads(out.read_text())
     assert saved["report"] == r and saved["command"][:3] == ["dextairity", "bench", "settle"]
     assert {"machine", "commit"} <= set(saved)
+    with Image.open(png) as im:  # the first episode's one settle, drawn
+        assert im.format == "PNG" and im.size[0] > 300
+    assert r["plot"] == str(png)
     bad = run("bench", "settle", "--seeds", "0")
     assert bad.returncode == 2 and "SettleBenchConfig.seeds" in bad.stderr
