@@ -33,7 +33,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,7 @@ from tqdm import tqdm
 from shared.envs.config import MAX_STEPS, EnvConfig
 from shared.options import opt
 from shared.seeds import TEST, VALIDATION
+from shared.sim.catalog import RECT_KINDS, RECT_MODELS
 from shared.validation import check_range
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -94,6 +95,21 @@ PAIRS = (("dextairity", "dextairity-fixed-same-grasp"), ("dextairity", "dextairi
 COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")
 """Table I's columns."""
 ROW_OF = {r.key: r for r in ROWS}
+PAPER_SUFFIX = "-paper"
+"""A row's networks for the ``paper`` cloth model: each of its folders with this suffix
+(weights/dextairity-xlarge-rect-paper: the same networks continued at that model)."""
+
+
+def model_row(row: Row, model: str) -> Row:
+    """``row`` as it acts at the rectangles' cloth ``model`` (catalog.RECT_MODELS): as is, or for
+    ``paper`` with the networks trained at that model (every folder + PAPER_SUFFIX)."""
+    if model == "as-is":
+        return row
+    return replace(
+        row,
+        checkpoint=row.checkpoint and row.checkpoint + PAPER_SUFFIX,
+        grasp_checkpoint=row.grasp_checkpoint and row.grasp_checkpoint + PAPER_SUFFIX,
+    )
 
 
 def _bag():
@@ -102,9 +118,12 @@ def _bag():
     return table3
 
 
-def rows_of(task: str) -> dict[str, Row]:
-    """The rows a column has: Table I's for a cloth, Table III's for a bag."""
-    return _bag().BAG_ROW_OF if task in _bag().BAG_COLUMNS else ROW_OF
+def rows_of(task: str, model: str = "as-is") -> dict[str, Row]:
+    """The rows a column has: Table I's for a cloth (at the rectangles' cloth ``model``),
+    Table III's for a bag."""
+    if task in _bag().BAG_COLUMNS:
+        return _bag().BAG_ROW_OF
+    return {k: model_row(r, model) for k, r in ROW_OF.items()}
 
 
 def _all_keys() -> tuple[str, ...]:
@@ -135,10 +154,28 @@ class ResultsConfig:
     """Run every chosen cell again, even where its file holds the same config."""
     render_only: bool = opt(False, flag="--render")
     """Only render the tables and plots from the cell files already in OUT."""
+    model: str = opt("as-is", choices=tuple(RECT_MODELS))
+    """The rectangles' cloth model: as-is (40 particles a side, 50 uN m) or paper (1 cm
+    spacing, 5 uN m: crumpled as the paper's, 4-9x the CPU), whose cells go to
+    docs/results/table1_paper and act with the networks trained at it (each row's folders
+    with -paper). Rectangle columns only (the default narrows to them); --quick takes only
+    its fabric (resolution 16)."""
 
     def __post_init__(self) -> None:
         check_range("episodes", self.episodes, lo=2, hi=100_000)
         check_range("workers", self.workers, lo=1, hi=256)
+        if self.model not in RECT_MODELS:
+            raise ValueError(f"model = {self.model!r}: expected one of {list(RECT_MODELS)}")
+        if self.model != "as-is":
+            other = [t for t in self.tasks if t not in RECT_KINDS]
+            if other and self.tasks == ResultsConfig.tasks:  # the default: its rectangles
+                object.__setattr__(self, "tasks", tuple(t for t in self.tasks
+                                                        if t in RECT_KINDS))  # fmt: skip
+            elif other:
+                raise ValueError(
+                    f"tasks {other} with model = {self.model!r}: the cloth model is the "
+                    f"rectangles' (expected tasks among {[t for t in COLUMNS if t in RECT_KINDS]})"
+                )
         if not self.tasks:
             raise ValueError("tasks is empty: expected at least one of " + str(list(COLUMNS)))
         if not self.methods:
@@ -153,7 +190,8 @@ class ResultsConfig:
 
     def cells(self) -> list[tuple[Row, str]]:
         """The chosen (row, column) pairs that exist."""
-        return [(rows_of(t)[m], t) for t in self.tasks for m in self.methods if m in rows_of(t)]
+        return [(rows_of(t, self.model)[m], t) for t in self.tasks for m in self.methods
+                if m in rows_of(t)]  # fmt: skip
 
     def folder_of(self, task: str) -> Path:
         """Where a column's cells and table go: OUT, or docs/results/table1 (cloths) or
@@ -162,7 +200,10 @@ class ResultsConfig:
             return Path(self.out)
         if self.quick:
             return Path("results_quick")
-        return ROOT / "docs" / "results" / ("table3" if task in _bag().BAG_COLUMNS else "table1")
+        if task in _bag().BAG_COLUMNS:
+            return ROOT / "docs" / "results" / "table3"
+        suffix = "" if self.model == "as-is" else f"_{self.model}"
+        return ROOT / "docs" / "results" / f"table1{suffix}"
 
     @property
     def folders(self) -> list[Path]:
@@ -177,7 +218,11 @@ class ResultsConfig:
         return 1 if self.quick else MAX_STEPS
 
     def env(self, task: str) -> EnvConfig:
-        return EnvConfig(task=task, resolution=16) if self.quick else EnvConfig(task=task)
+        model = dict(RECT_MODELS[self.model]) if task in RECT_KINDS else {}
+        if self.quick:
+            model.pop("spacing", None)
+            return EnvConfig(task=task, resolution=16, **model)
+        return EnvConfig(task=task, **model)
 
     def seeds(self) -> range:
         start = (TEST if self.split == "test" else VALIDATION).start
@@ -195,7 +240,7 @@ def _nets(row: Row) -> dict[str, dict[str, str]]:
     return {name: net_hashes(ROOT / path) for name, path in pairs if path}
 
 
-ADDED_DEFAULTS = {"bending": None, "spacing": None}
+ADDED_DEFAULTS = {"bending": None, "spacing": None, "model": "as-is"}
 """Cell config fields added after cells were written, with the value those cells ran at."""
 
 
@@ -207,7 +252,7 @@ def cell_config(cfg: ResultsConfig, row: Row, task: str) -> dict[str, object]:
         "policy": row.policy,
         "contact": env.contact, "grip": env.grip, "resolution": env.resolution,
         "thrust": env.thrust, "bending": env.bending, "spacing": env.spacing,
-        "stop": row.stop,
+        "model": cfg.model, "stop": row.stop,
         "max_steps": cfg.max_steps,
         "split": cfg.split, "seeds": [seeds.start, seeds.stop], "episodes": len(seeds),
         "checkpoint": row.checkpoint, "grasp_checkpoint": row.grasp_checkpoint,
@@ -399,7 +444,9 @@ def render(out: Path) -> list[str]:
     splits = sorted({f"{c['config']['split']} seeds {c['config']['seeds'][0]}-"
                      f"{c['config']['seeds'][1] - 1}" for c in cells})  # fmt: skip
     commits = sorted({c["commit"] for c in cells})
-    lines += [f"Seeds: {'; '.join(splits)}. Code: {', '.join(commits)}.", ""]
+    models = sorted({c["config"].get("model", "as-is") for c in cells})
+    lines += [f"Seeds: {'; '.join(splits)}. Code: {', '.join(commits)}. The rectangles' cloth "
+              f"model: {', '.join(models)} (catalog.RECT_MODELS).", ""]  # fmt: skip
     for title, key in (("Final coverage", "final_coverage"), ("Delta coverage", "delta_coverage")):
         lines += [f"## {title} (%, mean [95% interval], episodes per cell in brackets)", ""]
         lines.append("| method | policy | " + " | ".join(tasks) + " |")

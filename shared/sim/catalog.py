@@ -60,6 +60,17 @@ def rect_edges(kind: str, rng: np.random.Generator) -> tuple[float, float]:
 ORIGINAL_SPACING = 0.01
 """The original code's particle spacing in m (its FleX scene's radius, fixed for every cloth:
 a Large Rect has 40-75 particles a side, an X-Large 80-95)."""
+PAPER_BENDING = 5e-6
+"""The bending rigidity (N m) at which rectangles built at ``ORIGINAL_SPACING`` crumple as the
+paper's (docs/simulator.md, "One spacing for every size")."""
+RECT_MODELS = {
+    "as-is": {},
+    "paper": {"spacing": ORIGINAL_SPACING, "bending": PAPER_BENDING},
+}
+"""The rectangles' cloth models by name, as the EnvConfig fields they set: ``as-is`` (40
+particles along the longest edge, 50 uN m: what everything shipped was first trained at) and
+``paper`` (the original code's 1 cm spacing and a limper fabric, whose crumpled starts match the
+paper's Table I in its own metric, at 4-9x the CPU an episode)."""
 SPACING_RANGE = (0.004, 0.06)
 """Particle spacings (m) a rectangle may be built at (``named_asset``'s ``spacing``)."""
 
