@@ -10,8 +10,18 @@ from pathlib import Path
 
 import pytest
 
-from shared.evaluation.results import ROW_OF, Row, check_cell, missing_networks, read_cells
+from shared.evaluation.results import (
+    ROW_OF,
+    ResultsConfig,
+    Row,
+    _up_to_date,
+    cell_path,
+    check_cell,
+    missing_networks,
+    read_cells,
+)
 from shared.seeds import VALIDATION
+from shared.sim.catalog import PAPER_BENDING, RECT_MODELS
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -164,3 +174,39 @@ def test_results_runs_table_iii_cells_on_the_bags_and_renders_them_from_the_epis
     assert "| dextairity | 1.00 [" in (out / "table3.md").read_text()
     bad = results("--quick", "--task", "bag-train", "--method", "flingbot", "--out", str(out))
     assert bad.returncode == 2 and "no cell" in bad.stderr
+
+
+def test_the_paper_model_table_acts_with_networks_trained_at_it_on_the_rectangles(
+    tmp_path: Path,
+) -> None:
+    """--model paper: the rectangles at the original's 1 cm spacing and 5 uN m, into their own
+    table, each row with its networks' -paper folders (missing ones listed, not run); a cell
+    records the model, and Table I's cells written before the field existed stay up to date."""
+    cfg = ResultsConfig(model="paper")
+    assert cfg.tasks == ("large-rect", "xlarge-rect")  # the default narrowed to the rectangles
+    assert [str(f).rsplit("/", 1)[-1] for f in cfg.folders] == ["table1_paper"]
+    env = cfg.env("xlarge-rect")
+    assert (env.spacing, env.bending) == (RECT_MODELS["paper"]["spacing"], PAPER_BENDING)
+    rows = {r.key: r for r, t in cfg.cells() if t == "xlarge-rect"}
+    assert rows["dextairity"].checkpoint == "weights/dextairity-xlarge-rect-paper"
+    assert rows["flingbot-plus"].grasp_checkpoint == "weights/grasp-flingbot-plus-normal-rect-paper"
+    with pytest.raises(ValueError, match=r"tasks \['shirt'\] with model = 'paper'"):
+        ResultsConfig(model="paper", tasks=("shirt", "xlarge-rect"))
+    with pytest.raises(ValueError, match="model = 'flex'"):
+        ResultsConfig(model="flex")
+    # A cell of the shipped table (as is) keeps its place: written before `model` existed.
+    shipped = ResultsConfig(tasks=("xlarge-rect",), methods=("dextairity",))
+    ((row, task),) = shipped.cells()
+    cell = json.loads(cell_path(shipped.folder_of(task), task, row.key).read_text())
+    assert "model" not in cell["config"] and _up_to_date(shipped, row, task)
+
+    out = tmp_path / "paper"
+    res = results("--quick", "--model", "paper", "--task", "xlarge-rect", "--method", "dextairity",
+                  "--method", "pick-place", "--workers", "1", "--out", str(out))  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    need = "missing: xlarge-rect/pick-place needs weights/pick-place-normal-rect-paper"
+    assert need in res.stdout
+    (cell,) = read_cells(out)
+    assert cell["config"]["model"] == "paper" and cell["config"]["bending"] == PAPER_BENDING
+    assert cell["config"]["checkpoint"] == "weights/dextairity-xlarge-rect-paper"
+    assert "cloth model: paper" in (out / "table1.md").read_text()

@@ -366,13 +366,22 @@ def test_the_shipped_grasp_networks_are_trained_exports(folder: str, trained) ->
     env.close()
 
 
-def test_the_shipped_dextairity_export_holds_grasp_and_blow_and_can_be_continued() -> None:
-    """weights/dextairity-xlarge-rect: DextAIRity's grasp and blow networks in one export that
-    runs the learned method, gives dextairity-fixed its grasp, says how it was made (the
-    network it started from, the code's commit) and carries what continuing it needs."""
+@pytest.mark.parametrize(
+    ("folder", "model"),
+    [("dextairity-xlarge-rect", "as-is"), ("dextairity-xlarge-rect-paper", "paper")],
+)
+def test_the_shipped_dextairity_export_holds_grasp_and_blow_and_can_be_continued(
+    folder: str, model: str
+) -> None:
+    """weights/dextairity-xlarge-rect (and its continuation at the paper's cloth model, the
+    networks of `results --model paper`): DextAIRity's grasp and blow networks in one export
+    that runs the learned method, gives dextairity-fixed its grasp, says how it was made (the
+    network it started from, the cloth model, the code's commit) and carries what continuing
+    it needs."""
     from shared.learning.learner import load_grasp_policy, load_policy, net_hashes
+    from shared.sim.catalog import RECT_MODELS
 
-    path = Path(__file__).resolve().parents[2] / "weights" / "dextairity-xlarge-rect"
+    path = Path(__file__).resolve().parents[2] / "weights" / folder
     _, state = Learner.read_state(path)  # checks the SHA-256
     assert state["nets"] == ["blow", "grasp"] or sorted(state["nets"]) == ["blow", "grasp"]
     assert (state["config"]["method"], state["config"]["stage"]) == ("dextairity", "both")
@@ -381,6 +390,9 @@ def test_the_shipped_dextairity_export_holds_grasp_and_blow_and_can_be_continued
     assert state["nets_sha256"] == net_hashes(path)
     made = state["made_with"]
     assert made["run"]["config"]["env"]["task"] == "xlarge-rect"
+    env_cfg = made["run"]["config"]["env"]  # (spacing and bending: none before they existed)
+    trained_at = {k: env_cfg.get(k) for k in ("spacing", "bending")}
+    assert trained_at == {"spacing": None, "bending": None, **RECT_MODELS[model]}
     assert len(made["exported"]["commit"]) >= 40
     assert state["init"]["nets_sha256"]["grasp"]  # the grasp network it started from
     env = UnfoldEnv(EnvConfig(task="xlarge-rect", resolution=16))
