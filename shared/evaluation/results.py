@@ -43,7 +43,7 @@ from shared.envs.config import MAX_STEPS, EnvConfig
 from shared.options import opt
 from shared.seeds import TEST, VALIDATION
 from shared.sim.catalog import RECT_KINDS, RECT_MODELS
-from shared.validation import check_range
+from shared.validation import check_choice, check_range
 
 ROOT = Path(__file__).resolve().parents[2]
 """The code tree: shipped weights are looked up in ROOT/weights."""
@@ -95,20 +95,19 @@ PAIRS = (("dextairity", "dextairity-fixed-same-grasp"), ("dextairity", "dextairi
 COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")
 """Table I's columns."""
 ROW_OF = {r.key: r for r in ROWS}
-PAPER_SUFFIX = "-paper"
-"""A row's networks for the ``paper`` cloth model: each of its folders with this suffix
-(weights/dextairity-xlarge-rect-paper: the same networks continued at that model)."""
 
 
 def model_row(row: Row, model: str) -> Row:
-    """``row`` as it acts at the rectangles' cloth ``model`` (catalog.RECT_MODELS): as is, or for
-    ``paper`` with the networks trained at that model (every folder + PAPER_SUFFIX)."""
+    """``row`` as it acts at the rectangles' cloth ``model`` (catalog.RECT_MODELS): as is, or
+    with the networks trained at that model, every folder + ``-MODEL``
+    (weights/dextairity-xlarge-rect-paper: the same networks continued at ``paper``)."""
     if model == "as-is":
         return row
+    suffix = f"-{model}"
     return replace(
         row,
-        checkpoint=row.checkpoint and row.checkpoint + PAPER_SUFFIX,
-        grasp_checkpoint=row.grasp_checkpoint and row.grasp_checkpoint + PAPER_SUFFIX,
+        checkpoint=row.checkpoint and row.checkpoint + suffix,
+        grasp_checkpoint=row.grasp_checkpoint and row.grasp_checkpoint + suffix,
     )
 
 
@@ -164,8 +163,7 @@ class ResultsConfig:
     def __post_init__(self) -> None:
         check_range("episodes", self.episodes, lo=2, hi=100_000)
         check_range("workers", self.workers, lo=1, hi=256)
-        if self.model not in RECT_MODELS:
-            raise ValueError(f"model = {self.model!r}: expected one of {list(RECT_MODELS)}")
+        check_choice("model", self.model, RECT_MODELS)
         if self.model != "as-is":
             other = [t for t in self.tasks if t not in RECT_KINDS]
             if other and self.tasks == ResultsConfig.tasks:  # the default: its rectangles
@@ -190,8 +188,8 @@ class ResultsConfig:
 
     def cells(self) -> list[tuple[Row, str]]:
         """The chosen (row, column) pairs that exist."""
-        return [(rows_of(t, self.model)[m], t) for t in self.tasks for m in self.methods
-                if m in rows_of(t)]  # fmt: skip
+        by_task = {t: rows_of(t, self.model) for t in self.tasks}
+        return [(by_task[t][m], t) for t in self.tasks for m in self.methods if m in by_task[t]]
 
     def folder_of(self, task: str) -> Path:
         """Where a column's cells and table go: OUT, or docs/results/table1 (cloths) or
