@@ -132,6 +132,30 @@ def width_grasp_points(
     return (points[0], points[1]), ""
 
 
+def width_grasps_on_cloth(
+    cams: Cameras,
+    mask: npt.NDArray[np.bool_],
+    centres: npt.NDArray[np.float64],
+    angles: npt.ArrayLike,
+    widths: tuple[float, ...],
+) -> npt.NDArray[np.bool_]:
+    """(R, S, ...) whether ``width_grasp_points`` finds both points on the cloth ``mask`` for
+    every angle, width and centre (``centres``: (..., 2) pixels), with the same arithmetic in
+    the same order, so exactly where it would (a decoder can skip what would fail)."""
+    c = cams.top_pixel_to_world(np.floor(np.asarray(centres, np.float64)))
+    r = cams.config.resolution
+    out = np.ones((len(angles), len(widths), *c.shape[:-1]), bool)
+    for k, a in enumerate(angles):
+        d = np.array([math.cos(float(a)), -math.sin(float(a))])
+        for j, w in enumerate(widths):
+            for s in (-0.5, 0.5):
+                uv = np.floor(cams.world_to_top_pixel(c + s * w * d)).astype(int)
+                u, v = uv[..., 0], uv[..., 1]
+                inside = (u >= 0) & (u < r) & (v >= 0) & (v < r)
+                out[k, j] &= inside & mask[np.clip(v, 0, r - 1), np.clip(u, 0, r - 1)]
+    return out
+
+
 def blower_pose(px: float, rz: float, ahead: float = 0.3) -> npt.NDArray[np.float64]:
     """(2, 3): the nozzle's position for blow (px, rz), and the point ``ahead`` m along its jet
     (yaw turns the jet about z from +y toward -x; pitch tilts it down)."""

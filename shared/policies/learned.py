@@ -38,6 +38,7 @@ import torch
 
 from shared.envs.contract import Environment, Fling, Grasp, Observation, PickPlace
 from shared.envs.episode import Decision
+from shared.envs.unfold import width_grasps_on_cloth
 from shared.policies.heuristic import HeuristicPolicy
 from shared.policies.nets import (
     DEFAULT_BLOCKS,
@@ -255,8 +256,12 @@ class LearnedPolicy(HeuristicPolicy):
         else:
             with torch.no_grad():
                 values = net(image_tensor(obs.rgb, side))[0].numpy()  # (R, S, h, w)
-        cands = best_first(values, np.broadcast_to(small, values.shape), MAX_DECODE_TRIES)
         scale = full / side
+        grid = (np.mgrid[0:side, 0:side][::-1].transpose(1, 2, 0) + 0.5) * scale  # (v, u) -> (u, v)
+        # Only where both grippers land on the cloth (FlingBot's valid actions): a tight pile
+        # has none at the wide widths a net's best values can all be at.
+        ends = width_grasps_on_cloth(env.camera, obs.mask, grid, angles, FLING_WIDTHS)
+        cands = best_first(values, small & ends, MAX_DECODE_TRIES)
         for k, s, v, u in cands:
             centre = ((u + 0.5) * scale, (v + 0.5) * scale)
             action = Fling(centre, float(angles[k]), FLING_WIDTHS[int(s)])

@@ -335,6 +335,57 @@ def test_an_export_holds_the_learned_networks_and_evaluates_and_starts_runs(
     train_in_process(init_run, progress=False)
 
 
+def test_a_flingbot_decision_weighs_only_widths_whose_grippers_land_on_the_cloth() -> None:
+    """FlingBot's decoder ranks only (angle, width, centre) whose two grasp points lie on the
+    cloth, exactly where the grasp would find them: a net whose best values are all at a width
+    wider than the cloth (as on a tight pile) still flings, at a width that fits; where the
+    former decoder (best values over the centres on the cloth, checked in turn) found a fling,
+    it finds the same one."""
+    import cv2
+
+    from shared.envs.unfold import width_grasp_points, width_grasps_on_cloth
+    from shared.learning.learner import load_policy
+    from shared.policies.learned import MAX_DECODE_TRIES, best_first
+    from shared.policies.nets import FLING_WIDTHS
+
+    path = Path(__file__).resolve().parents[2] / "weights" / "flingbot-normal-rect"
+    policy = load_policy(path, "flingbot")
+    net = policy.nets["fling"]
+    env = UnfoldEnv(EnvConfig(task="normal-rect"))
+    obs = env.reset(V0, crumpled=False)  # a flat 0.4-0.7 m cloth: no 0.9 m grasp fits on it
+    side, full = net.config.image, obs.mask.shape[0]
+    small = cv2.resize(obs.mask.astype(np.uint8), (side, side), cv2.INTER_NEAREST) > 0
+    angles = net.angles().numpy()
+    grid = (np.mgrid[0:side, 0:side][::-1].transpose(1, 2, 0) + 0.5) * (full / side)
+    ends = width_grasps_on_cloth(env.camera, obs.mask, grid, angles, FLING_WIDTHS)
+    assert not ends[:, -1].any() and ends[:, 0].sum() > 100
+    rng = np.random.default_rng(0)
+    for k, s, v, u in zip(*(rng.integers(0, n, 400) for n in ends.shape), strict=True):
+        pts, _ = width_grasp_points(env.camera, obs, grid[v, u], float(angles[k]), FLING_WIDTHS[s])
+        assert ends[k, s, v, u] == (pts is not None)
+
+    def values() -> np.ndarray:
+        with torch.no_grad():
+            return net(image_tensor(obs.rgb, side))[0].numpy()
+
+    def former() -> Fling | None:  # the decoder before: centres on the cloth, checked in turn
+        centres = np.broadcast_to(small, ends.shape)
+        for k, s, v, u in best_first(values(), centres, MAX_DECODE_TRIES):
+            a = Fling(tuple(grid[v, u]), float(angles[k]), FLING_WIDTHS[int(s)])
+            if env.check(a) is None:
+                return a
+        return None
+
+    d = policy.fling(env, obs, np.random.default_rng(0))
+    assert d is not None and d.action == former()  # the shipped net: the same fling as before
+    with torch.no_grad():
+        net.fcn.head.bias[-1] += 10.0  # every best value at 0.9 m, wider than the cloth
+    assert former() is None  # the former decoder would have ended the episode
+    d = policy.fling(env, obs, np.random.default_rng(0))
+    assert d is not None and env.check(d.action) is None and d.action.width < FLING_WIDTHS[-1]
+    env.close()
+
+
 @pytest.mark.parametrize(
     ("folder", "trained"),
     [
