@@ -180,7 +180,7 @@ def test_the_paper_model_table_acts_with_networks_trained_at_it_on_the_rectangle
     tmp_path: Path,
 ) -> None:
     """--model paper: the rectangles at the original's 1 cm spacing and 5 uN m, into their own
-    table, each row with its networks' -paper folders (missing ones listed, not run); a cell
+    table, each row with its networks' -paper folders; a cell
     records the model, and Table I's cells written before the field existed stay up to date."""
     cfg = ResultsConfig(model="paper")
     assert cfg.tasks == ("large-rect", "xlarge-rect")  # the default narrowed to the rectangles
@@ -204,9 +204,10 @@ def test_the_paper_model_table_acts_with_networks_trained_at_it_on_the_rectangle
     res = results("--quick", "--model", "paper", "--task", "xlarge-rect", "--method", "dextairity",
                   "--method", "pick-place", "--workers", "1", "--out", str(out))  # fmt: skip
     assert res.returncode == 0, res.stderr
-    need = "missing: xlarge-rect/pick-place needs weights/pick-place-normal-rect-paper"
-    assert need in res.stdout
-    (cell,) = read_cells(out)
-    assert cell["config"]["model"] == "paper" and cell["config"]["bending"] == PAPER_BENDING
-    assert cell["config"]["checkpoint"] == "weights/dextairity-xlarge-rect-paper"
+    assert "missing:" not in res.stdout  # every row's -paper networks are shipped
+    cells = {c["config"]["key"]: c["config"] for c in read_cells(out)}
+    assert cells.keys() == {"dextairity", "pick-place"}
+    assert all(c["model"] == "paper" and c["bending"] == PAPER_BENDING for c in cells.values())
+    assert cells["dextairity"]["checkpoint"] == "weights/dextairity-xlarge-rect-paper"
+    assert cells["pick-place"]["checkpoint"] == "weights/pick-place-normal-rect-paper"
     assert "cloth model: paper" in (out / "table1.md").read_text()
