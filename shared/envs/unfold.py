@@ -114,18 +114,28 @@ def grasp_action(cams: Cameras, points: tuple[npt.ArrayLike, npt.ArrayLike]) -> 
     return Grasp((float(uv[0, 0]), float(uv[0, 1])), float(math.atan2(d[1], d[0])))
 
 
+def _width_grasp_ends(
+    cams: Cameras, c: npt.NDArray[np.float64], angle: float, width: float
+) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.int_]]]:
+    """The two ends ``width`` m apart through the world centres ``c`` ((..., 2)) at image
+    ``angle``: [(world xy, top pixel uv)] for each end; the one arithmetic of FlingBot's grasp."""
+    d = np.array([math.cos(angle), -math.sin(angle)])  # image v grows toward -y
+    ends = []
+    for s in (-0.5, 0.5):
+        xy = c + s * width * d
+        ends.append((xy, np.floor(cams.world_to_top_pixel(xy)).astype(int)))
+    return ends
+
+
 def width_grasp_points(
     cams: Cameras, obs: Observation, centre, angle: float, width: float
 ) -> tuple[Points | None, str]:
     """FlingBot's grasp: the two points ``width`` m apart through the pixel ``centre`` at image
     ``angle``, read from the observation; (points, "") or (None, why not)."""
     c = cams.top_pixel_to_world(np.floor(np.asarray(centre, np.float64)))
-    d = np.array([math.cos(angle), -math.sin(angle)])  # image v grows toward -y
     r = cams.config.resolution
     points = []
-    for s in (-0.5, 0.5):
-        xy = c + s * width * d
-        uv = np.floor(cams.world_to_top_pixel(xy)).astype(int)
+    for xy, uv in _width_grasp_ends(cams, c, angle, width):
         if not (0 <= uv[0] < r and 0 <= uv[1] < r) or not obs.mask[uv[1], uv[0]]:
             return None, f"grasp point ({xy[0]:.3f}, {xy[1]:.3f}) is not on the cloth"
         points.append(cams.top_pixel_to_point(uv[0], uv[1], obs.depth))
@@ -140,16 +150,14 @@ def width_grasps_on_cloth(
     widths: tuple[float, ...],
 ) -> npt.NDArray[np.bool_]:
     """(R, S, ...) whether ``width_grasp_points`` finds both points on the cloth ``mask`` for
-    every angle, width and centre (``centres``: (..., 2) pixels), with the same arithmetic in
-    the same order, so exactly where it would (a decoder can skip what would fail)."""
+    every angle, width and centre (``centres``: (..., 2) pixels), with its own arithmetic
+    (``_width_grasp_ends``), so exactly where it would (a decoder can skip what would fail)."""
     c = cams.top_pixel_to_world(np.floor(np.asarray(centres, np.float64)))
     r = cams.config.resolution
     out = np.ones((len(angles), len(widths), *c.shape[:-1]), bool)
     for k, a in enumerate(angles):
-        d = np.array([math.cos(float(a)), -math.sin(float(a))])
         for j, w in enumerate(widths):
-            for s in (-0.5, 0.5):
-                uv = np.floor(cams.world_to_top_pixel(c + s * w * d)).astype(int)
+            for _, uv in _width_grasp_ends(cams, c, float(a), w):
                 u, v = uv[..., 0], uv[..., 1]
                 inside = (u >= 0) & (u < r) & (v >= 0) & (v < r)
                 out[k, j] &= inside & mask[np.clip(v, 0, r - 1), np.clip(u, 0, r - 1)]

@@ -263,7 +263,7 @@ class LearnedPolicy(HeuristicPolicy):
         ends = width_grasps_on_cloth(env.camera, obs.mask, grid, angles, FLING_WIDTHS)
         cands = best_first(values, small & ends, MAX_DECODE_TRIES)
         for k, s, v, u in cands:
-            centre = ((u + 0.5) * scale, (v + 0.5) * scale)
+            centre = (float(grid[v, u, 0]), float(grid[v, u, 1]))  # the centre ends were tested at
             action = Fling(centre, float(angles[k]), FLING_WIDTHS[int(s)])
             if env.check(action) is None:
                 rec = {"k": int(k), "s": int(s), "u": int(u), "v": int(v)}
