@@ -136,6 +136,29 @@ def test_move_linear_to_a_point_and_along_a_path(left):
     assert np.linalg.norm(np.asarray(left.state().tcp) - path[-1]) < 0.002
 
 
+def test_a_paced_controller_moves_the_arm_slower(left, left_ctl):
+    """``pace F`` (what a simulated world that cannot keep up tells the arms) makes a move take
+    at least 1 / F of its time; the state says the pace; a pace out of (0, 1] is refused."""
+    for bad in ("0", "1.5", "-0.2", "fast"):
+        answer = left_ctl.fault(f"pace {bad}")
+        assert not answer["ok"] and f"pace {bad!r}" in answer["error"], answer
+        assert "(0, 1]" in answer["error"]
+    assert left_ctl.state()["pace"] == 1.0
+    assert left_ctl.fault("pace 0.5")["ok"]
+    try:
+        assert left_ctl.state()["pace"] == 0.5
+        start = np.asarray(left.state().tcp)
+        target = start + np.array([0.0, -0.06, 0.0])
+        t0 = time.monotonic()
+        left.move_linear(target[None], speed=0.1, acc=1.2)
+        took = time.monotonic() - t0
+        assert np.linalg.norm(np.asarray(left.state().tcp) - target) < 0.002
+        assert took >= 0.9 * 0.06 / 0.1 / 0.5, took  # at half its speed
+    finally:
+        assert left_ctl.fault("pace 1")["ok"]
+    assert left_ctl.state()["pace"] == 1.0
+
+
 def test_digital_outputs_read_back(left, left_ctl):
     left.set_digital_out(5, True)
     left.set_tool_digital_out(0, True)

@@ -20,8 +20,12 @@ fingertips (``ClothSim.grasp``) and carries it with its tool tip (in straight li
 the tips read) until it opens; the pump's
 output switches the jet, the nozzle at the blower's tool tip along its tool axis. The
 physics advances by the wall-clock time since its last step times ``speedup`` (the arms'
-motion speed-up), at most ``MAX_STEP_S`` of simulated time a step: on a busy machine the
-fabric lags the arms rather than jumping.
+motion speed-up) times ``pace``, at most ``MAX_STEP_S`` of simulated time a step. Where the
+physics cannot keep up (a step wanted more than that), it slows the arms: the controllers'
+``pace`` (``ur_controller``'s command) drops to what the physics did of what it wanted, and
+climbs back by ``PACE_UP`` a step while it keeps up, never below real time (1 / speedup),
+so on a busy machine the fabric still follows the arms' motion at its speed, rather than
+seeing them jump (a shake would then jerk a bag, not rock it).
 
 Cameras (``LiveCamera``: pinhole intrinsics, camera-to-cell extrinsics, size, depth or not)
 render the fabric's mesh (``Cameras.pinhole``) over a textured table (depth: the table plane)
@@ -50,6 +54,10 @@ GRASP_RADIUS = 0.03
 grasp radius, ``shared.envs.unfold``)."""
 MAX_STEP_S = 0.1
 """At most this much simulated time per physics step, s."""
+PACE_UP = 1.05
+"""A step that kept up raises the arms' pace by this factor (up to 1)."""
+PACE_SEND = 0.05
+"""The controllers are told a new pace when it differs from theirs by this fraction."""
 TABLE_RGB = (52, 74, 58)
 """The table's colour (a dark green mat, unlike every cloth's colour)."""
 BACKDROP_RGB = (20, 62, 26)
@@ -106,6 +114,10 @@ class LiveScene:
         self._thread: threading.Thread | None = None
         self.steps = 0
         self.sim_time = 0.0
+        self.pace = 1.0
+        """The fraction of ``speedup`` the arms move at now (1 where the physics keeps up)."""
+        self.paces: deque[tuple[float, float]] = deque(maxlen=100_000)
+        """Each pace the controllers were told: (wall-clock time, pace)."""
         self.error = ""
         """Why the physics thread stopped ("" while it runs, or after a clean stop)."""
         self.grasps: list[tuple[str, int]] = []
@@ -183,6 +195,7 @@ class LiveScene:
     def _follow(self) -> None:
         last = time.monotonic()
         held = [False, False]
+        floor = min(1.0, 1.0 / self.speedup)
         while not self._stop.is_set():
             try:
                 states = {n: c.fault("state") for n, c in self.cell.controllers.items()}
@@ -193,7 +206,9 @@ class LiveScene:
                       bool(states["right"]["digital_output_bits"] >> 16 & 1)]  # fmt: skip
             pump = bool(states["blower"]["digital_output_bits"] >> self._spec.pump.output & 1)
             now = time.monotonic()
-            dt = min(MAX_STEP_S, (now - last) * self.speedup)
+            theirs = [st["pace"] for st in states.values()]
+            want = (now - last) * self.speedup * min(theirs)  # the arms' time since the last step
+            dt = min(MAX_STEP_S, want)
             last = now
             with self._lock:
                 w = self.world
@@ -213,7 +228,26 @@ class LiveScene:
                 held = closed
                 self.sim_time += dt
                 self.steps += 1
+            if w is None:
+                pace = 1.0  # an empty cell: nothing to keep up with
+            elif want > dt:
+                pace = max(floor, self.pace * dt / want)
+            else:
+                pace = min(1.0, self.pace * PACE_UP)
+            self._set_pace(pace, theirs)
             time.sleep(0.005)
+
+    def _set_pace(self, pace: float, theirs: list[float]) -> None:
+        """Keep ``pace`` and tell the controllers where theirs differs from it by PACE_SEND."""
+        self.pace = pace
+        if all(abs(t - pace) <= PACE_SEND * pace for t in theirs):
+            return
+        try:
+            for c in self.cell.controllers.values():
+                c.fault(f"pace {pace:.4f}")
+        except (RuntimeError, ValueError, OSError):
+            return  # the cell stopped: the next state read ends the thread
+        self.paces.append((time.monotonic(), pace))
 
     # ------------------------------------------------------------ cameras
     def _frame_of(self, name: str):

@@ -30,7 +30,10 @@ controller never outlives the test that started it):
 - ``silence``: the controller disappears as behind a pulled cable: open connections stay
   open but get no data and no answers, new ones are refused;
 - ``close``: the controller closes every connection and stops listening (a reboot);
-- ``state``: q, the TCP pose, the digital outputs, the modes, the program, the watchdog;
+- ``state``: q, the TCP pose, the digital outputs, the modes, the program, the watchdog,
+  the pace;
+- ``pace F``: the arm's motion at F (0 < F <= 1) of ``--motion-speedup`` from now on (a
+  simulated world under the arms that cannot keep up slows them: ``simulated.scene``);
 - ``quit``.
 
 What is simulated (the wire formats as UR's RTDE guide and ur_rtde 1.6's client code have
@@ -773,6 +776,9 @@ class SimulatedController:
         self.motion_speedup = float(motion_speedup)
         """The arm's motion runs this many times faster than the wall clock (its speed and
         joint-speed checks in its own time): a test's moves take less time; 1 is real."""
+        self.pace = 1.0
+        """And this fraction of that (the ``pace`` command): a simulated world under the arm
+        that cannot keep up slows it rather than seeing it jump."""
         self.robot = Robot(q0)
         self.inputs: dict[str, object] = {n: _zero(k) for n, k in INPUT_TYPES.items()}
         self.input_stamp: dict[str, float] = {}
@@ -944,7 +950,7 @@ class SimulatedController:
                 self.stop_program(f"runtime error: {e}")
             if self.program is not None and not self.program.running:
                 self.stop_program("stopScript (command 255)")
-        fault = self.robot.step(dt * self.motion_speedup)
+        fault = self.robot.step(dt * self.motion_speedup * self.pace)
         if fault:
             self.protective_stop(fault)
         if self.watchdog is not None:
@@ -1044,13 +1050,22 @@ class SimulatedController:
                     "digital_output_bits": r.digital_output_bits, "robot_mode": r.robot_mode,
                     "safety_mode": r.safety_mode, "program": self.program_name
                     if self.program is not None else None, "moving": r.motion is not None,
-                    "watchdog": self.watchdog[:2] if self.watchdog else None,
+                    "watchdog": self.watchdog[:2] if self.watchdog else None, "pace": self.pace,
                     "sessions": sorted(s.kind for s in self.sessions)}  # fmt: skip
+        elif cmd.startswith("pace "):
+            try:
+                pace = float(cmd[5:])
+            except ValueError:
+                pace = math.nan
+            if not 0.0 < pace <= 1.0:
+                return {"ok": False, "error": f"pace {cmd[5:].strip()!r}: expected a fraction "
+                        "of the motion speed-up in (0, 1]"}  # fmt: skip
+            self.pace = pace
         elif cmd == "quit":
             self.done = True
         else:
             return {"ok": False, "error": f"command {line.strip()!r}: expected pstop, estop, "
-                    "estop release, silence, close, state or quit"}  # fmt: skip
+                    "estop release, silence, close, state, pace F or quit"}  # fmt: skip
         return {"ok": True, "at": at}
 
     def serve(self, control: int | None = None, out=sys.stdout) -> None:
