@@ -95,6 +95,20 @@ PAIRS = (("dextairity", "dextairity-fixed-same-grasp"), ("dextairity", "dextairi
 COLUMNS = ("large-rect", "xlarge-rect", "shirt", "dress")
 """Table I's columns."""
 ROW_OF = {r.key: r for r in ROWS}
+PAPER_TABLE_I = {
+    "pick-place": {"large-rect": (45.9, 14.4), "xlarge-rect": (36.9, 11.1),
+                   "shirt": (35.7, 11.5), "dress": (32.5, 9.1)},
+    "flingbot": {"large-rect": (92.6, 61.1), "xlarge-rect": (58.8, 32.9),
+                 "shirt": (59.6, 35.4), "dress": (49.1, 25.6)},
+    "flingbot-plus": {"large-rect": (100.0, 68.6), "xlarge-rect": (58.6, 32.7),
+                      "shirt": (65.4, 41.2), "dress": (51.2, 27.7)},
+    "dextairity-fixed": {"large-rect": (86.1, 54.6), "xlarge-rect": (79.9, 54.0),
+                         "shirt": (67.8, 43.5), "dress": (65.9, 42.4)},
+    "dextairity": {"large-rect": (96.6, 65.1), "xlarge-rect": (97.1, 71.3),
+                   "shirt": (74.6, 50.3), "dress": (72.4, 48.9)},
+}  # fmt: skip
+"""The paper's Table I (simulation): final / delta coverage, %, per row key and cloth (its
+FlingBot+ is the edge-coincident grasp with the fling; it has no same-grasp ablation row)."""
 
 
 def model_row(row: Row, model: str) -> Row:
@@ -467,6 +481,7 @@ def render(out: Path) -> list[str]:
         ]  # fmt: skip
         lines.append(f"| {r.name} | " + " | ".join(vals) + " |")
     lines.append("")
+    lines += _paper_section(rows, tasks)
     gain_rows = [(r, t) for r in rows for t in tasks
                  if (t, r.key) in by and by[(t, r.key)][1]["gain_per_blow_step"]]  # fmt: skip
     if gain_rows:
@@ -508,6 +523,23 @@ def render(out: Path) -> list[str]:
     png = out / "table1.png"
     _plot(by, tasks, rows, png)
     return [str(md), str(png), *files]
+
+
+def _paper_section(rows: list[Row], tasks: list[str]) -> list[str]:
+    """The paper's Table I for the rows and cloths present, its start (final minus delta)
+    beside, to read the tables above against."""
+    have = [r for r in rows if r.key in PAPER_TABLE_I]
+    if not have:
+        return []
+    lines = ["## The paper's Table I (%, final / delta, its start = final - delta in brackets)", ""]
+    lines += ["| method | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for r in have:
+        vals = []
+        for t in tasks:
+            final, delta = PAPER_TABLE_I[r.key][t]
+            vals.append(f"{final:.1f} / {delta:.1f} ({final - delta:.1f})")
+        lines.append(f"| {r.name} | " + " | ".join(vals) + " |")
+    return [*lines, ""]
 
 
 def paired_differences(by: dict, tasks: list[str]) -> list[dict[str, object]]:

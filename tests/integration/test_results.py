@@ -58,6 +58,9 @@ def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
     assert len(fixed["nets_sha256"]["grasp_checkpoint"]["grasp"]) == 64
     table = (out / "table1.md").read_text()
     assert "| FlingBot | learned |" in table and "| DextAIRity-fixed | learned grasp |" in table
+    paper = table.split("## The paper's Table I")[1].split("##")[0]  # beside, its start too
+    assert "| FlingBot | 92.6 / 61.1 (31.5) |" in paper
+    assert "| DextAIRity-fixed | 86.1 / 54.6 (31.5) |" in paper
     fling = next(c for c in cells if c["config"]["method"] == "flingbot")
     assert fling["config"]["checkpoint"] == "weights/flingbot-normal-rect"
     assert len(fling["nets_sha256"]["checkpoint"]["fling"]) == 64
