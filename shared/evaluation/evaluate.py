@@ -332,10 +332,15 @@ def plot(
     plt.close(fig)
 
 
-def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
+def run_eval(
+    cfg: EvalConfig, progress: bool = True, keep: list[dict[str, object]] | None = None
+) -> list[dict[str, object]]:
+    """Every method's episodes, each logged to OUT/episodes.jsonl as it ends; ``keep``:
+    episodes already run with this config (an interrupted run's log), not run again."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     learned = cfg.learned_method()
+    kept = {(e["method"], e["seed"]): e for e in keep or []}
     jobs = [
         (
             m,
@@ -349,6 +354,7 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
         )
         for m in cfg.methods
         for k in range(cfg.episodes)
+        if (m, cfg.seed + k) not in kept
     ]
     live = None
     if cfg.rerun:
@@ -357,7 +363,8 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
         run_id = f"eval-{out.resolve().name}"
         live = LiveRerun(cfg.rerun, run_id, list(cfg.methods), 4096, 0, training=False)
     done: dict[str, list[dict[str, object]]] = {m: [] for m in cfg.methods}
-    bar = tqdm(total=len(jobs), desc="eval", unit="episode", disable=not progress)
+    bar = tqdm(total=len(jobs) + len(kept), initial=len(kept), desc="eval", unit="episode",
+               disable=not progress)  # fmt: skip
     partial = out / "episodes.jsonl"
     with (
         partial.open("w") as log,
@@ -365,6 +372,11 @@ def run_eval(cfg: EvalConfig, progress: bool = True) -> list[dict[str, object]]:
             cfg.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
         ) as pool,
     ):
+        for (m, _seed), ep in kept.items():
+            if m in done:
+                done[m].append(ep)
+                log.write(json.dumps(ep) + "\n")
+        log.flush()
         futures = {pool.submit(_job, *j): j for j in jobs}
         for fut in as_completed(futures):
             ep = fut.result()

@@ -29,6 +29,7 @@ weights/) are listed as missing, with the folder they need, not run.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -292,6 +293,10 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
     out = cfg.folder_of(task)
     work = out / "work" / f"{task}__{row.key}"
     seeds = cfg.seeds()
+    keep, since = _resumable(work, cfg, row, task, seeds)
+    if keep:
+        print(f"{task}/{row.key}: {len(keep)} of {len(seeds)} episodes kept from an "
+              f"interrupted run of the same config and networks ({work})", flush=True)  # fmt: skip
     ecfg = EvalConfig(
         methods=(row.method,), env=cfg.env(task), episodes=len(seeds), seed=seeds.start,
         workers=cfg.workers, out=str(work), max_steps=cfg.max_steps, stop=row.stop,
@@ -300,7 +305,7 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
         allow_test=cfg.split == "test",
     )  # fmt: skip
     t0 = time.time()
-    (result,) = run_eval(ecfg, progress=progress)
+    (result,) = run_eval(ecfg, progress=progress, keep=keep)
     cell = {
         "schema": CELL_SCHEMA,
         "config": cell_config(cfg, row, task),
@@ -311,9 +316,44 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
         "wall_s": time.time() - t0,
         "per_episode": [_episode_record(e) for e in result["per_episode"]],
     }
+    if keep:  # wall_s is this run's; the kept episodes' CPU-s are their own
+        cell["resumed"] = {"episodes": len(keep), "commit": since}
     write_cell(cell_path(out, task, row.key), cell)
     shutil.rmtree(work, ignore_errors=True)
     return cell
+
+
+def _resumable(
+    work: Path, cfg: ResultsConfig, row: Row, task: str, seeds: range
+) -> tuple[list[dict[str, object]], str]:
+    """The episodes an interrupted run of this cell logged in ``work`` (its episodes.jsonl),
+    with the commit that started it, when its stamp (work/cell.json: the config and the
+    networks' hashes) is this cell's; otherwise none, and ``work`` is started afresh."""
+    from shared.provenance import commit
+
+    stamp = work / "cell.json"
+    ident = {"config": cell_config(cfg, row, task), "nets_sha256": _nets(row)}
+    keep: list[dict[str, object]] = []
+    since = commit()
+    try:
+        have = json.loads(stamp.read_text())
+    except (OSError, json.JSONDecodeError):
+        have = None
+    if have is not None and {k: have.get(k) for k in ident} == ident:
+        since = have.get("commit", since)
+        with contextlib.suppress(OSError):
+            for line in (work / "episodes.jsonl").read_text().splitlines():
+                try:
+                    ep = json.loads(line)
+                except json.JSONDecodeError:
+                    break  # the line being written when the run was cut short
+                if ep.get("method") == row.method and ep.get("seed") in seeds:
+                    keep.append(ep)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(json.dumps({**ident, "commit": since}, indent=1))
+    return keep, since
 
 
 def write_cell(path: Path, cell: dict[str, object]) -> None:

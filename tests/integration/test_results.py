@@ -3,6 +3,7 @@ them. Only --quick, on validation seeds: no test ever touches the test split."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -103,6 +104,64 @@ def test_results_quick_writes_cells_resumes_and_renders_what_the_episodes_say(
     assert bad.returncode != 0 and "per_episode[0] has no 'seed'" in bad.stderr
     with pytest.raises(ValueError, match="schema"):
         check_cell({"schema": "other"})
+
+
+def _cut_short_after_one_episode(flags: list[str], log: Path) -> None:
+    """Start ``dextairity results`` and kill it (SIGKILL, no clean-up) once one episode is
+    in its cell's episodes.jsonl."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "results", "--quiet", *flags],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 600
+        while not (log.is_file() and log.read_text().count("\n") >= 1):
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "no episode logged within 600 s"
+            time.sleep(0.02)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def test_a_cell_cut_short_resumes_from_its_logged_episodes(tmp_path: Path) -> None:
+    """A results run killed mid-cell loses nothing: the next run keeps the episodes its log
+    holds (same config and networks, the stamp says) and runs only the rest; a log whose
+    stamp is another config's is not used."""
+    out = tmp_path / "t5"
+    flags = ["--quick", "--task", "large-rect", "--method", "flingbot-plus", "--workers", "1",
+             "--out", str(out)]  # fmt: skip
+    work = out / "work" / "large-rect__flingbot-plus"
+    _cut_short_after_one_episode(flags, work / "episodes.jsonl")
+    assert not cell_path(out, "large-rect", "flingbot-plus").exists()
+    (logged,) = [json.loads(x) for x in (work / "episodes.jsonl").read_text().splitlines()]
+    stamp = json.loads((work / "cell.json").read_text())
+    assert stamp["config"]["key"] == "flingbot-plus" and stamp["commit"]
+    res = results(*flags)
+    assert res.returncode == 0, res.stderr
+    assert "large-rect/flingbot-plus: 1 of 2 episodes kept from an interrupted run" in res.stdout
+    cell = json.loads(cell_path(out, "large-rect", "flingbot-plus").read_text())
+    assert cell["resumed"] == {"episodes": 1, "commit": stamp["commit"]}
+    got = {e["seed"]: e for e in cell["per_episode"]}
+    assert sorted(got) == [VALIDATION.start, VALIDATION.start + 1]
+    assert got[logged["seed"]]["coverage"] == logged["coverage"]  # kept, not run again
+    assert got[logged["seed"]]["cpu_s"] == logged["cpu_s"]
+    assert not work.exists()  # a finished cell leaves no scratch
+
+    # Cut short again, then the stamp made another config's: the log is not trusted.
+    cell_path(out, "large-rect", "flingbot-plus").unlink()
+    _cut_short_after_one_episode(flags, work / "episodes.jsonl")
+    stamp = json.loads((work / "cell.json").read_text())
+    stamp["config"]["resolution"] = 24
+    (work / "cell.json").write_text(json.dumps(stamp))
+    res = results(*flags)
+    assert res.returncode == 0, res.stderr
+    assert "kept from an interrupted run" not in res.stdout
+    assert "resumed" not in json.loads(cell_path(out, "large-rect", "flingbot-plus").read_text())
 
 
 def _final_cell(table: str, row: str) -> str:
