@@ -612,18 +612,21 @@ def _plot(by: dict, tasks: list[str], rows: list[Row], path: Path) -> None:
 
     fig, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.4), dpi=110,
                              squeeze=False, sharey=True)  # fmt: skip
+    handles = {}  # a row's colour is its own in every panel; the legend names every row
     for ax, t in zip(axes[0], tasks, strict=True):
-        for r in rows:
+        for i, r in enumerate(rows):
             if (t, r.key) in by:
                 c, s = by[(t, r.key)]
                 y = 100 * np.asarray(s["coverage_per_step"])[: c["config"]["max_steps"] + 1]
-                ax.plot(range(len(y)), y, marker="o", label=r.name)
+                (handles[r.name],) = ax.plot(range(len(y)), y, marker="o", color=f"C{i}",
+                                             label=r.name)  # fmt: skip
         ax.set_title(t, fontsize=10)
         ax.set_xlabel("interaction step")
         ax.grid(alpha=0.3)
         ax.set_ylim(0, 105)
     axes[0][0].set_ylabel("coverage (%)")
-    axes[0][-1].legend(fontsize=8)
+    axes[0][-1].legend([handles[r.name] for r in rows if r.name in handles],
+                       [r.name for r in rows if r.name in handles], fontsize=8)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
