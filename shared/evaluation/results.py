@@ -15,7 +15,10 @@ stopped or the episode ended early, CPU and robot seconds), the full config (tas
 policy, contact model, grip, resolution, thrust, bending, spacing, stop, steps, split and seeds, the
 networks' folders), the code's ``commit`` and the SHA-256 of every network used
 (``nets_sha256``). A cell whose file already holds the same config and networks is not run
-again (the command resumes cell by cell; ``fresh`` reruns). The tables (``OUT/table1.md``) and
+again (the command resumes cell by cell; ``fresh`` reruns), and a cloth cell cut short keeps
+the episodes its run logged (``OUT/work/TASK__METHOD/episodes.jsonl``, used only where that
+folder's ``cell.json`` stamp holds the same config and networks; the cell then records
+``resumed``: how many, and the commit that ran them). The tables (``OUT/table1.md``) and
 the coverage-vs-step plot (``OUT/table1.png``, one panel per cloth, as the paper's Fig. 7) are
 computed from the cell files alone, so what they show is what the episodes say.
 
