@@ -336,11 +336,13 @@ def run_eval(
     cfg: EvalConfig, progress: bool = True, keep: list[dict[str, object]] | None = None
 ) -> list[dict[str, object]]:
     """Every method's episodes, each logged to OUT/episodes.jsonl as it ends; ``keep``:
-    episodes already run with this config (an interrupted run's log), not run again."""
+    episodes already run with this config (an interrupted run's log), not run again (those of
+    its methods and seeds; any other is ignored)."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     learned = cfg.learned_method()
-    kept = {(e["method"], e["seed"]): e for e in keep or []}
+    runs = {(m, cfg.seed + k) for m in cfg.methods for k in range(cfg.episodes)}
+    kept = {(e["method"], e["seed"]): e for e in keep or [] if (e["method"], e["seed"]) in runs}
     jobs = [
         (
             m,
@@ -373,9 +375,8 @@ def run_eval(
         ) as pool,
     ):
         for (m, _seed), ep in kept.items():
-            if m in done:
-                done[m].append(ep)
-                log.write(json.dumps(ep) + "\n")
+            done[m].append(ep)
+            log.write(json.dumps(ep) + "\n")
         log.flush()
         futures = {pool.submit(_job, *j): j for j in jobs}
         for fut in as_completed(futures):

@@ -296,7 +296,7 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
     out = cfg.folder_of(task)
     work = out / "work" / f"{task}__{row.key}"
     seeds = cfg.seeds()
-    keep, since = _resumable(work, cfg, row, task, seeds)
+    keep, since = _resumable(work, cfg, row, task)
     if keep:
         print(f"{task}/{row.key}: {len(keep)} of {len(seeds)} episodes kept from an "
               f"interrupted run of the same config and networks ({work})", flush=True)  # fmt: skip
@@ -327,7 +327,7 @@ def run_cell(cfg: ResultsConfig, row: Row, task: str, progress: bool = True) -> 
 
 
 def _resumable(
-    work: Path, cfg: ResultsConfig, row: Row, task: str, seeds: range
+    work: Path, cfg: ResultsConfig, row: Row, task: str
 ) -> tuple[list[dict[str, object]], str]:
     """The episodes an interrupted run of this cell logged in ``work`` (its episodes.jsonl),
     with the commit that started it, when its stamp (work/cell.json: the config and the
@@ -347,11 +347,9 @@ def _resumable(
         with contextlib.suppress(OSError):
             for line in (work / "episodes.jsonl").read_text().splitlines():
                 try:
-                    ep = json.loads(line)
+                    keep.append(json.loads(line))  # run_eval keeps the cell's own
                 except json.JSONDecodeError:
                     break  # the line being written when the run was cut short
-                if ep.get("method") == row.method and ep.get("seed") in seeds:
-                    keep.append(ep)
     else:
         shutil.rmtree(work, ignore_errors=True)
         work.mkdir(parents=True, exist_ok=True)
